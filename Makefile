@@ -1,0 +1,37 @@
+# Everything a fresh machine needs: `make train` and `make test` create .venv/ and install first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+export MUJOCO_GL ?= egl
+
+.PHONY: install train test lint format bench
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+# torch first, pinned: this version's CPU wheel is on disk here; a bare `torch` requirement would pull a CUDA build.
+$(STAMP): setup.cfg pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[tests]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+train: install
+	$(BIN)/python scripts/demo_reach.py
+
+test: install
+	$(BIN)/python -m pytest tests -q
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: install
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
+
+bench: install
+	$(BIN)/python benchmarks/bench_env.py
