@@ -1,0 +1,66 @@
+"""RECAP speed, measured as ratios in one run on this machine.
+
+1. One batched forward of the value ensemble (5 members) against a single member, at the batch sizes the
+   algorithm uses (one robot per step, a few envs, a training minibatch).
+2. ``RECAP.learn`` env steps per second against SB3 PPO's ``learn`` on RecapReach-v0 at the same budget.
+
+    python benchmarks/bench_recap.py [--timesteps 20000]
+"""
+
+import argparse
+import platform
+import time
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3 import PPO
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
+from sb3_recap.envs import ReachExpert
+
+
+def forward_seconds(ensemble: ValueEnsemble, batch_size: int, repeats: int) -> float:
+    observations = th.randn(batch_size, ensemble.observation_dim)
+    with th.no_grad():
+        for _ in range(10):
+            ensemble.member_values(observations)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            ensemble.member_values(observations)
+    return (time.perf_counter() - start) / repeats
+
+
+def learn_fps(model, timesteps: int) -> float:
+    start = time.perf_counter()
+    model.learn(timesteps)
+    return model.num_timesteps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--timesteps", type=int, default=20_000)
+    parser.add_argument("--repeats", type=int, default=300)
+    args = parser.parse_args()
+    print(f"machine: {platform.machine()}, {th.get_num_threads()} torch threads, torch {th.__version__}")
+
+    print("\nvalue ensemble forward (default critic size), 5 members vs 1 member:")
+    five = ValueEnsemble(24, n_critics=5, net_arch=DEFAULT_CRITIC_NET_ARCH)
+    one = ValueEnsemble(24, n_critics=1, net_arch=DEFAULT_CRITIC_NET_ARCH)
+    for batch_size in (1, 8, 256):
+        t5, t1 = forward_seconds(five, batch_size, args.repeats), forward_seconds(one, batch_size, args.repeats)
+        print(f"  batch {batch_size:>4}: 5 members {t5 * 1e6:8.1f} us, 1 member {t1 * 1e6:8.1f} us, ratio {t5 / t1:.2f}")
+
+    print(f"\nlearn() on RecapReach-v0, {args.timesteps} env steps, one env, defaults:")
+    recap = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=0), seed=0)
+    recap_fps = learn_fps(recap, args.timesteps)
+    ppo = PPO("MlpPolicy", gym.make("RecapReach-v0", reward_type="dense"), seed=0)
+    ppo_fps = learn_fps(ppo, args.timesteps)
+    print(f"  RECAP (20 demos, passive corrections): {recap_fps:7.0f} env steps/s")
+    print(f"  SB3 PPO (MlpPolicy defaults, dense reward): {ppo_fps:7.0f} env steps/s")
+    print(f"  ratio RECAP / PPO: {recap_fps / ppo_fps:.2f}  (target >= 1)")
+
+
+if __name__ == "__main__":
+    main()

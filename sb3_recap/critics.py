@@ -1,0 +1,152 @@
+"""The value ensemble: M distributional critics over steps-to-success, evaluated in one batched forward."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+DEFAULT_CRITIC_NET_ARCH = (256, 256)
+
+
+class ValueEnsemble(nn.Module):
+    """
+    ``n_critics`` distributional value functions of the normalised step-count return (bins on [-1, 0]).
+
+    The members share no weights: each layer's weights are stacked as (M, in, out) tensors, each slice initialised
+    independently like ``nn.Linear``, and all members run in one batched matrix product per layer instead of a
+    Python loop. Trained with cross-entropy against the two-hot projection of the Monte Carlo target.
+
+    :param observation_dim: size of a flat observation.
+    :param n_critics: ensemble size M >= 1.
+    :param n_bins: number of value bins on [-1, 0] (201 as in pi*0.6).
+    :param net_arch: hidden layer sizes of each member.
+    :param activation_fn: activation between layers.
+    :param learning_rate: Adam learning rate.
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        n_critics: int = 5,
+        n_bins: int = 201,
+        net_arch: list[int] | tuple[int, ...] = DEFAULT_CRITIC_NET_ARCH,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        learning_rate: float = 3e-4,
+    ):
+        super().__init__()
+        if not isinstance(n_critics, (int, np.integer)) or n_critics < 1:
+            raise ValueError(f"n_critics must be an integer >= 1, got {n_critics!r}")
+        if not isinstance(n_bins, (int, np.integer)) or n_bins < 2:
+            raise ValueError(f"n_bins must be an integer >= 2, got {n_bins!r}")
+        self.observation_dim = int(observation_dim)
+        self.n_critics = int(n_critics)
+        self.n_bins = int(n_bins)
+        sizes = [self.observation_dim, *net_arch, self.n_bins]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            weight = th.empty(self.n_critics, fan_in, fan_out)
+            bias = th.empty(self.n_critics, 1, fan_out)
+            bound = 1.0 / math.sqrt(fan_in)
+            for member in range(self.n_critics):
+                # nn.Linear's default initialisation, drawn separately for each member
+                nn.init.kaiming_uniform_(weight[member].T, a=math.sqrt(5))
+                nn.init.uniform_(bias[member], -bound, bound)
+            self.weights.append(nn.Parameter(weight))
+            self.biases.append(nn.Parameter(bias))
+        self.activation = activation_fn()
+        self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
+        self.optimizer = th.optim.Adam(self.parameters(), lr=learning_rate)
+
+    @property
+    def device(self) -> th.device:
+        return self.bin_values.device
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        """Logits of every member, shape (M, batch, n_bins), from observations of shape (batch, observation_dim)."""
+        hidden = observations.unsqueeze(0).expand(self.n_critics, -1, -1)
+        last = len(self.weights) - 1
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            hidden = th.baddbmm(bias, hidden, weight)
+            if layer < last:
+                hidden = self.activation(hidden)
+        return hidden
+
+    def member_values(self, observations: th.Tensor) -> th.Tensor:
+        """Expected normalised value of every member, shape (M, batch)."""
+        return th.softmax(self.forward(observations), dim=-1) @ self.bin_values
+
+    def two_hot(self, targets: th.Tensor) -> th.Tensor:
+        """Project scalar targets in [-1, 0] onto the two neighbouring bins, shape (batch, n_bins)."""
+        position = (targets.clamp(-1.0, 0.0) + 1.0) * (self.n_bins - 1)
+        lower = position.floor().long().clamp(max=self.n_bins - 2)
+        upper_weight = position - lower
+        distribution = th.zeros(len(targets), self.n_bins, device=targets.device)
+        distribution.scatter_(1, lower[:, None], (1.0 - upper_weight)[:, None])
+        distribution.scatter_add_(1, (lower + 1)[:, None], upper_weight[:, None])
+        return distribution
+
+    def loss(self, observations: th.Tensor, targets: th.Tensor) -> th.Tensor:
+        """Cross-entropy of every member against the two-hot targets, summed over members, mean over the batch."""
+        log_probs = F.log_softmax(self.forward(observations), dim=-1)
+        return -(log_probs * self.two_hot(targets).unsqueeze(0)).sum(-1).mean(-1).sum()
+
+    def _as_tensor(self, observations: np.ndarray | th.Tensor) -> th.Tensor:
+        observations = th.as_tensor(observations, dtype=th.float32, device=self.device)
+        if observations.ndim == 1:
+            observations = observations.unsqueeze(0)
+        if observations.ndim != 2 or observations.shape[1] != self.observation_dim:
+            raise ValueError(
+                f"the value ensemble takes observations of shape (n, {self.observation_dim}), got {tuple(observations.shape)}"
+            )
+        return observations
+
+    @th.no_grad()
+    def values(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> tuple[np.ndarray, ...]:
+        """
+        Normalised values of observations, without gradients.
+
+        :param observations: shape (n, observation_dim) or (observation_dim,).
+        :param batch_size: largest batch evaluated at once.
+        :return: ``(mean, variance, per_member)``: mean and variance over members (population variance,
+            ``u(s) = Var_i V_i(s)``), each shape (n,), and the members' values of shape (M, n).
+        """
+        observations = self._as_tensor(observations)
+        chunks = [self.member_values(chunk) for chunk in th.split(observations, batch_size)]
+        members = (th.cat(chunks, dim=1) if chunks else th.zeros(self.n_critics, 0, device=self.device)).cpu().numpy()
+        return members.mean(axis=0), members.var(axis=0), members
+
+    def fit(
+        self,
+        observations: np.ndarray,
+        targets: np.ndarray,
+        gradient_steps: int,
+        batch_size: int,
+        generator: np.random.Generator,
+    ) -> float:
+        """
+        Train all members on (observation, normalised return) pairs for a number of minibatch steps.
+
+        Every member sees the same minibatches: their diversity comes from their initialisations, as in the method.
+
+        :return: mean loss per member over the steps.
+        """
+        if len(observations) == 0:
+            raise ValueError("cannot fit the value ensemble on an empty buffer")
+        observations_t = self._as_tensor(observations)
+        targets_t = th.as_tensor(targets, dtype=th.float32, device=self.device)
+        losses = []
+        self.train()
+        for _ in range(gradient_steps):
+            batch = th.as_tensor(generator.integers(0, len(observations_t), size=batch_size), device=self.device)
+            loss = self.loss(observations_t[batch], targets_t[batch])
+            self.optimizer.zero_grad()
+            loss.backward()
+            self.optimizer.step()
+            losses.append(loss.item())
+        self.eval()
+        return float(np.mean(losses)) / self.n_critics if losses else float("nan")

@@ -1,0 +1,209 @@
+"""
+Pure numpy labelling for RECAP: step-count returns, advantages, the binary indicator, episode labels.
+
+Conventions (those of the critics): a normalised return or value lies in [-1, 0]; higher is closer to success.
+Labels are int8: ``POSITIVE`` (1), ``NEGATIVE`` (0) and ``DISCARDED`` (-1, left out of the policy loss).
+No torch here: these functions take and return numpy arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+POSITIVE = 1
+NEGATIVE = 0
+DISCARDED = -1
+
+LABELING_MODES = ("trajectory", "failure_point")
+
+
+def _check_fraction(name: str, value: float) -> None:
+    if not (np.isfinite(value) and 0.0 < value < 1.0):
+        raise ValueError(f"{name} must lie strictly between 0 and 1, got {value!r}")
+
+
+def step_count_rewards(length: int, success: bool, failure_cost: float) -> np.ndarray:
+    """
+    RECAP's reward for one episode: -1 a step, 0 on the step that reaches success, ``-failure_cost`` on the last
+    step of an episode that ended without success (a safety failure or the time limit).
+
+    :param length: number of steps (actions) in the episode, at least 1.
+    :param success: whether the episode ended in success.
+    :param failure_cost: the cost C_fail of failing, >= 0.
+    :return: rewards of shape (length,).
+    """
+    if length < 1:
+        raise ValueError(f"an episode needs at least one step, got length {length}")
+    if not (np.isfinite(failure_cost) and failure_cost >= 0):
+        raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
+    rewards = -np.ones(length, dtype=np.float64)
+    rewards[-1] = 0.0 if success else -float(failure_cost)
+    return rewards
+
+
+def monte_carlo_returns(rewards: np.ndarray) -> np.ndarray:
+    """
+    Undiscounted return-to-go ``G_t = sum_{k >= t} r_k`` of one episode.
+
+    :param rewards: rewards of shape (T,).
+    :return: returns of shape (T,).
+    """
+    return np.cumsum(np.asarray(rewards, dtype=np.float64)[::-1])[::-1].copy()
+
+
+def normalise_returns(returns: np.ndarray, max_episode_steps: int) -> np.ndarray:
+    """
+    Returns divided by the maximum episode length and clipped to [-1, 0], the critics' target.
+
+    :param returns: undiscounted step-count returns.
+    :param max_episode_steps: the time limit of the task.
+    :return: normalised returns in [-1, 0].
+    """
+    if max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+    return np.clip(np.asarray(returns, dtype=np.float64) / max_episode_steps, -1.0, 0.0)
+
+
+def episode_targets(length: int, success: bool, failure_cost: float, max_episode_steps: int) -> np.ndarray:
+    """Normalised Monte Carlo return of every step of one episode: the value ensemble's training target."""
+    return normalise_returns(monte_carlo_returns(step_count_rewards(length, success, failure_cost)), max_episode_steps)
+
+
+def monte_carlo_advantages(normalised_returns: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """
+    ``A_t = G_t - V(s_t)`` with the full (normalised) Monte Carlo return.
+
+    :param normalised_returns: normalised returns of shape (T,).
+    :param values: normalised values V(s_t) of shape (T,).
+    """
+    normalised_returns, values = np.asarray(normalised_returns), np.asarray(values)
+    if normalised_returns.shape != values.shape:
+        raise ValueError(f"returns and values differ in shape: {normalised_returns.shape} vs {values.shape}")
+    return normalised_returns - values
+
+
+def n_step_advantages(
+    rewards: np.ndarray, values: np.ndarray, n_steps: int, max_episode_steps: int, terminal_value: float = 0.0
+) -> np.ndarray:
+    """
+    n-step advantages of one episode: ``sum_{k=t}^{t+N-1} r_k / T_max + V(s_{t+N}) - V(s_t)``.
+
+    The bootstrapped target is clipped to [-1, 0] like the Monte Carlo target. Where ``t + N`` runs past the end of
+    the episode the sum stops at the last reward and ``terminal_value`` (0: no steps left) stands for the value.
+
+    :param rewards: step-count rewards of shape (T,).
+    :param values: normalised values V(s_t) of shape (T,).
+    :param n_steps: N >= 1.
+    :param max_episode_steps: the normaliser T_max.
+    :param terminal_value: value after the last step.
+    :return: advantages of shape (T,).
+    """
+    rewards, values = np.asarray(rewards, dtype=np.float64), np.asarray(values, dtype=np.float64)
+    if rewards.shape != values.shape or rewards.ndim != 1:
+        raise ValueError(f"rewards and values must be 1-D of one length, got {rewards.shape} and {values.shape}")
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+    length = len(rewards)
+    cumulative = np.concatenate([[0.0], np.cumsum(rewards / max_episode_steps)])
+    t = np.arange(length)
+    end = np.minimum(t + n_steps, length)
+    bootstrap = np.append(values, terminal_value)[end]
+    targets = np.clip(cumulative[end] - cumulative[t] + bootstrap, -1.0, 0.0)
+    return targets - values
+
+
+def binarize_advantages(
+    advantages: np.ndarray, positive_fraction: float, eligible: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
+    """
+    The indicator ``I_t = [A_t > epsilon]``, with epsilon chosen so that ``positive_fraction`` of the eligible steps
+    are positive.
+
+    Ranking, not a plain percentile: the top ``round(positive_fraction * n)`` eligible steps are positive, ties broken
+    by position, so that the share is exact even when many advantages are equal.
+
+    :param advantages: advantages of shape (N,).
+    :param positive_fraction: share of eligible steps to mark positive, in (0, 1).
+    :param eligible: boolean mask of the steps that take part (others come back False); all by default.
+    :return: the indicator (bool, shape (N,)) and epsilon, the largest advantage left negative (-inf if none).
+    """
+    _check_fraction("positive_fraction", positive_fraction)
+    advantages = np.asarray(advantages, dtype=np.float64)
+    if not np.all(np.isfinite(advantages)):
+        raise ValueError("advantages contain NaN or inf: the values or returns are broken")
+    eligible = np.ones(advantages.shape, dtype=bool) if eligible is None else np.asarray(eligible, dtype=bool)
+    indices = np.flatnonzero(eligible)
+    indicator = np.zeros(advantages.shape, dtype=bool)
+    n_positive = int(round(positive_fraction * len(indices)))
+    if len(indices) == 0:
+        return indicator, float("inf")
+    order = indices[np.argsort(-advantages[indices], kind="stable")]
+    indicator[order[:n_positive]] = True
+    threshold = float(advantages[order[n_positive]]) if n_positive < len(order) else float("-inf")
+    return indicator, threshold
+
+
+def failure_point(values: np.ndarray) -> int:
+    """
+    The failure point K of a failed episode: the step the value calls closest to success.
+
+    The critics predict a normalised return in [-1, 0] (minus the steps to success), so the argmin of predicted
+    steps-to-success is the argmax of the value; ties go to the earliest step.
+
+    :param values: normalised values of one episode, shape (T,).
+    :return: K in [0, T).
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1 or len(values) == 0:
+        raise ValueError(f"failure_point needs the values of one non-empty episode, got shape {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("failure_point got NaN or inf values")
+    return int(np.argmax(values))  # np.argmax returns the first maximum
+
+
+def label_steps(
+    indicator: np.ndarray,
+    interventions: np.ndarray,
+    episode_starts: np.ndarray,
+    episode_lengths: np.ndarray,
+    successes: np.ndarray,
+    values: np.ndarray,
+    labeling: str = "trajectory",
+    success_labels: str = "advantage",
+) -> np.ndarray:
+    """
+    Labels of all steps from the binarised advantages.
+
+    ``labeling="trajectory"`` (original RECAP): positive where the indicator says so, negative elsewhere.
+    ``labeling="failure_point"``: in a failed episode the steps before the failure point K are discarded and the
+    robot's steps from K on are negative; successful episodes follow ``success_labels`` (``"advantage"``: the
+    indicator as in original RECAP; ``"all_positive"``: every step positive). Human interventions are positive in
+    every mode.
+
+    :param indicator: binarised advantages, bool of shape (N,).
+    :param interventions: bool of shape (N,), True where the expert acted.
+    :param episode_starts: index of each episode's first step.
+    :param episode_lengths: each episode's length.
+    :param successes: each episode's outcome.
+    :param values: normalised values of all steps (for the failure point).
+    :param labeling: ``"trajectory"`` or ``"failure_point"``.
+    :param success_labels: ``"advantage"`` or ``"all_positive"``.
+    :return: int8 labels of shape (N,).
+    """
+    if labeling not in LABELING_MODES:
+        raise ValueError(f"labeling must be one of {LABELING_MODES}, got {labeling!r}")
+    if success_labels not in ("advantage", "all_positive"):
+        raise ValueError(f"success_labels must be 'advantage' or 'all_positive', got {success_labels!r}")
+    labels = np.where(np.asarray(indicator, dtype=bool), POSITIVE, NEGATIVE).astype(np.int8)
+    if labeling == "failure_point":
+        for start, length, success in zip(episode_starts, episode_lengths, successes, strict=True):
+            episode = slice(start, start + length)
+            if success:
+                if success_labels == "all_positive":
+                    labels[episode] = POSITIVE
+                continue
+            k = failure_point(values[episode])
+            labels[start : start + k] = DISCARDED
+            labels[start + k : start + length] = NEGATIVE
+    labels[np.asarray(interventions, dtype=bool)] = POSITIVE
+    return labels

@@ -1,0 +1,621 @@
+"""RECAP: collect episodes -> fit the value ensemble -> label every step -> fit the advantage-conditioned policy."""
+
+from __future__ import annotations
+
+import pathlib
+import time
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_recap import labeling
+from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
+from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
+from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy
+from sb3_recap.wrappers import InterventionWrapper, expert_action, load_expert
+
+SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
+
+INTERVENTION_MODES = ("none", "passive")
+
+
+def _check_fraction(name: str, value: float, low_open: bool = True, high_open: bool = True) -> None:
+    low_ok = value > 0 if low_open else value >= 0
+    high_ok = value < 1 if high_open else value <= 1
+    if not (np.isfinite(value) and low_ok and high_ok):
+        interval = ("(" if low_open else "[") + "0, 1" + (")" if high_open else "]")
+        raise ValueError(f"{name} must lie in {interval}, got {value!r}")
+
+
+def _check_positive_int(name: str, value: Any, allow_zero: bool = False) -> None:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < (0 if allow_zero else 1):
+        raise ValueError(f"{name} must be an integer >= {0 if allow_zero else 1}, got {value!r}")
+
+
+class RECAP(BaseAlgorithm):
+    """
+    RECAP (RL with Experience and Corrections via Advantage-conditioned Policies), after pi*0.6.
+
+    Each iteration collects ``n_steps`` env steps with the policy conditioned on "positive" (a human expert may take
+    over, see ``intervention``), fits an ensemble of distributional value functions of the normalised step-count
+    return on all episodes so far, binarises the advantages so that ``positive_fraction`` of the steps not forced
+    positive are positive (human corrections always are), and fits the policy by likelihood on all labelled steps
+    with the indicator dropped ``indicator_dropout`` of the time.
+
+    RECAP's reward is its own: -1 a step, 0 at success, ``-failure_cost`` at failure (including the time limit),
+    rebuilt from ``info["is_success"]``; the env's reward is stored but not used.
+
+    :param policy: ``"MlpPolicy"`` or a policy class.
+    :param env: env id, gymnasium env or VecEnv (Box observations and actions).
+    :param learning_rate: policy learning rate (or schedule).
+    :param critic_learning_rate: value-ensemble learning rate.
+    :param n_steps: env steps collected per iteration, summed over envs.
+    :param batch_size: minibatch size of both fits.
+    :param policy_gradient_steps: policy minibatch steps per iteration.
+    :param critic_gradient_steps: value-ensemble minibatch steps per iteration.
+    :param pretrain_gradient_steps: minibatch steps of each fit on the demonstrations before the first iteration.
+    :param n_critics: ensemble size M.
+    :param n_bins: value bins on [-1, 0].
+    :param critic_net_arch: hidden layers of each critic.
+    :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
+    :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
+    :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
+    :param advantage_n_steps: None for Monte Carlo advantages ``G_t - V(s_t)``, or N for n-step advantages.
+    :param failure_cost: C_fail of RECAP's step-count reward, >= 0.
+    :param max_episode_steps: normaliser of returns; None takes the env's time limit.
+    :param labeling: ``"trajectory"`` (original RECAP).
+    :param intervention: ``"none"`` or ``"passive"`` (a human watching every step takes over by its own judgement);
+        needs an expert, and without one RECAP runs autonomously.
+    :param expert: the (scripted) human: anything with SB3's ``predict``, an import string
+        ``"package.module:Class"``, or None (autonomous RECAP: no demonstrations, no corrections).
+    :param expert_kwargs: keyword arguments for an expert given as an import string.
+    :param n_demo_episodes: demonstrations collected with the expert before the first iteration; the policy is
+        pre-trained on them, all positive (the SFT stage).
+    :param demonstration_labels: how demonstrations are labelled in the RECAP iterations after pre-training:
+        ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
+        ``"positive"`` always, like corrections.
+    :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` RECAP puts around an env it makes.
+    :param stats_window_size: episodes averaged in the rollout logs.
+    :param tensorboard_log: tensorboard log folder.
+    :param policy_kwargs: policy keyword arguments (``net_arch``, ``activation_fn``, ...).
+    :param verbose: 0, 1 (info) or 2 (debug).
+    :param seed: random seed.
+    :param device: torch device.
+    :param _init_setup_model: build the networks at construction.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": AdvantageConditionedPolicy}
+    policy: AdvantageConditionedPolicy
+
+    def __init__(
+        self,
+        policy: str | type[AdvantageConditionedPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 3e-4,
+        critic_learning_rate: float = 3e-4,
+        n_steps: int = 2000,
+        batch_size: int = 256,
+        policy_gradient_steps: int = 1000,
+        critic_gradient_steps: int = 1000,
+        pretrain_gradient_steps: int = 3000,
+        n_critics: int = 5,
+        n_bins: int = 201,
+        critic_net_arch: list[int] | None = None,
+        positive_fraction: float = 0.3,
+        indicator_dropout: float = 0.3,
+        guidance: float = 1.0,
+        advantage_n_steps: int | None = None,
+        failure_cost: float = 100.0,
+        max_episode_steps: int | None = None,
+        labeling: str = "trajectory",
+        intervention: str = "passive",
+        expert: Any = None,
+        expert_kwargs: dict[str, Any] | None = None,
+        n_demo_episodes: int = 20,
+        demonstration_labels: str = "advantage",
+        intervention_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        _check_positive_int("n_steps", n_steps)
+        _check_positive_int("batch_size", batch_size)
+        _check_positive_int("policy_gradient_steps", policy_gradient_steps, allow_zero=True)
+        _check_positive_int("critic_gradient_steps", critic_gradient_steps, allow_zero=True)
+        _check_positive_int("pretrain_gradient_steps", pretrain_gradient_steps, allow_zero=True)
+        _check_positive_int("n_critics", n_critics)
+        _check_positive_int("n_demo_episodes", n_demo_episodes, allow_zero=True)
+        _check_fraction("positive_fraction", positive_fraction)
+        _check_fraction("indicator_dropout", indicator_dropout, low_open=False)
+        if advantage_n_steps is not None:
+            _check_positive_int("advantage_n_steps", advantage_n_steps)
+        if not (np.isfinite(failure_cost) and failure_cost >= 0):
+            raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
+        if not (float(guidance) >= 1.0):
+            raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {guidance!r}")
+        if labeling not in ("trajectory",):
+            raise ValueError(f"labeling must be one of ('trajectory',), got {labeling!r}")
+        if intervention not in INTERVENTION_MODES:
+            raise ValueError(f"intervention must be one of {INTERVENTION_MODES}, got {intervention!r}")
+        if max_episode_steps is not None:
+            _check_positive_int("max_episode_steps", max_episode_steps)
+        if demonstration_labels not in ("advantage", "positive"):
+            raise ValueError(f"demonstration_labels must be 'advantage' or 'positive', got {demonstration_labels!r}")
+
+        self.expert = load_expert(expert, expert_kwargs)
+        # An import string can be saved with the model and rebuilt at load; an object is passed again to load().
+        self.expert_spec = expert if isinstance(expert, str) else None
+        self.expert_kwargs = expert_kwargs
+        self.intervention = intervention
+        self.intervention_kwargs = intervention_kwargs or {}
+        if env is not None:
+            env = self._prepare_env(maybe_make_env(env, verbose))
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+        )
+        self.critic_learning_rate = critic_learning_rate
+        self.n_steps = n_steps
+        self.batch_size = batch_size
+        self.policy_gradient_steps = policy_gradient_steps
+        self.critic_gradient_steps = critic_gradient_steps
+        self.pretrain_gradient_steps = pretrain_gradient_steps
+        self.n_critics = n_critics
+        self.n_bins = n_bins
+        self.critic_net_arch = list(DEFAULT_CRITIC_NET_ARCH if critic_net_arch is None else critic_net_arch)
+        self.positive_fraction = positive_fraction
+        self.indicator_dropout = indicator_dropout
+        self.guidance = float(guidance)
+        self.advantage_n_steps = advantage_n_steps
+        self.failure_cost = float(failure_cost)
+        self.max_episode_steps = max_episode_steps
+        self.labeling = labeling
+        self.n_demo_episodes = n_demo_episodes
+        self.demonstration_labels = demonstration_labels
+        self.iteration = 0
+        self.demonstrations_collected = False
+        self.episode_buffer: EpisodeBuffer | None = None
+        self.critics: ValueEnsemble | None = None
+        self._in_progress: list[dict[str, list]] = []
+        if _init_setup_model:
+            self._setup_model()
+
+    # -- set-up ---------------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"RECAP supports Box action spaces only, got {action_space}")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"RECAP's MlpPolicy supports flat Box observation spaces only, got {observation_space}")
+
+    def _prepare_env(self, env: GymEnv) -> GymEnv:
+        """Check the spaces and, for a gymnasium env that needs one, put the InterventionWrapper around it."""
+        self._check_spaces(env.observation_space, env.action_space)
+        if self.expert is None or self.intervention == "none":
+            return env
+        if isinstance(env, VecEnv):
+            if not all(env.env_is_wrapped(InterventionWrapper)):
+                raise ValueError(
+                    f"intervention={self.intervention!r} needs every env wrapped in sb3_recap.wrappers.InterventionWrapper; "
+                    "pass an env id or a gymnasium env and RECAP wraps it, or build the VecEnv with "
+                    "make_vec_env(..., wrapper_class=InterventionWrapper, wrapper_kwargs=dict(expert=..., trigger=...))"
+                )
+            return env
+        if isinstance(env, gym.Env) and not _is_wrapped(env, InterventionWrapper):
+            env = InterventionWrapper(env, self.expert, trigger=self.intervention, **self.intervention_kwargs)
+        return env
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self._rng = np.random.default_rng(self.seed)
+        if self.expert is None and self.expert_spec is not None:
+            self.expert = load_expert(self.expert_spec, self.expert_kwargs)
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, self.lr_schedule, guidance=self.guidance, **self.policy_kwargs
+        ).to(self.device)
+        self.critics = ValueEnsemble(
+            int(np.prod(self.observation_space.shape)),
+            n_critics=self.n_critics,
+            n_bins=self.n_bins,
+            net_arch=self.critic_net_arch,
+            learning_rate=self.critic_learning_rate,
+        ).to(self.device)
+        self.episode_buffer = EpisodeBuffer(int(np.prod(self.observation_space.shape)), int(np.prod(self.action_space.shape)))
+        if self.env is not None:
+            self._resolve_max_episode_steps()
+
+    def _resolve_max_episode_steps(self) -> None:
+        if self.max_episode_steps is not None:
+            return
+        specs = self.env.get_attr("spec")
+        limit = getattr(specs[0], "max_episode_steps", None) if specs else None
+        if limit is None:
+            raise ValueError(
+                "RECAP normalises returns by the episode time limit, and this env has none in its spec: "
+                "pass max_episode_steps=..."
+            )
+        self.max_episode_steps = int(limit)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        env = self._prepare_env(env)
+        super().set_env(env, force_reset=force_reset)
+        self._in_progress = []
+
+    @property
+    def uses_expert(self) -> bool:
+        return self.expert is not None
+
+    @property
+    def corrections_enabled(self) -> bool:
+        return self.expert is not None and self.intervention != "none"
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "critics", "episode_buffer", "expert", "_in_progress", "_rng"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer", "critics", "critics.optimizer"], []
+
+    # -- episode buffer files (like SB3's replay-buffer pair) -----------------------------------------------------
+
+    def save_episode_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
+        """Save every collected episode as ``.npz`` (no pickle, atomic write)."""
+        assert self.episode_buffer is not None
+        return self.episode_buffer.save(path)
+
+    def load_episode_buffer(self, path: str | pathlib.Path) -> None:
+        """Replace the episode buffer with one saved by :meth:`save_episode_buffer`."""
+        buffer = EpisodeBuffer.load(path)
+        expected = (int(np.prod(self.observation_space.shape)), int(np.prod(self.action_space.shape)))
+        if (buffer.observation_dim, buffer.action_dim) != expected:
+            raise ValueError(
+                f"{path} holds episodes with observation/action sizes {(buffer.observation_dim, buffer.action_dim)}, "
+                f"this model uses {expected}"
+            )
+        self.episode_buffer = buffer
+        self.demonstrations_collected = self.demonstrations_collected or bool(np.any(buffer.sources == SOURCE_DEMONSTRATION))
+
+    # -- inference ------------------------------------------------------------------------------------------------
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The policy's action conditioned on "positive" (with ``guidance``), as SB3's ``predict``."""
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+    def values(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Value ensemble ``(mean, variance, per_member)`` of observations (normalised returns in [-1, 0])."""
+        assert self.critics is not None
+        return self.critics.values(observation)
+
+    # -- collection -----------------------------------------------------------------------------------------------
+
+    def _new_episode_record(self) -> dict[str, list]:
+        return {name: [] for name in ("observations", "actions", "rewards", "interventions", "attention", "distances")}
+
+    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, n_steps: int, demonstration: bool = False) -> bool:
+        """
+        Step the envs ``n_steps`` times in total (or, for demonstrations, until ``n_demo_episodes`` episodes end),
+        storing every finished episode in the buffer. Episodes still running carry over to the next call.
+
+        :return: False when a callback asked to stop training.
+        """
+        assert self._last_obs is not None and self.episode_buffer is not None
+        if len(self._in_progress) != env.num_envs:
+            self._in_progress = [self._new_episode_record() for _ in range(env.num_envs)]
+        self.policy.set_training_mode(False)
+        callback.on_rollout_start()
+        steps = finished = 0
+        while (finished < self.n_demo_episodes) if demonstration else (steps < n_steps):
+            observations = self._last_obs
+            if not np.all(np.isfinite(observations)):
+                raise ValueError(f"the env returned a non-finite observation: {observations}")
+            if demonstration:
+                actions = np.stack([expert_action(self.expert, obs, self.action_space) for obs in observations])
+            else:
+                with th.no_grad():
+                    # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
+                    actions = self.policy(th.as_tensor(observations, dtype=th.float32, device=self.device)).cpu().numpy()
+                actions = np.clip(actions, self.action_space.low, self.action_space.high)
+            new_obs, rewards, dones, infos = env.step(actions)
+            self.num_timesteps += env.num_envs
+            steps += env.num_envs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            for index, info in enumerate(infos):
+                record = self._in_progress[index]
+                intervened = demonstration or bool(info.get("intervention", False))
+                record["observations"].append(observations[index])
+                record["actions"].append(info.get("executed_action", actions[index]))
+                record["rewards"].append(rewards[index])
+                record["interventions"].append(intervened)
+                record["attention"].append(demonstration or bool(info.get("attention", False)))
+                record["distances"].append(info.get("distance", np.nan))
+                if dones[index]:
+                    finished += 1
+                    self._finish_episode(index, info, SOURCE_DEMONSTRATION if demonstration else SOURCE_ROLLOUT)
+            self._last_obs = new_obs
+            self._last_episode_starts = dones
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def _finish_episode(self, index: int, info: dict[str, Any], source: int) -> None:
+        if "is_success" not in info:
+            raise ValueError(
+                "RECAP needs info['is_success'] at the end of every episode (its value is steps-to-success); "
+                "this env does not provide it"
+            )
+        record = self._in_progress[index]
+        length = len(record["actions"])
+        self.episode_buffer.add(
+            Episode(
+                observations=np.asarray(record["observations"], dtype=np.float32),
+                actions=np.asarray(record["actions"], dtype=np.float32),
+                rewards=np.asarray(record["rewards"], dtype=np.float64),
+                interventions=np.asarray(record["interventions"], dtype=bool),
+                attention=np.asarray(record["attention"], dtype=bool),
+                help_requested=np.zeros(length, dtype=bool),
+                distances=np.asarray(record["distances"], dtype=np.float64),
+                success=bool(info["is_success"]),
+                truncated=bool(info.get("TimeLimit.truncated", False)),
+                source=source,
+                iteration=self.iteration,
+            )
+        )
+        self._in_progress[index] = self._new_episode_record()
+
+    # -- training -------------------------------------------------------------------------------------------------
+
+    def value_targets(self) -> np.ndarray:
+        """Normalised Monte Carlo step-count return of every stored step."""
+        buffer = self.episode_buffer
+        return np.concatenate(
+            [
+                labeling.episode_targets(int(length), bool(success), self.failure_cost, self.max_episode_steps)
+                for length, success in zip(buffer.episode_lengths, buffer.successes, strict=True)
+            ]
+        )
+
+    def forced_positive_steps(self) -> np.ndarray:
+        """Steps labelled positive whatever their advantage: human corrections, and demonstrations if so configured."""
+        buffer = self.episode_buffer
+        forced = buffer.interventions.copy()
+        if self.demonstration_labels == "advantage":
+            forced &= buffer.sources[buffer.episode_index()] != SOURCE_DEMONSTRATION
+        return forced
+
+    def compute_labels(self, values: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Advantages, labels and the threshold epsilon of all stored steps, from the critics' mean values."""
+        buffer = self.episode_buffer
+        if self.advantage_n_steps is None:
+            advantages = labeling.monte_carlo_advantages(targets, values)
+        else:
+            advantages = np.concatenate(
+                [
+                    labeling.n_step_advantages(
+                        labeling.step_count_rewards(int(length), bool(success), self.failure_cost),
+                        values[start : start + length],
+                        self.advantage_n_steps,
+                        self.max_episode_steps,
+                    )
+                    for start, length, success in zip(
+                        buffer.episode_starts, buffer.episode_lengths, buffer.successes, strict=True
+                    )
+                ]
+            )
+        forced_positive = self.forced_positive_steps()
+        indicator, threshold = labeling.binarize_advantages(advantages, self.positive_fraction, eligible=~forced_positive)
+        labels = labeling.label_steps(
+            indicator,
+            forced_positive,
+            buffer.episode_starts,
+            buffer.episode_lengths,
+            buffer.successes,
+            values,
+            labeling=self.labeling,
+        )
+        return advantages, labels, threshold
+
+    def _fit_policy(self, labels: np.ndarray, gradient_steps: int) -> float:
+        buffer = self.episode_buffer
+        usable = np.flatnonzero(labels != labeling.DISCARDED)
+        if len(usable) == 0 or gradient_steps == 0:
+            return float("nan")
+        observations = th.as_tensor(buffer.observations, device=self.device)
+        actions = th.as_tensor(buffer.actions, device=self.device)
+        tokens = th.as_tensor(labels.astype(np.int64), device=self.device)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        losses = []
+        for _ in range(gradient_steps):
+            batch = th.as_tensor(self._rng.choice(usable, size=self.batch_size), device=self.device)
+            indicators = tokens[batch].clone()
+            dropped = th.as_tensor(self._rng.random(self.batch_size) < self.indicator_dropout, device=self.device)
+            indicators[dropped] = INDICATOR_DROPPED
+            loss = -self.policy.log_prob(observations[batch], actions[batch], indicators).mean()
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            self.policy.optimizer.step()
+            losses.append(loss.item())
+        self.policy.set_training_mode(False)
+        return float(np.mean(losses))
+
+    def train(self, policy_gradient_steps: int | None = None, critic_gradient_steps: int | None = None) -> dict[str, float]:
+        """Fit the value ensemble on all episodes, relabel every step, fit the policy. Returns the logged figures."""
+        buffer = self.episode_buffer
+        if buffer is None or buffer.n_steps == 0:
+            raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
+        policy_steps = self.policy_gradient_steps if policy_gradient_steps is None else policy_gradient_steps
+        critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
+        targets = self.value_targets()
+        value_loss = self.critics.fit(buffer.observations, targets, critic_steps, self.batch_size, self._rng)
+        values, _, _ = self.critics.values(buffer.observations)
+        advantages, labels, threshold = self.compute_labels(values, targets)
+        if self.iteration == 0:
+            labels = np.full_like(labels, labeling.POSITIVE)  # the SFT stage: demonstrations alone, all positive
+        policy_loss = self._fit_policy(labels, policy_steps)
+        self._n_updates += policy_steps
+        robot = ~self.forced_positive_steps()
+        figures = {
+            "train/value_loss": value_loss,
+            "train/policy_loss": policy_loss,
+            "train/n_updates": self._n_updates,
+            "recap/positive_fraction": float(np.mean(labels[robot] == labeling.POSITIVE)) if robot.any() else float("nan"),
+            "recap/negative_fraction": float(np.mean(labels == labeling.NEGATIVE)),
+            "recap/advantage_threshold": threshold,
+            "recap/buffer_episodes": buffer.n_episodes,
+            "recap/buffer_steps": buffer.n_steps,
+        }
+        for key, value in figures.items():
+            self.logger.record(key, value)
+        return figures
+
+    # -- the loop -------------------------------------------------------------------------------------------------
+
+    def _log_collection(self) -> None:
+        buffer = self.episode_buffer
+        recent = buffer.iterations == self.iteration
+        rollout = recent & (buffer.sources == SOURCE_ROLLOUT)
+        episode_of_step = buffer.episode_index()
+        human = buffer.interventions & rollout[episode_of_step]
+        n_rollout = int(rollout.sum())
+        self.logger.record("recap/interventions_per_episode", _count_takeovers(buffer, rollout) / max(n_rollout, 1))
+        self.logger.record("recap/human_steps", int(human.sum()))
+        self.logger.record("recap/human_steps_total", int(buffer.interventions.sum()))
+        self.logger.record("recap/iteration", self.iteration)
+
+    def dump_logs(self) -> None:
+        """Write the iteration's figures, SB3-style."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
+        self.logger.record("time/iterations", self.iteration, exclude="tensorboard")
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([info["r"] for info in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([info["l"] for info in self.ep_info_buffer]))
+        if self.ep_success_buffer:
+            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
+        self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed))
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    def _collect_demonstrations(self, callback: BaseCallback) -> bool:
+        if self.corrections_enabled:
+            self.env.env_method("set_enabled", False)
+        try:
+            return self.collect_rollouts(self.env, callback, 0, demonstration=True)
+        finally:
+            if self.corrections_enabled:
+                self.env.env_method("set_enabled", True)
+
+    def learn(
+        self: SelfRECAP,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "RECAP",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfRECAP:
+        """
+        Run RECAP iterations until ``total_timesteps`` env steps (human steps and demonstrations included).
+
+        :param total_timesteps: env-step budget.
+        :param callback: SB3 callback(s), called every env step.
+        :param log_interval: iterations between log dumps.
+        :param tb_log_name: tensorboard run name.
+        :param reset_num_timesteps: restart the step counter (and the envs); False continues.
+        :param progress_bar: show a tqdm/rich progress bar.
+        """
+        if not isinstance(total_timesteps, (int, np.integer)) or total_timesteps < 0:
+            raise ValueError(f"total_timesteps must be an integer >= 0, got {total_timesteps!r}")
+        if self.env is None:
+            raise ValueError("RECAP.learn needs an env: pass one to the constructor, load() or set_env()")
+        self._prepare_env(self.env)
+        if reset_num_timesteps:
+            self._in_progress = []
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        if self.verbose >= 1 and self.iteration == 0:
+            print(self._describe_setup())
+
+        wants_demonstrations = self.uses_expert and self.n_demo_episodes > 0 and not self.demonstrations_collected
+        if wants_demonstrations and self.num_timesteps < total_timesteps:
+            if not self._collect_demonstrations(callback):
+                callback.on_training_end()
+                return self
+            self.demonstrations_collected = True
+            # Episodes the demonstrations left running on other envs are dropped rather than finished by the robot.
+            self._last_obs = self.env.reset()
+            self._in_progress = []
+            self.train(self.pretrain_gradient_steps, self.pretrain_gradient_steps)
+            self.logger.record("recap/demonstration_steps", int(self.episode_buffer.n_steps))
+            self.dump_logs()
+
+        while self.num_timesteps < total_timesteps:
+            self.iteration += 1
+            if not self.collect_rollouts(self.env, callback, self.n_steps):
+                break
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            self._log_collection()
+            if self.episode_buffer.n_steps > 0:
+                self.train()
+            if log_interval > 0 and self.iteration % log_interval == 0:
+                self.dump_logs()
+        callback.on_training_end()
+        return self
+
+    def _describe_setup(self) -> str:
+        if not self.uses_expert:
+            return "RECAP: autonomous (expert=None): no demonstrations, no corrections"
+        corrections = "no corrections" if self.intervention == "none" else f"{self.intervention} human corrections"
+        return f"RECAP: expert {type(self.expert).__name__}, {self.n_demo_episodes} demonstrations, {corrections}"
+
+
+def _is_wrapped(env: gym.Env, wrapper_class: type[gym.Wrapper]) -> bool:
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, wrapper_class):
+            return True
+        env = env.env
+    return False
+
+
+def _count_takeovers(buffer: EpisodeBuffer, episodes: np.ndarray) -> int:
+    """Number of separate expert segments in the given episodes."""
+    count = 0
+    for index in np.flatnonzero(episodes):
+        start, length = buffer.episode_starts[index], buffer.episode_lengths[index]
+        flags = buffer.interventions[start : start + length].astype(np.int8)
+        count += int(np.sum(np.diff(np.concatenate([[0], flags])) == 1))
+    return count

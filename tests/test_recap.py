@@ -1,0 +1,276 @@
+"""RECAP as an SB3 algorithm (sb3_recap/recap.py): runs, save/load conformance, VecEnvs, bad input."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
+from sb3_recap.envs import ReachExpert
+from sb3_recap.wrappers import InterventionWrapper
+
+FAST = dict(
+    n_steps=200,
+    batch_size=64,
+    policy_gradient_steps=20,
+    critic_gradient_steps=20,
+    pretrain_gradient_steps=20,
+    n_demo_episodes=2,
+    n_critics=2,
+    critic_net_arch=[32, 32],
+    policy_kwargs=dict(net_arch=[32, 32]),
+)
+
+
+def fast_model(env="RecapReach-v0", **kwargs):
+    arguments = {**FAST, "expert": ReachExpert(noise=0.5, seed=0), "seed": 0, **kwargs}
+    return RECAP("MlpPolicy", env, **arguments)
+
+
+def train_fast_model(log_folder):
+    model = fast_model()
+    model.set_logger(configure(str(log_folder), ["csv"]))
+    model.learn(600)
+    return model
+
+
+@pytest.fixture(scope="module")
+def shared_log(tmp_path_factory):
+    return tmp_path_factory.mktemp("log")
+
+
+@pytest.fixture(scope="module")
+def shared(shared_log):
+    """A trained model for the tests that only read it."""
+    return train_fast_model(shared_log)
+
+
+@pytest.fixture
+def trained(tmp_path):
+    """A trained model of the test's own, for the tests that change it."""
+    return train_fast_model(tmp_path / "log")
+
+
+def test_learn_collects_demonstrations_then_iterates(shared, shared_log):
+    trained = shared
+    buffer = trained.episode_buffer
+    assert trained.num_timesteps >= 600
+    demos = buffer.sources == SOURCE_DEMONSTRATION
+    assert demos.sum() == 2 and (buffer.sources == SOURCE_ROLLOUT).sum() >= 1
+    episode_of_step = buffer.episode_index()
+    assert buffer.interventions[demos[episode_of_step]].all()  # demonstrations are expert steps throughout
+    # every stored step was an env step (budget counts human steps too); steps of running episodes are not stored yet
+    assert buffer.n_steps <= trained.num_timesteps
+    assert trained.iteration >= 2
+    logged = (shared_log / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in (
+        "rollout/success_rate",
+        "rollout/ep_len_mean",
+        "train/value_loss",
+        "train/policy_loss",
+        "recap/positive_fraction",
+        "recap/interventions_per_episode",
+        "recap/human_steps",
+        "time/fps",
+    ):
+        assert key in logged, key
+
+
+@pytest.mark.parametrize("demonstration_labels", ["advantage", "positive"])
+def test_positive_fraction_and_forced_positives(shared, demonstration_labels):
+    shared.demonstration_labels = demonstration_labels
+    buffer = shared.episode_buffer
+    values, _, _ = shared.values(buffer.observations)
+    _, labels, _ = shared.compute_labels(values, shared.value_targets())
+    demo_step = buffer.sources[buffer.episode_index()] == SOURCE_DEMONSTRATION
+    corrections = buffer.interventions & ~demo_step
+    forced = corrections | (demo_step if demonstration_labels == "positive" else False)
+    np.testing.assert_array_equal(shared.forced_positive_steps(), forced)
+    assert abs(np.sum(labels[~forced] == 1) - round(0.3 * (~forced).sum())) <= 1
+    assert np.all(labels[forced] == 1)
+    shared.demonstration_labels = "advantage"
+
+
+def test_predict_single_and_batched(shared):
+    trained = shared
+    env = gym.make("RecapReach-v0")
+    obs, _ = env.reset(seed=0)
+    action, state = trained.predict(obs, deterministic=True)
+    assert action.shape == (7,) and state is None
+    batch = np.stack([obs, env.reset(seed=1)[0]])
+    actions, _ = trained.predict(batch, deterministic=True)
+    assert actions.shape == (2, 7)
+    np.testing.assert_allclose(actions[0], action, atol=1e-6)
+    stochastic = np.stack([trained.predict(obs, deterministic=False)[0] for _ in range(5)])
+    assert np.all(np.abs(stochastic) <= 1.0) and np.ptp(stochastic, axis=0).max() > 0
+
+
+def test_save_load_identical_actions_and_values(shared, tmp_path):
+    trained = shared
+    observations = np.stack([gym.make("RecapReach-v0").reset(seed=seed)[0] for seed in range(8)])
+    actions, _ = trained.predict(observations, deterministic=True)
+    values = trained.values(observations)
+    trained.save(tmp_path / "recap")
+    loaded = RECAP.load(tmp_path / "recap", expert=ReachExpert())
+    np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], actions)
+    for original, reloaded in zip(values, loaded.values(observations), strict=True):
+        np.testing.assert_array_equal(original, reloaded)
+    assert loaded.policy.net_arch == [32, 32] and loaded.critics.n_critics == 2
+    assert loaded.iteration == trained.iteration and loaded.num_timesteps == trained.num_timesteps
+
+
+def test_learn_again_after_load_and_continue_timesteps(trained, tmp_path):
+    trained.save(tmp_path / "recap")
+    trained.save_episode_buffer(tmp_path / "episodes")
+    env = make_vec_env(
+        "RecapReach-v0", n_envs=1, seed=3, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": ReachExpert()}
+    )
+    loaded = RECAP.load(tmp_path / "recap", env=env, expert=ReachExpert())
+    loaded.load_episode_buffer(tmp_path / "episodes")
+    assert loaded.episode_buffer.n_episodes == trained.episode_buffer.n_episodes
+    before = loaded.num_timesteps
+    loaded.learn(200, reset_num_timesteps=False)
+    assert loaded.num_timesteps >= before + 200
+    # demonstrations are not collected twice
+    assert (loaded.episode_buffer.sources == SOURCE_DEMONSTRATION).sum() == 2
+
+
+def test_reset_num_timesteps_false_continues(trained):
+    start = trained.num_timesteps
+    iteration = trained.iteration
+    trained.learn(200, reset_num_timesteps=False)
+    assert trained.num_timesteps >= start + 200 and trained.iteration == iteration + 1
+    trained.learn(200)  # reset: the counter starts again
+    assert 200 <= trained.num_timesteps < start
+
+
+def test_exclude_and_include_params(trained, tmp_path):
+    trained.save(tmp_path / "recap", exclude=["positive_fraction"])
+    assert RECAP.load(tmp_path / "recap").positive_fraction == 0.3  # back to the constructor default
+    trained.positive_fraction = 0.2
+    trained.save(tmp_path / "recap", exclude=["policy_gradient_steps"], include=["positive_fraction"])
+    loaded = RECAP.load(tmp_path / "recap")
+    assert loaded.positive_fraction == 0.2 and loaded.policy_gradient_steps == 1000
+
+
+def test_set_parameters_errors_and_round_trip(shared):
+    trained = shared
+    params = trained.get_parameters()
+    assert set(params) == {"policy", "policy.optimizer", "critics", "critics.optimizer"}
+    other = fast_model(seed=1)
+    other.set_parameters(params, exact_match=True)
+    obs = gym.make("RecapReach-v0").reset(seed=0)[0]
+    np.testing.assert_array_equal(other.predict(obs, deterministic=True)[0], trained.predict(obs, deterministic=True)[0])
+    with pytest.raises(ValueError):
+        other.set_parameters({"policy": params["policy"]}, exact_match=True)
+    broken = {**params, "policy": {**params["policy"], "mean_head.weight": th.zeros(3, 3)}}
+    with pytest.raises(RuntimeError):
+        other.set_parameters(broken, exact_match=True)
+
+
+def test_set_env_wraps_and_checks(trained):
+    trained.set_env(gym.make("RecapReach-v0"))
+    assert trained.get_env().env_is_wrapped(InterventionWrapper) == [True]
+    with pytest.raises(ValueError, match="InterventionWrapper"):
+        trained.set_env(make_vec_env("RecapReach-v0", n_envs=1))
+    with pytest.raises(ValueError):
+        trained.set_env(make_vec_env("Pendulum-v1", n_envs=1))
+
+
+def test_expert_import_string_survives_save(tmp_path):
+    model = fast_model(expert="sb3_recap.envs:ReachExpert", expert_kwargs={"noise": 0.5})
+    model.save(tmp_path / "recap")
+    loaded = RECAP.load(tmp_path / "recap")
+    assert isinstance(loaded.expert, ReachExpert) and loaded.expert.noise == 0.5
+
+
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_vec_envs(vec_env_cls):
+    env = make_vec_env(
+        "RecapReach-v0",
+        n_envs=2,
+        seed=0,
+        vec_env_cls=vec_env_cls,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={"expert": "sb3_recap.envs:ReachExpert"},
+    )
+    model = fast_model(env, expert="sb3_recap.envs:ReachExpert")
+    model.learn(400)
+    assert model.num_timesteps >= 400 and model.episode_buffer.n_episodes >= 2
+    mean_reward, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean_reward)
+    env.close()
+
+
+def test_autonomous_without_expert(capsys):
+    model = fast_model(expert=None, verbose=1)
+    model.learn(300)
+    assert "autonomous" in capsys.readouterr().out
+    buffer = model.episode_buffer
+    assert not buffer.interventions.any() and not (buffer.sources == SOURCE_DEMONSTRATION).any()
+
+
+def test_progress_bar_and_evaluate_policy():
+    model = fast_model(n_demo_episodes=0)
+    model.learn(200, progress_bar=True)
+    mean_reward, _ = evaluate_policy(model, gym.make("RecapReach-v0"), n_eval_episodes=2, warn=False)
+    assert -200 <= mean_reward <= 0
+
+
+def test_total_timesteps_zero_does_nothing():
+    model = fast_model()
+    model.learn(0)
+    assert model.num_timesteps == 0 and model.episode_buffer.n_episodes == 0
+
+
+class DiscreteActions(gym.Env):
+    observation_space = gym.spaces.Box(-1, 1, (3,))
+    action_space = gym.spaces.Discrete(3)
+
+
+class DictObservations(gym.Env):
+    observation_space = gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (3,))})
+    action_space = gym.spaces.Box(-1, 1, (2,))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"env": DiscreteActions()}, "Box action spaces"),
+        ({"env": DictObservations()}, "flat Box observation"),
+        ({"n_critics": 0}, "n_critics"),
+        ({"positive_fraction": 0.0}, "positive_fraction"),
+        ({"positive_fraction": 1.0}, "positive_fraction"),
+        ({"positive_fraction": float("nan")}, "positive_fraction"),
+        ({"indicator_dropout": 1.0}, "indicator_dropout"),
+        ({"guidance": 0.5}, "guidance"),
+        ({"labeling": "by_vibes"}, "labeling"),
+        ({"intervention": "telepathy"}, "intervention"),
+        ({"n_steps": 0}, "n_steps"),
+        ({"failure_cost": -1.0}, "failure_cost"),
+        ({"advantage_n_steps": 0}, "advantage_n_steps"),
+        ({"demonstration_labels": "sometimes"}, "demonstration_labels"),
+        ({"expert": object()}, "predict"),
+    ],
+)
+def test_bad_arguments(kwargs, message):
+    arguments = {"env": "RecapReach-v0", **kwargs}
+    with pytest.raises(ValueError, match=message):
+        fast_model(**arguments)
+
+
+@pytest.mark.parametrize("bad_action", [np.zeros(6, dtype=np.float32), np.full(7, np.nan, dtype=np.float32)])
+def test_expert_returning_bad_actions(bad_action):
+    class BadExpert:
+        def predict(self, observation, deterministic=True):
+            return bad_action, None
+
+    model = fast_model(expert=BadExpert())
+    with pytest.raises(ValueError, match="expert BadExpert returned"):
+        model.learn(200)
