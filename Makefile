@@ -20,7 +20,7 @@ $(STAMP): setup.cfg pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 train: install
-	$(BIN)/python scripts/demo_reach.py
+	$(BIN)/python scripts/train_recap.py
 
 test: install
 	$(BIN)/python -m pytest tests -q

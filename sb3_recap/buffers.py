@@ -14,7 +14,15 @@ FORMAT_NAME = "sb3_recap.EpisodeBuffer"
 FORMAT_VERSION = 1
 
 STEP_FIELDS = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "distances")
-EPISODE_FIELDS = ("episode_starts", "episode_lengths", "successes", "truncations", "sources", "iterations")
+EPISODE_FIELDS = (
+    "episode_starts",
+    "episode_lengths",
+    "successes",
+    "truncations",
+    "sources",
+    "iterations",
+    "initial_distances",
+)
 # Where an episode came from: collected by the robot (with any corrections) or a full demonstration.
 SOURCE_ROLLOUT = 0
 SOURCE_DEMONSTRATION = 1
@@ -35,6 +43,7 @@ class Episode:
     truncated: bool
     source: int = SOURCE_ROLLOUT
     iteration: int = 0
+    initial_distance: float = float("nan")
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -45,8 +54,9 @@ class EpisodeBuffer:
     Whole episodes, append-only. Labels are not stored: they are derived from these facts each iteration.
 
     Per step: observation, executed action, env reward, whether the expert acted (``interventions``), whether a
-    human watched (``attention``), whether the robot asked for help, and the oracle ``distance`` (NaN where the env
-    gives none; metrics only, never a feature). Per episode: start, length, success, truncation, source, iteration.
+    human watched (``attention``), whether the robot asked for help, and the oracle ``distances`` after the step
+    (NaN where the env gives none; metrics only, never a feature). Per episode: start, length, success, truncation,
+    source, iteration, and the oracle distance at reset.
 
     :param observation_dim: size of a (flat) observation.
     :param action_dim: size of an action.
@@ -89,6 +99,7 @@ class EpisodeBuffer:
         self._episodes["truncations"].append(bool(episode.truncated))
         self._episodes["sources"].append(int(episode.source))
         self._episodes["iterations"].append(int(episode.iteration))
+        self._episodes["initial_distances"].append(float(episode.initial_distance))
         self._n_steps += length
         self._cache.clear()
 
@@ -122,7 +133,7 @@ class EpisodeBuffer:
             width = {"observations": (self.observation_dim,), "actions": (self.action_dim,)}.get(name, ())
             dtype = bool if name in ("interventions", "attention", "help_requested") else np.float64
             return np.zeros((0, *width), dtype=np.float32 if width else dtype)
-        dtype = {"successes": bool, "truncations": bool}.get(name, np.int64)
+        dtype = {"successes": bool, "truncations": bool, "initial_distances": np.float64}.get(name, np.int64)
         return np.asarray(self._episodes[name], dtype=dtype)
 
     def episode(self, index: int) -> Episode:
@@ -135,6 +146,7 @@ class EpisodeBuffer:
             truncated=bool(self.truncations[index]),
             source=int(self.sources[index]),
             iteration=int(self.iterations[index]),
+            initial_distance=float(self.initial_distances[index]),
         )
 
     def episode_index(self) -> np.ndarray:
@@ -212,9 +224,18 @@ class EpisodeBuffer:
         if lengths.sum() != len(contents["actions"]) or np.any(lengths < 1):
             n_steps = len(contents["actions"])
             raise ValueError(f"{path} is inconsistent: episode lengths sum to {lengths.sum()}, but it holds {n_steps} steps")
-        for start, length, success, truncated, source, iteration in zip(
+        for start, length, success, truncated, source, iteration, initial_distance in zip(
             contents["episode_starts"], lengths, *(contents[name] for name in EPISODE_FIELDS[2:]), strict=True
         ):
             steps = {name: contents[name][start : start + length] for name in STEP_FIELDS}
-            buffer.add(Episode(**steps, success=success, truncated=truncated, source=source, iteration=iteration))
+            buffer.add(
+                Episode(
+                    **steps,
+                    success=success,
+                    truncated=truncated,
+                    source=source,
+                    iteration=iteration,
+                    initial_distance=initial_distance,
+                )
+            )
         return buffer

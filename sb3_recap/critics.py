@@ -9,7 +9,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-DEFAULT_CRITIC_NET_ARCH = (256, 256)
+DEFAULT_CRITIC_NET_ARCH = (128, 128)
 
 
 class ValueEnsemble(nn.Module):

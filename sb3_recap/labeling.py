@@ -15,6 +15,7 @@ NEGATIVE = 0
 DISCARDED = -1
 
 LABELING_MODES = ("trajectory", "failure_point")
+SUCCESS_LABELS = ("advantage", "all_positive")
 
 
 def _check_fraction(name: str, value: float) -> None:
@@ -161,6 +162,58 @@ def failure_point(values: np.ndarray) -> int:
     return int(np.argmax(values))  # np.argmax returns the first maximum
 
 
+def episode_layout(episode_starts: np.ndarray, episode_lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every step its episode index and its position in that episode, and the episode starts as integers."""
+    starts = np.asarray(episode_starts, dtype=np.int64)
+    lengths = np.asarray(episode_lengths, dtype=np.int64)
+    if np.any(lengths < 1):
+        raise ValueError("every episode needs at least one step")
+    episode_of_step = np.repeat(np.arange(len(lengths)), lengths)
+    position = np.arange(int(lengths.sum())) - starts[episode_of_step] if len(lengths) else np.zeros(0, dtype=np.int64)
+    return episode_of_step, position, starts
+
+
+def smooth_values(values: np.ndarray, episode_starts: np.ndarray, episode_lengths: np.ndarray, window: int) -> np.ndarray:
+    """
+    Centred moving average of the values inside each episode (the window shrinks at episode edges and never
+    crosses into a neighbouring episode). ``window`` <= 1 returns the values unchanged.
+
+    :param values: normalised values of all steps, shape (N,).
+    :param window: width of the moving average, in steps.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if window is None or window <= 1:
+        return values
+    episode_of_step, position, starts = episode_layout(episode_starts, episode_lengths)
+    ends = starts + np.asarray(episode_lengths, dtype=np.int64)
+    half = window // 2
+    index = np.arange(len(values))
+    low = np.maximum(index - half, starts[episode_of_step])
+    high = np.minimum(index + (window - half), ends[episode_of_step])
+    cumulative = np.concatenate([[0.0], np.cumsum(values)])
+    return (cumulative[high] - cumulative[low]) / (high - low)
+
+
+def failure_points(
+    values: np.ndarray, episode_starts: np.ndarray, episode_lengths: np.ndarray, smoothing: int | None = None
+) -> np.ndarray:
+    """
+    :func:`failure_point` of every episode at once, optionally on values smoothed with ``smoothing`` steps.
+
+    :return: K of each episode, relative to its start, shape (n_episodes,).
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(values)):
+        raise ValueError("failure_points got NaN or inf values")
+    values = smooth_values(values, episode_starts, episode_lengths, smoothing or 0)
+    episode_of_step, position, starts = episode_layout(episode_starts, episode_lengths)
+    if len(starts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    episode_max = np.maximum.reduceat(values, starts)
+    candidates = np.where(values == episode_max[episode_of_step], position, np.iinfo(np.int64).max)
+    return np.minimum.reduceat(candidates, starts)  # the earliest step at each episode's maximum
+
+
 def label_steps(
     indicator: np.ndarray,
     interventions: np.ndarray,
@@ -170,40 +223,89 @@ def label_steps(
     values: np.ndarray,
     labeling: str = "trajectory",
     success_labels: str = "advantage",
+    failure_point_smoothing: int | None = None,
 ) -> np.ndarray:
     """
     Labels of all steps from the binarised advantages.
 
     ``labeling="trajectory"`` (original RECAP): positive where the indicator says so, negative elsewhere.
     ``labeling="failure_point"``: in a failed episode the steps before the failure point K are discarded and the
-    robot's steps from K on are negative; successful episodes follow ``success_labels`` (``"advantage"``: the
-    indicator as in original RECAP; ``"all_positive"``: every step positive). Human interventions are positive in
-    every mode.
+    steps from K on are negative; successful episodes follow ``success_labels`` (``"advantage"``: the
+    indicator as in original RECAP; ``"all_positive"``: every step positive). Steps in ``interventions`` (human
+    corrections) are positive in every mode. Vectorised over episodes.
 
     :param indicator: binarised advantages, bool of shape (N,).
-    :param interventions: bool of shape (N,), True where the expert acted.
+    :param interventions: bool of shape (N,), True where a step is forced positive.
     :param episode_starts: index of each episode's first step.
     :param episode_lengths: each episode's length.
     :param successes: each episode's outcome.
     :param values: normalised values of all steps (for the failure point).
     :param labeling: ``"trajectory"`` or ``"failure_point"``.
     :param success_labels: ``"advantage"`` or ``"all_positive"``.
+    :param failure_point_smoothing: moving-average window applied to the values before taking K (None: off).
     :return: int8 labels of shape (N,).
     """
     if labeling not in LABELING_MODES:
         raise ValueError(f"labeling must be one of {LABELING_MODES}, got {labeling!r}")
-    if success_labels not in ("advantage", "all_positive"):
-        raise ValueError(f"success_labels must be 'advantage' or 'all_positive', got {success_labels!r}")
+    if success_labels not in SUCCESS_LABELS:
+        raise ValueError(f"success_labels must be one of {SUCCESS_LABELS}, got {success_labels!r}")
     labels = np.where(np.asarray(indicator, dtype=bool), POSITIVE, NEGATIVE).astype(np.int8)
     if labeling == "failure_point":
-        for start, length, success in zip(episode_starts, episode_lengths, successes, strict=True):
-            episode = slice(start, start + length)
-            if success:
-                if success_labels == "all_positive":
-                    labels[episode] = POSITIVE
-                continue
-            k = failure_point(values[episode])
-            labels[start : start + k] = DISCARDED
-            labels[start + k : start + length] = NEGATIVE
+        episode_of_step, position, _ = episode_layout(episode_starts, episode_lengths)
+        successes = np.asarray(successes, dtype=bool)
+        failed = ~successes[episode_of_step]
+        k = failure_points(values, episode_starts, episode_lengths, failure_point_smoothing)
+        before = position < k[episode_of_step]
+        labels[failed & before] = DISCARDED
+        labels[failed & ~before] = NEGATIVE
+        if success_labels == "all_positive":
+            labels[~failed] = POSITIVE
     labels[np.asarray(interventions, dtype=bool)] = POSITIVE
     return labels
+
+
+def soft_negative_weights(
+    values: np.ndarray,
+    episode_starts: np.ndarray,
+    episode_lengths: np.ndarray,
+    successes: np.ndarray,
+    failure_point_steps: np.ndarray,
+    margin_steps: int = 5,
+    margin_decay: float = 0.5,
+    floor: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Soft failure margins: per-step weights of the negative label in failed episodes, instead of a hard cut at K.
+
+    From K on, a step's weight grows with how fast the value fell over it, ``fall_t = max(0, V_t - V_{t+1})``
+    (the last step compares with -1, the value of failing): ``floor + (1 - floor) * fall_t / max_fall`` of the
+    episode, so it is in [floor, 1] and monotone in the fall. The ``margin_steps`` steps before K, which led
+    into the failure, are kept as negatives too with weight ``margin_decay ** (K - t)``; earlier steps weigh 0.
+    Successful episodes get weight 1 (their labels are not negatives of a failure).
+
+    :return: ``(weights, in_margin)``: weights in [0, 1] of shape (N,), and a mask of the pre-K margin steps.
+    """
+    if not 0.0 <= floor <= 1.0 or not 0.0 < margin_decay < 1.0 or margin_steps < 0:
+        raise ValueError(
+            f"need 0 <= floor <= 1, 0 < margin_decay < 1, margin_steps >= 0; got {floor}, {margin_decay}, {margin_steps}"
+        )
+    values = np.asarray(values, dtype=np.float64)
+    episode_of_step, position, starts = episode_layout(episode_starts, episode_lengths)
+    lengths = np.asarray(episode_lengths, dtype=np.int64)
+    failed = ~np.asarray(successes, dtype=bool)[episode_of_step]
+    last = position == lengths[episode_of_step] - 1
+    next_values = np.where(last, -1.0, np.append(values[1:], -1.0))
+    fall = np.maximum(0.0, values - next_values)
+    k = np.asarray(failure_point_steps, dtype=np.int64)[episode_of_step]
+    after = position >= k
+    episode_max_fall = np.zeros(len(lengths))
+    np.maximum.at(episode_max_fall, episode_of_step[after & failed], fall[after & failed])
+    scale = episode_max_fall[episode_of_step]
+    weights = np.ones(len(values))
+    relative = np.divide(fall, scale, out=np.zeros_like(fall), where=scale > 0)
+    weights[failed & after] = floor + (1.0 - floor) * relative[failed & after]
+    distance_to_k = k - position
+    in_margin = failed & (distance_to_k >= 1) & (distance_to_k <= margin_steps)
+    weights[in_margin] = margin_decay ** distance_to_k[in_margin]
+    weights[failed & ~after & ~in_margin] = 0.0
+    return weights, in_margin

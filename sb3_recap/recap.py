@@ -17,7 +17,8 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_recap import labeling
+from sb3_recap import labeling as labeling_module
+from sb3_recap import metrics
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy
@@ -26,6 +27,13 @@ from sb3_recap.wrappers import InterventionWrapper, expert_action, load_expert
 SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
 
 INTERVENTION_MODES = ("none", "passive")
+FAILURE_MARGINS = ("hard", "soft")
+VALUE_TRAINING_DATA = ("all", "success")
+
+
+def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
 
 
 def _check_fraction(name: str, value: float, low_open: bool = True, high_open: bool = True) -> None:
@@ -72,7 +80,16 @@ class RECAP(BaseAlgorithm):
     :param advantage_n_steps: None for Monte Carlo advantages ``G_t - V(s_t)``, or N for n-step advantages.
     :param failure_cost: C_fail of RECAP's step-count reward, >= 0.
     :param max_episode_steps: normaliser of returns; None takes the env's time limit.
-    :param labeling: ``"trajectory"`` (original RECAP).
+    :param labeling: ``"trajectory"`` (original RECAP) or ``"failure_point"`` (failure point detection: in a failed
+        episode the steps before K, the argmax of the value, are discarded and the steps from K on are negative).
+    :param success_labels: with failure point detection, successful episodes keep their advantage labels
+        (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
+    :param failure_point_smoothing: moving-average window over the values before taking K (None: off).
+    :param failure_margin: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
+        ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
+    :param margin_steps: soft margin length before K.
+    :param margin_decay: soft margin decay per step, in (0, 1).
+    :param value_training_data: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
     :param intervention: ``"none"`` or ``"passive"`` (a human watching every step takes over by its own judgement);
         needs an expert, and without one RECAP runs autonomously.
     :param expert: the (scripted) human: anything with SB3's ``predict``, an import string
@@ -104,9 +121,9 @@ class RECAP(BaseAlgorithm):
         critic_learning_rate: float = 3e-4,
         n_steps: int = 2000,
         batch_size: int = 256,
-        policy_gradient_steps: int = 1000,
-        critic_gradient_steps: int = 1000,
-        pretrain_gradient_steps: int = 3000,
+        policy_gradient_steps: int = 500,
+        critic_gradient_steps: int = 300,
+        pretrain_gradient_steps: int = 2000,
         n_critics: int = 5,
         n_bins: int = 201,
         critic_net_arch: list[int] | None = None,
@@ -117,6 +134,12 @@ class RECAP(BaseAlgorithm):
         failure_cost: float = 100.0,
         max_episode_steps: int | None = None,
         labeling: str = "trajectory",
+        success_labels: str = "advantage",
+        failure_point_smoothing: int | None = None,
+        failure_margin: str = "hard",
+        margin_steps: int = 5,
+        margin_decay: float = 0.5,
+        value_training_data: str = "all",
         intervention: str = "passive",
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
@@ -146,8 +169,14 @@ class RECAP(BaseAlgorithm):
             raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
         if not (float(guidance) >= 1.0):
             raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {guidance!r}")
-        if labeling not in ("trajectory",):
-            raise ValueError(f"labeling must be one of ('trajectory',), got {labeling!r}")
+        _check_choice("labeling", labeling, labeling_module.LABELING_MODES)
+        _check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
+        _check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
+        _check_choice("value_training_data", value_training_data, VALUE_TRAINING_DATA)
+        if failure_point_smoothing is not None:
+            _check_positive_int("failure_point_smoothing", failure_point_smoothing)
+        _check_positive_int("margin_steps", margin_steps, allow_zero=True)
+        _check_fraction("margin_decay", margin_decay)
         if intervention not in INTERVENTION_MODES:
             raise ValueError(f"intervention must be one of {INTERVENTION_MODES}, got {intervention!r}")
         if max_episode_steps is not None:
@@ -192,13 +221,22 @@ class RECAP(BaseAlgorithm):
         self.failure_cost = float(failure_cost)
         self.max_episode_steps = max_episode_steps
         self.labeling = labeling
+        self.success_labels = success_labels
+        self.failure_point_smoothing = failure_point_smoothing
+        self.failure_margin = failure_margin
+        self.margin_steps = margin_steps
+        self.margin_decay = margin_decay
+        self.value_training_data = value_training_data
         self.n_demo_episodes = n_demo_episodes
         self.demonstration_labels = demonstration_labels
         self.iteration = 0
         self.demonstrations_collected = False
         self.episode_buffer: EpisodeBuffer | None = None
         self.critics: ValueEnsemble | None = None
-        self._in_progress: list[dict[str, list]] = []
+        self._in_progress: list[dict[str, Any]] = []
+        # the labels and values of the last train(), for inspection and the study's metrics
+        self.last_labels: np.ndarray | None = None
+        self.last_values: np.ndarray | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -274,7 +312,16 @@ class RECAP(BaseAlgorithm):
         return self.expert is not None and self.intervention != "none"
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "critics", "episode_buffer", "expert", "_in_progress", "_rng"]
+        return [
+            *super()._excluded_save_params(),
+            "critics",
+            "episode_buffer",
+            "expert",
+            "_in_progress",
+            "_rng",
+            "last_labels",
+            "last_values",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer", "critics", "critics.optimizer"], []
@@ -318,7 +365,11 @@ class RECAP(BaseAlgorithm):
     # -- collection -----------------------------------------------------------------------------------------------
 
     def _new_episode_record(self) -> dict[str, list]:
-        return {name: [] for name in ("observations", "actions", "rewards", "interventions", "attention", "distances")}
+        record: dict[str, Any] = {
+            name: [] for name in ("observations", "actions", "rewards", "interventions", "attention", "distances")
+        }
+        record["initial_distance"] = np.nan
+        return record
 
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, n_steps: int, demonstration: bool = False) -> bool:
         """
@@ -344,6 +395,10 @@ class RECAP(BaseAlgorithm):
                     # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
                     actions = self.policy(th.as_tensor(observations, dtype=th.float32, device=self.device)).cpu().numpy()
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
+            reset_infos = getattr(env, "reset_infos", None) or [{}] * env.num_envs
+            for index, record in enumerate(self._in_progress):
+                if not record["actions"]:  # an episode starts: the oracle distance at its reset, for the metrics
+                    record["initial_distance"] = reset_infos[index].get("distance", np.nan)
             new_obs, rewards, dones, infos = env.step(actions)
             self.num_timesteps += env.num_envs
             steps += env.num_envs
@@ -390,6 +445,7 @@ class RECAP(BaseAlgorithm):
                 truncated=bool(info.get("TimeLimit.truncated", False)),
                 source=source,
                 iteration=self.iteration,
+                initial_distance=float(record["initial_distance"]),
             )
         )
         self._in_progress[index] = self._new_episode_record()
@@ -401,7 +457,7 @@ class RECAP(BaseAlgorithm):
         buffer = self.episode_buffer
         return np.concatenate(
             [
-                labeling.episode_targets(int(length), bool(success), self.failure_cost, self.max_episode_steps)
+                labeling_module.episode_targets(int(length), bool(success), self.failure_cost, self.max_episode_steps)
                 for length, success in zip(buffer.episode_lengths, buffer.successes, strict=True)
             ]
         )
@@ -418,12 +474,12 @@ class RECAP(BaseAlgorithm):
         """Advantages, labels and the threshold epsilon of all stored steps, from the critics' mean values."""
         buffer = self.episode_buffer
         if self.advantage_n_steps is None:
-            advantages = labeling.monte_carlo_advantages(targets, values)
+            advantages = labeling_module.monte_carlo_advantages(targets, values)
         else:
             advantages = np.concatenate(
                 [
-                    labeling.n_step_advantages(
-                        labeling.step_count_rewards(int(length), bool(success), self.failure_cost),
+                    labeling_module.n_step_advantages(
+                        labeling_module.step_count_rewards(int(length), bool(success), self.failure_cost),
                         values[start : start + length],
                         self.advantage_n_steps,
                         self.max_episode_steps,
@@ -434,8 +490,10 @@ class RECAP(BaseAlgorithm):
                 ]
             )
         forced_positive = self.forced_positive_steps()
-        indicator, threshold = labeling.binarize_advantages(advantages, self.positive_fraction, eligible=~forced_positive)
-        labels = labeling.label_steps(
+        indicator, threshold = labeling_module.binarize_advantages(
+            advantages, self.positive_fraction, eligible=~forced_positive
+        )
+        labels = labeling_module.label_steps(
             indicator,
             forced_positive,
             buffer.episode_starts,
@@ -443,17 +501,46 @@ class RECAP(BaseAlgorithm):
             buffer.successes,
             values,
             labeling=self.labeling,
+            success_labels=self.success_labels,
+            failure_point_smoothing=self.failure_point_smoothing,
         )
         return advantages, labels, threshold
 
-    def _fit_policy(self, labels: np.ndarray, gradient_steps: int) -> float:
+    def loss_weights(self, labels: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Per-step policy-loss weights, and the labels they go with: all ones, except with failure point detection and
+        ``failure_margin="soft"``, where failed episodes' negatives are weighted by how fast the value fell and the
+        ``margin_steps`` before K rejoin as decaying negatives.
+        """
+        weights = np.ones(len(labels))
+        if self.labeling != "failure_point" or self.failure_margin == "hard":
+            return weights, labels
         buffer = self.episode_buffer
-        usable = np.flatnonzero(labels != labeling.DISCARDED)
+        k = labeling_module.failure_points(values, buffer.episode_starts, buffer.episode_lengths, self.failure_point_smoothing)
+        weights, in_margin = labeling_module.soft_negative_weights(
+            values,
+            buffer.episode_starts,
+            buffer.episode_lengths,
+            buffer.successes,
+            k,
+            margin_steps=self.margin_steps,
+            margin_decay=self.margin_decay,
+        )
+        labels = labels.copy()
+        forced = self.forced_positive_steps()
+        labels[in_margin & ~forced] = labeling_module.NEGATIVE
+        weights[forced] = 1.0
+        return weights, labels
+
+    def _fit_policy(self, labels: np.ndarray, weights: np.ndarray, gradient_steps: int) -> float:
+        buffer = self.episode_buffer
+        usable = np.flatnonzero((labels != labeling_module.DISCARDED) & (weights > 0))
         if len(usable) == 0 or gradient_steps == 0:
             return float("nan")
         observations = th.as_tensor(buffer.observations, device=self.device)
         actions = th.as_tensor(buffer.actions, device=self.device)
         tokens = th.as_tensor(labels.astype(np.int64), device=self.device)
+        weights_t = th.as_tensor(weights, dtype=th.float32, device=self.device)
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []
@@ -462,7 +549,7 @@ class RECAP(BaseAlgorithm):
             indicators = tokens[batch].clone()
             dropped = th.as_tensor(self._rng.random(self.batch_size) < self.indicator_dropout, device=self.device)
             indicators[dropped] = INDICATOR_DROPPED
-            loss = -self.policy.log_prob(observations[batch], actions[batch], indicators).mean()
+            loss = -(weights_t[batch] * self.policy.log_prob(observations[batch], actions[batch], indicators)).mean()
             self.policy.optimizer.zero_grad()
             loss.backward()
             self.policy.optimizer.step()
@@ -478,27 +565,46 @@ class RECAP(BaseAlgorithm):
         policy_steps = self.policy_gradient_steps if policy_gradient_steps is None else policy_gradient_steps
         critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
         targets = self.value_targets()
-        value_loss = self.critics.fit(buffer.observations, targets, critic_steps, self.batch_size, self._rng)
+        fit_on = self.value_training_steps()
+        value_loss = self.critics.fit(buffer.observations[fit_on], targets[fit_on], critic_steps, self.batch_size, self._rng)
         values, _, _ = self.critics.values(buffer.observations)
         advantages, labels, threshold = self.compute_labels(values, targets)
         if self.iteration == 0:
-            labels = np.full_like(labels, labeling.POSITIVE)  # the SFT stage: demonstrations alone, all positive
-        policy_loss = self._fit_policy(labels, policy_steps)
+            labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
+        weights, labels = self.loss_weights(labels, values)
+        policy_loss = self._fit_policy(labels, weights, policy_steps)
+        self.last_labels, self.last_values = labels, values
         self._n_updates += policy_steps
         robot = ~self.forced_positive_steps()
         figures = {
             "train/value_loss": value_loss,
             "train/policy_loss": policy_loss,
             "train/n_updates": self._n_updates,
-            "recap/positive_fraction": float(np.mean(labels[robot] == labeling.POSITIVE)) if robot.any() else float("nan"),
-            "recap/negative_fraction": float(np.mean(labels == labeling.NEGATIVE)),
+            "recap/positive_fraction": float(np.mean(labels[robot] == labeling_module.POSITIVE))
+            if robot.any()
+            else float("nan"),
+            "recap/negative_fraction": float(np.mean(labels == labeling_module.NEGATIVE)),
             "recap/advantage_threshold": threshold,
             "recap/buffer_episodes": buffer.n_episodes,
             "recap/buffer_steps": buffer.n_steps,
         }
+        if self.iteration > 0 and np.isfinite(buffer.distances).any():
+            accuracy = metrics.label_accuracy(buffer, labels, values, smoothing=self.failure_point_smoothing)
+            figures.update({f"labels/{key}": value for key, value in accuracy.items()})
         for key, value in figures.items():
             self.logger.record(key, value)
         return figures
+
+    def value_training_steps(self) -> np.ndarray:
+        """Steps the value ensemble is fitted on: all, or (``value_training_data="success"``) successful episodes'."""
+        buffer = self.episode_buffer
+        if self.value_training_data == "all":
+            return np.ones(buffer.n_steps, dtype=bool)
+        successful = buffer.successes[buffer.episode_index()]
+        if not successful.any():
+            # nothing to fit on yet: all data is better than an untrained ensemble
+            return np.ones(buffer.n_steps, dtype=bool)
+        return successful
 
     # -- the loop -------------------------------------------------------------------------------------------------
 

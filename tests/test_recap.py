@@ -156,7 +156,7 @@ def test_exclude_and_include_params(trained, tmp_path):
     trained.positive_fraction = 0.2
     trained.save(tmp_path / "recap", exclude=["policy_gradient_steps"], include=["positive_fraction"])
     loaded = RECAP.load(tmp_path / "recap")
-    assert loaded.positive_fraction == 0.2 and loaded.policy_gradient_steps == 1000
+    assert loaded.positive_fraction == 0.2 and loaded.policy_gradient_steps == 500
 
 
 def test_set_parameters_errors_and_round_trip(shared):

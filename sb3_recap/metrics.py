@@ -1,0 +1,90 @@
+"""
+Pure functions that score labels against the oracle, over an EpisodeBuffer and its labels.
+
+The oracle (never a feature): an action is truly bad when it does not bring the hand closer,
+``distance[t+1] >= distance[t] - tolerance``; ``K* = argmin_t distance[t]`` is the true closest approach.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sb3_recap.buffers import EpisodeBuffer
+from sb3_recap.labeling import DISCARDED, NEGATIVE, episode_layout, failure_points
+
+
+def distances_before(buffer: EpisodeBuffer) -> np.ndarray:
+    """Oracle distance at the state each action was taken in: the reset distance, then the previous step's."""
+    after = buffer.distances
+    before = np.empty_like(after)
+    if len(after):
+        before[1:] = after[:-1]
+        before[buffer.episode_starts] = buffer.initial_distances
+    return before
+
+
+def truly_bad_actions(buffer: EpisodeBuffer, tolerance: float = 0.0) -> np.ndarray:
+    """Per step: the action did not bring the hand closer by more than ``tolerance`` metres."""
+    return buffer.distances >= distances_before(buffer) - tolerance
+
+
+def closest_approach_steps(buffer: EpisodeBuffer) -> np.ndarray:
+    """K* of each episode: the step (state an action is taken in) of the smallest oracle distance, earliest on ties."""
+    return failure_points(-distances_before(buffer), buffer.episode_starts, buffer.episode_lengths)
+
+
+def _ratio(numerator: int, denominator: int) -> float:
+    return float(numerator) / denominator if denominator else float("nan")
+
+
+def label_accuracy(
+    buffer: EpisodeBuffer,
+    labels: np.ndarray,
+    values: np.ndarray,
+    tolerance: float = 0.0,
+    smoothing: int | None = None,
+) -> dict[str, float]:
+    """
+    How well the labels of failed episodes match the oracle.
+
+    Counted on the robot's steps (not the expert's) of failed episodes that carry oracle distances:
+
+    - ``negative_precision``: share of negative labels on truly bad actions;
+    - ``negative_recall``: share of truly bad actions labelled negative;
+    - ``negative_precision_after_closest``: share of negative labels at or after the true closest approach K*;
+    - ``good_labelled_negative``: share of good actions labelled negative;
+    - ``discarded_fraction``: share of steps discarded;
+    - ``failure_point_error``: mean ``|K - K*|``, K from ``values`` (with ``smoothing``) as failure point detection
+      takes it, whichever labelling made ``labels``;
+    - ``bad_fraction``: share of truly bad actions (the precision of labelling everything negative).
+
+    :param buffer: the episodes.
+    :param labels: their labels (``sb3_recap.labeling`` constants).
+    :param values: the critics' mean values of every step.
+    :param tolerance: metres by which the hand must get closer for an action to count as good.
+    :param smoothing: moving-average window for K, as ``failure_point_smoothing``.
+    :return: the figures above, and ``n_failed_episodes``.
+    """
+    labels = np.asarray(labels)
+    if labels.shape != (buffer.n_steps,) or np.shape(values) != (buffer.n_steps,):
+        raise ValueError(f"labels and values need one entry per stored step ({buffer.n_steps})")
+    episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    has_oracle = np.isfinite(buffer.distances) & np.isfinite(distances_before(buffer))
+    failed_episode = ~buffer.successes
+    considered = failed_episode[episode_of_step] & ~buffer.interventions & has_oracle
+    bad = truly_bad_actions(buffer, tolerance) & considered
+    negative = (labels == NEGATIVE) & considered
+    closest = closest_approach_steps(buffer)
+    after_closest = position >= closest[episode_of_step]
+    k = failure_points(values, buffer.episode_starts, buffer.episode_lengths, smoothing)
+    failed_with_oracle = failed_episode & np.isfinite(buffer.initial_distances)
+    return {
+        "negative_precision": _ratio(np.sum(negative & bad), np.sum(negative)),
+        "negative_recall": _ratio(np.sum(negative & bad), np.sum(bad)),
+        "negative_precision_after_closest": _ratio(np.sum(negative & after_closest), np.sum(negative)),
+        "good_labelled_negative": _ratio(np.sum(negative & ~bad), np.sum(considered & ~bad)),
+        "discarded_fraction": _ratio(np.sum((labels == DISCARDED) & considered), np.sum(considered)),
+        "failure_point_error": float(np.mean(np.abs(k - closest)[failed_with_oracle])) if failed_with_oracle.any() else np.nan,
+        "bad_fraction": _ratio(np.sum(bad), np.sum(considered)),
+        "n_failed_episodes": int(failed_episode.sum()),
+    }
