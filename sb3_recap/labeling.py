@@ -70,6 +70,28 @@ def episode_targets(length: int, success: bool, failure_cost: float, max_episode
     return normalise_returns(monte_carlo_returns(step_count_rewards(length, success, failure_cost)), max_episode_steps)
 
 
+def step_count_targets(
+    episode_starts: np.ndarray,
+    episode_lengths: np.ndarray,
+    successes: np.ndarray,
+    failure_cost: float,
+    max_episode_steps: int,
+) -> np.ndarray:
+    """
+    :func:`episode_targets` of all episodes at once: the step-count return has the closed form
+    ``G_t = -(T - 1 - t) - failure_cost * [failed]``, normalised and clipped.
+
+    :return: normalised returns of every step, shape (sum of lengths,).
+    """
+    if not (np.isfinite(failure_cost) and failure_cost >= 0):
+        raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
+    episode_of_step, position, _ = episode_layout(episode_starts, episode_lengths)
+    lengths = np.asarray(episode_lengths, dtype=np.int64)[episode_of_step]
+    failed = ~np.asarray(successes, dtype=bool)[episode_of_step]
+    returns = -(lengths - 1 - position).astype(np.float64) - failure_cost * failed
+    return normalise_returns(returns, max_episode_steps)
+
+
 def monte_carlo_advantages(normalised_returns: np.ndarray, values: np.ndarray) -> np.ndarray:
     """
     ``A_t = G_t - V(s_t)`` with the full (normalised) Monte Carlo return.

@@ -455,11 +455,8 @@ class RECAP(BaseAlgorithm):
     def value_targets(self) -> np.ndarray:
         """Normalised Monte Carlo step-count return of every stored step."""
         buffer = self.episode_buffer
-        return np.concatenate(
-            [
-                labeling_module.episode_targets(int(length), bool(success), self.failure_cost, self.max_episode_steps)
-                for length, success in zip(buffer.episode_lengths, buffer.successes, strict=True)
-            ]
+        return labeling_module.step_count_targets(
+            buffer.episode_starts, buffer.episode_lengths, buffer.successes, self.failure_cost, self.max_episode_steps
         )
 
     def forced_positive_steps(self) -> np.ndarray:

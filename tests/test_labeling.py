@@ -12,13 +12,17 @@ from sb3_recap.labeling import (
     NEGATIVE,
     POSITIVE,
     binarize_advantages,
+    episode_layout,
     episode_targets,
     failure_point,
+    failure_points,
     label_steps,
     monte_carlo_advantages,
     monte_carlo_returns,
     n_step_advantages,
     normalise_returns,
+    smooth_values,
+    soft_negative_weights,
     step_count_rewards,
 )
 
@@ -388,3 +392,366 @@ def test_label_steps_failure_point_properties(case, success_labels):
         assert np.all(got[before & ~human] == DISCARDED)
         assert np.all(got[after & ~human] == NEGATIVE)
         assert np.all(got[human] == POSITIVE)
+
+
+# -- episode layout -----------------------------------------------------------------------------------------------
+
+
+def starts_of(lengths):
+    return np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else np.zeros(0, np.int64)
+
+
+@pytest.mark.parametrize(
+    ("lengths", "episode_of_step", "position"),
+    [
+        ([3, 2], [0, 0, 0, 1, 1], [0, 1, 2, 0, 1]),
+        ([1, 1, 1], [0, 1, 2], [0, 0, 0]),
+        ([4], [0, 0, 0, 0], [0, 1, 2, 3]),
+        ([2, 1, 3], [0, 0, 1, 2, 2, 2], [0, 1, 0, 0, 1, 2]),
+        ([], [], []),
+    ],
+)
+def test_episode_layout_hand_made(lengths, episode_of_step, position):
+    got_episode, got_position, got_starts = episode_layout(starts_of(lengths), np.array(lengths, dtype=np.int64))
+    np.testing.assert_array_equal(got_episode, episode_of_step)
+    np.testing.assert_array_equal(got_position, position)
+    np.testing.assert_array_equal(got_starts, starts_of(lengths))
+    assert got_starts.dtype == np.int64
+
+
+@pytest.mark.parametrize("lengths", [[3, 0, 2], [0], [2, -1]])
+def test_episode_layout_rejects_empty_episodes(lengths):
+    lengths = np.array(lengths)
+    with pytest.raises(ValueError):
+        episode_layout(np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+
+
+episode_lengths_strategy = st.lists(st.integers(1, 10), min_size=0, max_size=6)
+
+
+@PROPERTY_SETTINGS
+@given(episode_lengths_strategy)
+def test_episode_layout_matches_loop(lengths):
+    episode_of_step, position, _ = episode_layout(starts_of(lengths), np.array(lengths, dtype=np.int64))
+    expected_episode = [i for i, length in enumerate(lengths) for _ in range(length)]
+    expected_position = [t for length in lengths for t in range(length)]
+    np.testing.assert_array_equal(episode_of_step, expected_episode)
+    np.testing.assert_array_equal(position, expected_position)
+
+
+# -- smoothing ----------------------------------------------------------------------------------------------------
+
+
+def reference_smooth(values, lengths, window):
+    """Per-episode loop: the mean over [t - window // 2, t + window // 2], cut at the episode's edges."""
+    out = np.array(values, dtype=np.float64)
+    start = 0
+    for length in lengths:
+        episode = values[start : start + length]
+        for t in range(length):
+            low, high = max(0, t - window // 2), min(length, t + window // 2 + 1)
+            out[start + t] = np.mean(episode[low:high])
+        start += length
+    return out
+
+
+@pytest.mark.parametrize("window", [None, 0, 1])
+def test_smooth_values_off(window):
+    values = np.array([-0.5, -0.1, -0.9, -0.3, -0.2])
+    np.testing.assert_array_equal(smooth_values(values, np.array([0, 2]), np.array([2, 3]), window), values)
+
+
+def test_smooth_values_hand_made():
+    # two episodes, window 3: the window shrinks at each episode's edges and never reaches into the other episode
+    values = np.array([-0.2, -0.4, -0.6, -1.0, 0.0, -0.5])
+    expected = [-0.3, -0.4, -0.5, -0.5, -0.5, -0.25]
+    np.testing.assert_allclose(smooth_values(values, np.array([0, 3]), np.array([3, 3]), 3), expected, atol=1e-12)
+
+
+@PROPERTY_SETTINGS
+@given(
+    st.lists(st.integers(1, 10), min_size=1, max_size=6).flatmap(
+        lambda lengths: st.tuples(
+            st.just(lengths), st.lists(st.floats(-1, 0), min_size=sum(lengths), max_size=sum(lengths))
+        )
+    ),
+    st.sampled_from([3, 5, 7, 21]),
+)
+def test_smooth_values_matches_per_episode_loop(case, window):
+    lengths, values = case
+    values = np.array(values, dtype=np.float64)
+    got = smooth_values(values, starts_of(lengths), np.array(lengths), window)
+    np.testing.assert_allclose(got, reference_smooth(values, lengths, window), rtol=0, atol=1e-12)
+
+
+# -- failure points of many episodes ------------------------------------------------------------------------------
+
+tie_prone_value = st.sampled_from([-1.0, -0.5, 0.0])
+
+
+@st.composite
+def layout_and_values(draw, value=tie_prone_value, min_episodes=0):
+    lengths = draw(st.lists(st.integers(1, 10), min_size=min_episodes, max_size=6))
+    values = np.array(draw(st.lists(value, min_size=sum(lengths), max_size=sum(lengths))), dtype=np.float64)
+    return lengths, values
+
+
+@PROPERTY_SETTINGS
+@given(st.one_of(layout_and_values(), layout_and_values(tie_prone_value | st.floats(-1, 0))))
+def test_failure_points_match_per_episode_failure_point(case):
+    lengths, values = case
+    got = failure_points(values, starts_of(lengths), np.array(lengths, dtype=np.int64))
+    expected = [failure_point(values[start : start + length]) for start, length in zip(starts_of(lengths), lengths)]
+    assert got.shape == (len(lengths),)
+    np.testing.assert_array_equal(got, expected)
+
+
+@PROPERTY_SETTINGS
+@given(layout_and_values(), st.sampled_from([3, 5]))
+def test_smoothed_failure_points_match_per_episode_loop(case, window):
+    # values in {-1, -0.5, 0}: the sums are exact, so ties in the smoothed values are exact ties too
+    lengths, values = case
+    got = failure_points(values, starts_of(lengths), np.array(lengths, dtype=np.int64), smoothing=window)
+    smoothed = reference_smooth(values, lengths, window)
+    expected = [failure_point(smoothed[start : start + length]) for start, length in zip(starts_of(lengths), lengths)]
+    np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize("window", [3, 5])
+@pytest.mark.parametrize("plateau", [-0.7, -0.3, -0.1])
+def test_smoothed_flat_curve_keeps_the_earliest_failure_point(window, plateau):
+    # a flat value curve smooths to a flat curve: every step ties and the earliest (0) must win, as without smoothing
+    values = np.full(9, plateau)
+    assert failure_points(values, np.array([0]), np.array([9]), smoothing=None)[0] == 0
+    assert failure_points(values, np.array([0]), np.array([9]), smoothing=window)[0] == 0
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_failure_points_reject_non_finite_values(bad):
+    with pytest.raises(ValueError):
+        failure_points(np.array([-0.5, bad, -0.2]), np.array([0]), np.array([3]))
+
+
+# -- failure-point labels -----------------------------------------------------------------------------------------
+
+RISE_THEN_FALL = [-0.6, -0.4, -0.2, -0.5, -0.8]  # peak at step 2
+DRIFT_AWAY = [-0.2, -0.3, -0.5, -0.9]  # peak at step 0
+
+
+def one_episode(values, success, indicator=None, interventions=None):
+    n = len(values)
+    return {
+        "indicator": np.ones(n, dtype=bool) if indicator is None else np.array(indicator, dtype=bool),
+        "interventions": np.zeros(n, dtype=bool) if interventions is None else np.array(interventions, dtype=bool),
+        "episode_starts": np.array([0]),
+        "episode_lengths": np.array([n]),
+        "successes": np.array([success]),
+        "values": np.array(values, dtype=np.float64),
+    }
+
+
+@pytest.mark.parametrize("success_labels", ["advantage", "all_positive"])
+@pytest.mark.parametrize("indicator", [[1, 1, 1, 1, 1], [0, 0, 0, 0, 0], [1, 0, 1, 1, 0]])
+def test_failure_point_rise_then_fall(success_labels, indicator):
+    case = one_episode(RISE_THEN_FALL, success=False, indicator=indicator)
+    assert failure_points(case["values"], case["episode_starts"], case["episode_lengths"])[0] == 2
+    labels = label_steps(**case, labeling="failure_point", success_labels=success_labels)
+    np.testing.assert_array_equal(labels, [DISCARDED, DISCARDED, NEGATIVE, NEGATIVE, NEGATIVE])
+
+
+@pytest.mark.parametrize("success_labels", ["advantage", "all_positive"])
+@pytest.mark.parametrize("smoothing", [None, 3])
+def test_failure_point_drift_away_is_all_negative(success_labels, smoothing):
+    case = one_episode(DRIFT_AWAY, success=False)
+    labels = label_steps(
+        **case, labeling="failure_point", success_labels=success_labels, failure_point_smoothing=smoothing
+    )
+    np.testing.assert_array_equal(labels, [NEGATIVE] * 4)
+    assert not np.any(labels == DISCARDED)
+
+
+@pytest.mark.parametrize(
+    ("success_labels", "expected"),
+    [("advantage", [1, 0, 1, 1, 0]), ("all_positive", [1, 1, 1, 1, 1])],
+)
+def test_failure_point_leaves_successes_alone(success_labels, expected):
+    case = one_episode(RISE_THEN_FALL, success=True, indicator=[1, 0, 1, 1, 0])
+    labels = label_steps(**case, labeling="failure_point", success_labels=success_labels)
+    np.testing.assert_array_equal(labels, expected)
+    np.testing.assert_array_equal(label_steps(**case, labeling="trajectory"), [1, 0, 1, 1, 0])
+
+
+@pytest.mark.parametrize("labeling", ["trajectory", "failure_point"])
+@pytest.mark.parametrize("success_labels", ["advantage", "all_positive"])
+@pytest.mark.parametrize("success", [True, False])
+def test_interventions_are_positive_in_every_mode(labeling, success_labels, success):
+    # an intervention before K (would be discarded) and one after K (would be negative), indicator all False
+    case = one_episode(RISE_THEN_FALL, success=success, indicator=[0] * 5, interventions=[0, 1, 0, 1, 0])
+    labels = label_steps(**case, labeling=labeling, success_labels=success_labels)
+    assert labels[1] == POSITIVE and labels[3] == POSITIVE
+
+
+def test_failure_point_labels_of_several_episodes():
+    # success (rise then fall), failure drifting away, failure rising then falling: K is relative to each start
+    values = np.array([*RISE_THEN_FALL, *DRIFT_AWAY, *RISE_THEN_FALL])
+    indicator = np.array([1, 0, 1, 0, 1] + [1, 1, 0, 0] + [1, 1, 1, 0, 0], dtype=bool)
+    interventions = np.zeros(len(values), dtype=bool)
+    interventions[[1, 10]] = True
+    labels = label_steps(
+        indicator,
+        interventions,
+        episode_starts=np.array([0, 5, 9]),
+        episode_lengths=np.array([5, 4, 5]),
+        successes=np.array([True, False, False]),
+        values=values,
+        labeling="failure_point",
+        success_labels="advantage",
+    )
+    expected = [1, 1, 1, 0, 1] + [0, 0, 0, 0] + [-1, 1, 0, 0, 0]
+    np.testing.assert_array_equal(labels, expected)
+
+
+# rises to a peak at step 6, with a one-step spike at step 1 that stands above the peak
+SPIKED = [-0.8, -0.1, -0.8, -0.7, -0.6, -0.4, -0.2, -0.4, -0.6, -0.7, -0.8, -0.9]
+
+
+@pytest.mark.parametrize(("smoothing", "k"), [(None, 1), (1, 1), (5, 6)])
+def test_failure_point_smoothing_ignores_a_spike(smoothing, k):
+    case = one_episode(SPIKED, success=False)
+    assert failure_points(case["values"], case["episode_starts"], case["episode_lengths"], smoothing)[0] == k
+    labels = label_steps(**case, labeling="failure_point", failure_point_smoothing=smoothing)
+    np.testing.assert_array_equal(labels, [DISCARDED] * k + [NEGATIVE] * (len(SPIKED) - k))
+
+
+def test_failure_point_smoothing_stays_inside_episodes():
+    # a very high episode right before the spiked one must not leak into its smoothed values
+    values = np.array([0.0, 0.0, 0.0, *SPIKED])
+    case = {
+        "indicator": np.ones(len(values), dtype=bool),
+        "interventions": np.zeros(len(values), dtype=bool),
+        "episode_starts": np.array([0, 3]),
+        "episode_lengths": np.array([3, len(SPIKED)]),
+        "successes": np.array([True, False]),
+        "values": values,
+    }
+    labels = label_steps(**case, labeling="failure_point", failure_point_smoothing=5)
+    np.testing.assert_array_equal(labels, [POSITIVE] * 3 + [DISCARDED] * 6 + [NEGATIVE] * 6)
+
+
+# -- soft negative weights ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("values", "k", "expected_weights", "expected_margin"),
+    [
+        # falls from K = 3: 0.125, 0.375, 0.125, 0.125 (last step: -0.875 against -1); margin 2 steps before K
+        (
+            [-0.625, -0.5, -0.375, -0.25, -0.375, -0.75, -0.875],
+            3,
+            [0.0, 0.25, 0.5, 0.4, 1.0, 0.4, 0.4],
+            [0, 1, 1, 0, 0, 0, 0],
+        ),
+        # falls from K = 0: 0.5, 0 (the value rises), 0.375, 0.125 -> floor where it rises
+        ([-0.25, -0.75, -0.5, -0.875], 0, [1.0, 0.1, 0.1 + 0.9 * 0.75, 0.1 + 0.9 * 0.25], [0, 0, 0, 0]),
+        # K at the last step: its own fall (-0.5 against -1) is the steepest
+        ([-0.75, -0.625, -0.5], 2, [0.25, 0.5, 1.0], [1, 1, 0]),
+    ],
+)
+def test_soft_negative_weights_hand_made(values, k, expected_weights, expected_margin):
+    # a successful episode first: weight 1, never in the margin
+    all_values = np.array([-0.5, -0.25, -0.875, *values])
+    weights, in_margin = soft_negative_weights(
+        all_values,
+        episode_starts=np.array([0, 3]),
+        episode_lengths=np.array([3, len(values)]),
+        successes=np.array([True, False]),
+        failure_point_steps=np.array([0, k]),
+        margin_steps=2,
+        margin_decay=0.5,
+        floor=0.1,
+    )
+    np.testing.assert_allclose(weights, [1.0, 1.0, 1.0, *expected_weights], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(in_margin, np.array([0, 0, 0, *expected_margin], dtype=bool))
+    assert weights[3 + int(np.argmax(expected_weights))] == 1.0  # exactly 1 at the steepest fall
+
+
+@pytest.mark.parametrize("margin_steps", [0, 1, 3, 10])
+def test_soft_negative_weights_margin_length(margin_steps):
+    values = np.linspace(-0.9, -0.1, 8).tolist() + [-0.5, -0.7]  # K = 7
+    weights, in_margin = soft_negative_weights(
+        np.array(values), np.array([0]), np.array([10]), np.array([False]), np.array([7]), margin_steps, 0.5, 0.1
+    )
+    t = np.arange(7)
+    expected = np.where(7 - t <= margin_steps, 0.5 ** (7 - t), 0.0)
+    np.testing.assert_allclose(weights[:7], expected, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(in_margin[:7], 7 - t <= margin_steps)
+    assert not in_margin[7:].any()
+
+
+@st.composite
+def soft_weight_cases(draw):
+    lengths = draw(st.lists(st.integers(1, 10), min_size=1, max_size=5))
+    n = sum(lengths)
+    value = st.sampled_from([-1.0, -0.5, -0.25, 0.0]) | st.floats(-1, 0)
+    values = np.array(draw(st.lists(value, min_size=n, max_size=n)), dtype=np.float64)
+    successes = np.array(draw(st.lists(st.booleans(), min_size=len(lengths), max_size=len(lengths))), dtype=bool)
+    if draw(st.booleans()):
+        k = failure_points(values, starts_of(lengths), np.array(lengths))
+    else:
+        k = np.array([draw(st.integers(0, length - 1)) for length in lengths], dtype=np.int64)
+    margin_steps = draw(st.integers(0, 4))
+    margin_decay = draw(st.sampled_from([0.5, 0.9]) | st.floats(0, 1, exclude_min=True, exclude_max=True))
+    floor = draw(st.sampled_from([0.0, 0.1, 1.0]) | st.floats(0, 1))
+    return lengths, values, successes, k, margin_steps, margin_decay, floor
+
+
+@PROPERTY_SETTINGS
+@given(soft_weight_cases())
+def test_soft_negative_weights_properties(case):
+    lengths, values, successes, k, margin_steps, margin_decay, floor = case
+    weights, in_margin = soft_negative_weights(
+        values, starts_of(lengths), np.array(lengths), successes, k, margin_steps, margin_decay, floor
+    )
+    assert weights.shape == values.shape and in_margin.shape == values.shape
+    assert np.all((weights >= 0.0) & (weights <= 1.0))
+    for start, length, success, k_episode in zip(starts_of(lengths), lengths, successes, k):
+        w, margin, v = weights[start : start + length], in_margin[start : start + length], values[start : start + length]
+        if success:
+            np.testing.assert_array_equal(w, 1.0)
+            assert not margin.any()
+            continue
+        for t in range(k_episode):
+            if k_episode - t <= margin_steps:
+                assert margin[t]
+                assert w[t] == pytest.approx(margin_decay ** (k_episode - t), rel=1e-12, abs=0)
+            else:
+                assert not margin[t]
+                assert w[t] == 0.0
+        assert not margin[k_episode:].any()
+        fall = [max(0.0, v[t] - (v[t + 1] if t + 1 < length else -1.0)) for t in range(k_episode, length)]
+        after = w[k_episode:]
+        assert np.all(after >= floor - 1e-12)
+        for i in range(len(fall)):
+            for j in range(len(fall)):
+                if fall[i] > fall[j]:
+                    assert after[i] >= after[j]
+        if max(fall) > 0:
+            assert after[int(np.argmax(fall))] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("margin_steps", "margin_decay", "floor"),
+    [(5, 0.5, 1.5), (5, 0.5, -0.1), (5, 0.5, float("nan")), (5, 0.0, 0.1), (5, 1.0, 0.1), (5, 1.5, 0.1), (-1, 0.5, 0.1)],
+)
+def test_soft_negative_weights_reject_bad_arguments(margin_steps, margin_decay, floor):
+    with pytest.raises(ValueError):
+        soft_negative_weights(
+            np.array([-0.5, -0.2, -0.6]),
+            np.array([0]),
+            np.array([3]),
+            np.array([False]),
+            np.array([1]),
+            margin_steps=margin_steps,
+            margin_decay=margin_decay,
+            floor=floor,
+        )

@@ -274,3 +274,59 @@ def test_expert_returning_bad_actions(bad_action):
     model = fast_model(expert=BadExpert())
     with pytest.raises(ValueError, match="expert BadExpert returned"):
         model.learn(200)
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {"labeling": "failure_point"},
+        {"labeling": "failure_point", "success_labels": "all_positive", "failure_point_smoothing": 3},
+        {"labeling": "failure_point", "failure_margin": "soft"},
+        {"labeling": "trajectory", "value_training_data": "success"},
+        {"advantage_n_steps": 10},
+    ],
+)
+def test_labelling_variants_run_and_log(variant, tmp_path):
+    model = fast_model(**variant)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(600)
+    buffer = model.episode_buffer
+    labels, values = model.last_labels, model.last_values
+    assert labels.shape == values.shape == (buffer.n_steps,)
+    assert np.all(labels[model.forced_positive_steps()] == 1)
+    robot_failed = ~buffer.successes[buffer.episode_index()] & ~model.forced_positive_steps()
+    assert robot_failed.any()
+    if variant.get("labeling") == "failure_point":
+        # failed episodes: discarded before K (or the soft margin), negative from it on; never positive
+        assert set(np.unique(labels[robot_failed])) <= {-1, 0}
+    else:
+        assert not np.any(labels == -1)  # nothing is discarded without failure point detection
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("labels/negative_precision", "labels/negative_recall", "labels/failure_point_error"):
+        assert key in header
+
+
+def test_value_training_data_success_fits_on_successes_only():
+    model = fast_model(value_training_data="success")
+    model.learn(600)
+    buffer = model.episode_buffer
+    chosen = model.value_training_steps()
+    if buffer.successes.any():
+        np.testing.assert_array_equal(chosen, buffer.successes[buffer.episode_index()])
+    else:
+        assert chosen.all()
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"labeling": "failure_point", "success_labels": "some"}, "success_labels"),
+        ({"failure_margin": "wide"}, "failure_margin"),
+        ({"value_training_data": "failures"}, "value_training_data"),
+        ({"failure_point_smoothing": 0}, "failure_point_smoothing"),
+        ({"margin_decay": 1.0}, "margin_decay"),
+    ],
+)
+def test_bad_labelling_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        fast_model(**kwargs)

@@ -1,0 +1,78 @@
+"""Label accuracy of failure point detection vs trajectory labelling, on the same episodes and values.
+
+For each seed, RECAP (defaults unless ``-p key=value``; ``labeling=failure_point`` trains with FPD) runs on
+RecapReach-v0 with its default disturbances and passive corrections. At the end, the final value ensemble scores
+every stored step once, and both labellings are computed from those values and scored against the oracle
+(``sb3_recap.metrics.label_accuracy``, tolerance 0 and 1 mm).
+
+    python benchmarks/label_accuracy.py --seeds 0 1 2 --timesteps 20000 [-p value_training_data=success] \
+        [--save-dir logs/label_accuracy] [--output results.jsonl]
+"""
+
+import argparse
+import json
+import pathlib
+import time
+
+import yaml
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.envs import ReachExpert
+from sb3_recap.metrics import label_accuracy
+
+
+def score_labelings(model: RECAP) -> dict[str, dict[str, float]]:
+    """Both labellings of the model's buffer from its current values, scored against the oracle."""
+    buffer = model.episode_buffer
+    values, _, _ = model.values(buffer.observations)
+    targets = model.value_targets()
+    trained_with = model.labeling
+    scores = {}
+    for labeling in ("trajectory", "failure_point"):
+        model.labeling = labeling
+        _, labels, _ = model.compute_labels(values, targets)
+        for tolerance in (0.0, 0.001):
+            accuracy = label_accuracy(buffer, labels, values, tolerance=tolerance, smoothing=model.failure_point_smoothing)
+            scores[f"{labeling}@{tolerance * 1000:g}mm"] = accuracy
+    model.labeling = trained_with
+    return scores
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--timesteps", type=int, default=20_000)
+    parser.add_argument("--expert-noise", type=float, default=1.0)
+    parser.add_argument("-p", "--param", action="append", default=[], help="RECAP keyword as key=value (YAML value)")
+    parser.add_argument("--save-dir", help="save each seed's model and episodes here (for the failure-point plot)")
+    parser.add_argument("--output", help="append one JSON line per seed to this file")
+    args = parser.parse_args()
+    params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
+
+    for seed in args.seeds:
+        start = time.perf_counter()
+        expert = ReachExpert(noise=args.expert_noise, seed=seed)
+        model = RECAP("MlpPolicy", "RecapReach-v0", expert=expert, seed=seed, **params)
+        model.learn(args.timesteps)
+        row = {
+            "seed": seed,
+            "params": params,
+            "env_steps": model.num_timesteps,
+            "episodes": model.episode_buffer.n_episodes,
+            "scores": score_labelings(model),
+            "seconds": round(time.perf_counter() - start, 1),
+        }
+        if args.save_dir:
+            folder = pathlib.Path(args.save_dir)
+            name = "_".join([f"seed{seed}", *(f"{key}-{value}" for key, value in params.items())])
+            model.save(folder / name)
+            model.save_episode_buffer(folder / f"{name}_episodes")
+        print(json.dumps(row), flush=True)
+        if args.output:
+            with open(args.output, "a") as file:
+                file.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()
