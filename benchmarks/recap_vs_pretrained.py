@@ -12,27 +12,12 @@ import argparse
 import json
 import time
 
-import gymnasium as gym
-import numpy as np
 import yaml
-from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.envs import ReachExpert
-
-
-def success_rate(model: RECAP, n_episodes: int, seed: int) -> float:
-    env = gym.make("RecapReach-v0")
-    env.reset(seed=seed)  # seeds the sequence of evaluation episodes
-    successes: list[bool] = []
-
-    def record(local_vars: dict, _globals: dict) -> None:
-        if local_vars["done"]:
-            successes.append(bool(local_vars["info"]["is_success"]))
-
-    evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, callback=record, warn=False)
-    return float(np.mean(successes))
+from sb3_recap.evaluation import evaluate_success_rate
 
 
 def main() -> None:
@@ -53,9 +38,9 @@ def main() -> None:
         )
         model.learn(1)  # collects the demonstrations and pre-trains on them, no RECAP iteration yet
         demo_steps = model.num_timesteps
-        pretrained = success_rate(model, args.eval_episodes, seed=10_000 + seed)
+        pretrained = evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed)
         model.learn(args.timesteps - demo_steps, reset_num_timesteps=False)
-        final = success_rate(model, args.eval_episodes, seed=10_000 + seed)
+        final = evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed)
         buffer = model.episode_buffer
         row = {
             "seed": seed,

@@ -13,7 +13,7 @@ import numpy as np
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
 FORMAT_VERSION = 1
 
-STEP_FIELDS = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "distances")
+STEP_FIELDS = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
 EPISODE_FIELDS = (
     "episode_starts",
     "episode_lengths",
@@ -44,6 +44,11 @@ class Episode:
     source: int = SOURCE_ROLLOUT
     iteration: int = 0
     initial_distance: float = float("nan")
+    paused: np.ndarray | None = None  # the robot held still waiting for a human; all False when None
+
+    def __post_init__(self) -> None:
+        if self.paused is None:
+            self.paused = np.zeros(len(self.actions), dtype=bool)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -54,7 +59,8 @@ class EpisodeBuffer:
     Whole episodes, append-only. Labels are not stored: they are derived from these facts each iteration.
 
     Per step: observation, executed action, env reward, whether the expert acted (``interventions``), whether a
-    human watched (``attention``), whether the robot asked for help, and the oracle ``distances`` after the step
+    human attended (``attention``), whether the robot asked for help or held still waiting for a human
+    (``help_requested``, ``paused``), and the oracle ``distances`` after the step
     (NaN where the env gives none; metrics only, never a feature). Per episode: start, length, success, truncation,
     source, iteration, and the oracle distance at reset.
 
@@ -89,7 +95,7 @@ class EpisodeBuffer:
         for name in ("observations", "actions", "rewards"):
             if not np.all(np.isfinite(getattr(episode, name))):
                 raise ValueError(f"episode field {name!r} contains NaN or inf; refusing to store it")
-        dtypes = {"interventions": bool, "attention": bool, "help_requested": bool}
+        dtypes = {"interventions": bool, "attention": bool, "help_requested": bool, "paused": bool}
         for name in STEP_FIELDS:
             dtype = dtypes.get(name, np.float32 if name in ("observations", "actions") else np.float64)
             self._steps[name].append(np.asarray(getattr(episode, name), dtype=dtype))
@@ -131,7 +137,7 @@ class EpisodeBuffer:
             if parts:
                 return np.concatenate(parts)
             width = {"observations": (self.observation_dim,), "actions": (self.action_dim,)}.get(name, ())
-            dtype = bool if name in ("interventions", "attention", "help_requested") else np.float64
+            dtype = bool if name in ("interventions", "attention", "help_requested", "paused") else np.float64
             return np.zeros((0, *width), dtype=np.float32 if width else dtype)
         dtype = {"successes": bool, "truncations": bool, "initial_distances": np.float64}.get(name, np.int64)
         return np.asarray(self._episodes[name], dtype=dtype)

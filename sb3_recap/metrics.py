@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_recap.buffers import EpisodeBuffer
+from sb3_recap.buffers import SOURCE_ROLLOUT, EpisodeBuffer
 from sb3_recap.labeling import DISCARDED, NEGATIVE, episode_layout, failure_points
 
 
@@ -30,7 +30,9 @@ def truly_bad_actions(buffer: EpisodeBuffer, tolerance: float = 0.0) -> np.ndarr
 
 def closest_approach_steps(buffer: EpisodeBuffer) -> np.ndarray:
     """K* of each episode: the step (state an action is taken in) of the smallest oracle distance, earliest on ties."""
-    return failure_points(-distances_before(buffer), buffer.episode_starts, buffer.episode_lengths)
+    before = distances_before(buffer)
+    known = np.where(np.isfinite(before), before, np.finfo(np.float64).max)  # a missing distance is never the closest
+    return failure_points(-known, buffer.episode_starts, buffer.episode_lengths)
 
 
 def _ratio(numerator: int, denominator: int) -> float:
@@ -88,3 +90,74 @@ def label_accuracy(
         "bad_fraction": _ratio(np.sum(bad), np.sum(considered)),
         "n_failed_episodes": int(failed_episode.sum()),
     }
+
+
+def _segment_count(mask: np.ndarray, episode_starts: np.ndarray) -> int:
+    """Number of runs of True in ``mask``, a run never continuing across an episode boundary."""
+    mask = np.asarray(mask, dtype=bool)
+    if len(mask) == 0:
+        return 0
+    previous = np.concatenate([[False], mask[:-1]])
+    previous[np.asarray(episode_starts, dtype=np.int64)] = False
+    return int(np.sum(mask & ~previous))
+
+
+def human_effort(buffer: EpisodeBuffer, episodes: np.ndarray | None = None) -> dict[str, float]:
+    """
+    What the human spent on the given episodes (default: all robot episodes, demonstrations excluded).
+
+    - ``interventions_per_episode``: expert-control segments per episode;
+    - ``expert_steps`` and ``expert_steps_per_episode``: steps the expert controlled;
+    - ``attention_steps`` and ``attention_fraction``: steps a human attended (passive: every step watched;
+      requests: responding and controlling);
+    - ``requests_per_episode``: accepted help requests per episode;
+    - ``paused_steps``: steps the robot held still waiting for a human.
+
+    :param buffer: the episodes.
+    :param episodes: boolean mask over episodes to count.
+    """
+    if episodes is None:
+        episodes = buffer.sources == SOURCE_ROLLOUT
+    episodes = np.asarray(episodes, dtype=bool)
+    steps = episodes[buffer.episode_index()] if buffer.n_steps else np.zeros(0, dtype=bool)
+    n_episodes = max(int(episodes.sum()), 1)
+    expert = buffer.interventions & steps
+    attention = buffer.attention & steps
+    return {
+        "interventions_per_episode": _segment_count(expert, buffer.episode_starts) / n_episodes,
+        "expert_steps": int(expert.sum()),
+        "expert_steps_per_episode": float(expert.sum()) / n_episodes,
+        "attention_steps": int(attention.sum()),
+        "attention_fraction": _ratio(int(attention.sum()), int(steps.sum())),
+        "requests_per_episode": float(np.sum(buffer.help_requested & steps)) / n_episodes,
+        "paused_steps": int(np.sum(buffer.paused & steps)),
+    }
+
+
+def fails_within(buffer: EpisodeBuffer, k: int) -> np.ndarray:
+    """Per step: its episode failed and ended within ``k`` steps of it (the event active requests should foresee)."""
+    episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    steps_left = buffer.episode_lengths[episode_of_step] - position
+    return ~buffer.successes[episode_of_step] & (steps_left <= k)
+
+
+def auroc(scores: np.ndarray, positives: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` for ``positives`` (Mann-Whitney, ties counted half); NaN if one class."""
+    scores, positives = np.asarray(scores, dtype=np.float64), np.asarray(positives, dtype=bool)
+    n_positive, n_negative = int(positives.sum()), int((~positives).sum())
+    if n_positive == 0 or n_negative == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    ranks = np.empty(len(scores))
+    sorted_scores = scores[order]
+    # average ranks over ties
+    _, first, counts = np.unique(sorted_scores, return_index=True, return_counts=True)
+    average = first + (counts - 1) / 2.0 + 1.0
+    ranks[order] = np.repeat(average, counts)
+    return float((ranks[positives].sum() - n_positive * (n_positive + 1) / 2.0) / (n_positive * n_negative))
+
+
+def uncertainty_auroc(buffer: EpisodeBuffer, uncertainties: np.ndarray, k: int = 10) -> float:
+    """AUROC of ``u(s)`` on the robot's own steps for "this episode fails within k steps"."""
+    robot = ~buffer.interventions & ~buffer.paused
+    return auroc(np.asarray(uncertainties)[robot], fails_within(buffer, k)[robot])

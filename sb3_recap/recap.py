@@ -17,8 +17,8 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_recap import calibration, metrics
 from sb3_recap import labeling as labeling_module
-from sb3_recap import metrics
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy
@@ -26,7 +26,8 @@ from sb3_recap.wrappers import InterventionWrapper, expert_action, load_expert
 
 SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
 
-INTERVENTION_MODES = ("none", "passive")
+INTERVENTION_MODES = ("none", "passive", "requests")
+THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
 FAILURE_MARGINS = ("hard", "soft")
 VALUE_TRAINING_DATA = ("all", "success")
 
@@ -90,8 +91,19 @@ class RECAP(BaseAlgorithm):
     :param margin_steps: soft margin length before K.
     :param margin_decay: soft margin decay per step, in (0, 1).
     :param value_training_data: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
-    :param intervention: ``"none"`` or ``"passive"`` (a human watching every step takes over by its own judgement);
-        needs an expert, and without one RECAP runs autonomously.
+    :param intervention: ``"none"``, ``"passive"`` (a human watching every step takes over by its own judgement) or
+        ``"requests"`` (active intervention requests: the robot pauses and asks when the value ensemble disagrees);
+        needs an expert: with ``expert=None`` RECAP runs autonomously (``"requests"`` then is an error).
+    :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta for ``intervention="requests"``:
+        the robot asks for help where the ensemble variance ``u(s) = Var_i V_i(s)`` exceeds it.
+    :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
+        robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
+        ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
+        that failed within ``failure_horizon`` steps would not have asked, on the last iteration's episodes
+        before the critics are refitted on them (held out).
+    :param target_request_rate: share of robot-controlled steps that should ask for help, in (0, 1).
+    :param target_false_negative_rate: allowed share of missed soon-failing states, in (0, 1).
+    :param failure_horizon: k of "fails within k steps" (calibration and the uncertainty AUROC).
     :param expert: the (scripted) human: anything with SB3's ``predict``, an import string
         ``"package.module:Class"``, or None (autonomous RECAP: no demonstrations, no corrections).
     :param expert_kwargs: keyword arguments for an expert given as an import string.
@@ -141,6 +153,11 @@ class RECAP(BaseAlgorithm):
         margin_decay: float = 0.5,
         value_training_data: str = "all",
         intervention: str = "passive",
+        threshold: float | str = "auto",
+        threshold_calibration: str = "request_rate",
+        target_request_rate: float = 0.02,
+        target_false_negative_rate: float = 0.2,
+        failure_horizon: int = 10,
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
@@ -179,6 +196,16 @@ class RECAP(BaseAlgorithm):
         _check_fraction("margin_decay", margin_decay)
         if intervention not in INTERVENTION_MODES:
             raise ValueError(f"intervention must be one of {INTERVENTION_MODES}, got {intervention!r}")
+        if intervention == "requests" and expert is None:
+            raise ValueError("intervention='requests' needs an expert to answer the requests")
+        if threshold != "auto" and not (
+            isinstance(threshold, (int, float)) and not isinstance(threshold, bool) and threshold >= 0
+        ):
+            raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
+        _check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
+        _check_fraction("target_request_rate", target_request_rate)
+        _check_fraction("target_false_negative_rate", target_false_negative_rate)
+        _check_positive_int("failure_horizon", failure_horizon)
         if max_episode_steps is not None:
             _check_positive_int("max_episode_steps", max_episode_steps)
         if demonstration_labels not in ("advantage", "positive"):
@@ -228,12 +255,20 @@ class RECAP(BaseAlgorithm):
         self.margin_decay = margin_decay
         self.value_training_data = value_training_data
         self.n_demo_episodes = n_demo_episodes
+        self.threshold = threshold
+        self.threshold_calibration = threshold_calibration
+        self.target_request_rate = target_request_rate
+        self.target_false_negative_rate = target_false_negative_rate
+        self.failure_horizon = failure_horizon
+        # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
+        self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
         self.demonstration_labels = demonstration_labels
         self.iteration = 0
         self.demonstrations_collected = False
         self.episode_buffer: EpisodeBuffer | None = None
         self.critics: ValueEnsemble | None = None
         self._in_progress: list[dict[str, Any]] = []
+        self._human_busy = np.zeros(0, dtype=bool)
         # the labels and values of the last train(), for inspection and the study's metrics
         self.last_labels: np.ndarray | None = None
         self.last_values: np.ndarray | None = None
@@ -321,6 +356,7 @@ class RECAP(BaseAlgorithm):
             "_rng",
             "last_labels",
             "last_values",
+            "_human_busy",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -365,9 +401,8 @@ class RECAP(BaseAlgorithm):
     # -- collection -----------------------------------------------------------------------------------------------
 
     def _new_episode_record(self) -> dict[str, list]:
-        record: dict[str, Any] = {
-            name: [] for name in ("observations", "actions", "rewards", "interventions", "attention", "distances")
-        }
+        fields = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
+        record: dict[str, Any] = {name: [] for name in fields}
         record["initial_distance"] = np.nan
         return record
 
@@ -381,6 +416,9 @@ class RECAP(BaseAlgorithm):
         assert self._last_obs is not None and self.episode_buffer is not None
         if len(self._in_progress) != env.num_envs:
             self._in_progress = [self._new_episode_record() for _ in range(env.num_envs)]
+        requesting = not demonstration and self.intervention == "requests" and self.corrections_enabled
+        if len(self._human_busy) != env.num_envs:
+            self._human_busy = np.zeros(env.num_envs, dtype=bool)
         self.policy.set_training_mode(False)
         callback.on_rollout_start()
         steps = finished = 0
@@ -393,9 +431,15 @@ class RECAP(BaseAlgorithm):
             else:
                 with th.no_grad():
                     # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
-                    actions = self.policy(th.as_tensor(observations, dtype=th.float32, device=self.device)).cpu().numpy()
+                    observations_t = th.as_tensor(observations, dtype=th.float32, device=self.device)
+                    actions = self.policy(observations_t).cpu().numpy()
+                    if requesting:  # u(s) from the same observation tensor, all members in one batched forward
+                        uncertainties = self.critics.member_values(observations_t).var(dim=0, unbiased=False).cpu().numpy()
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
-            reset_infos = getattr(env, "reset_infos", None) or [{}] * env.num_envs
+                if requesting:
+                    self._request_help(env, uncertainties)
+            # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)
+            reset_infos = getattr(env.unwrapped, "reset_infos", None) or [{}] * env.num_envs
             for index, record in enumerate(self._in_progress):
                 if not record["actions"]:  # an episode starts: the oracle distance at its reset, for the metrics
                     record["initial_distance"] = reset_infos[index].get("distance", np.nan)
@@ -414,6 +458,10 @@ class RECAP(BaseAlgorithm):
                 record["rewards"].append(rewards[index])
                 record["interventions"].append(intervened)
                 record["attention"].append(demonstration or bool(info.get("attention", False)))
+                record["help_requested"].append(bool(info.get("help_requested", False)))
+                record["paused"].append(bool(info.get("paused", False)))
+                busy = bool(info.get("paused", False) or info.get("intervention", False))
+                self._human_busy[index] = busy and not info.get("human_released", False) and not dones[index]
                 record["distances"].append(info.get("distance", np.nan))
                 if dones[index]:
                     finished += 1
@@ -424,6 +472,14 @@ class RECAP(BaseAlgorithm):
         callback.on_rollout_end()
         return True
 
+    def _request_help(self, env: VecEnv, uncertainties: np.ndarray) -> None:
+        """Ask for the human on every robot-controlled env whose ensemble disagreement exceeds the threshold."""
+        theta = self.uncertainty_threshold
+        for index in np.flatnonzero((uncertainties > theta) & ~self._human_busy):
+            reason = f"value ensemble disagrees: u={uncertainties[index]:.4f} > θ={theta:.4f}"
+            env.env_method("request_help", reason, priority=float(uncertainties[index]), indices=[int(index)])
+            self._human_busy[index] = True
+
     def _finish_episode(self, index: int, info: dict[str, Any], source: int) -> None:
         if "is_success" not in info:
             raise ValueError(
@@ -431,7 +487,6 @@ class RECAP(BaseAlgorithm):
                 "this env does not provide it"
             )
         record = self._in_progress[index]
-        length = len(record["actions"])
         self.episode_buffer.add(
             Episode(
                 observations=np.asarray(record["observations"], dtype=np.float32),
@@ -439,7 +494,8 @@ class RECAP(BaseAlgorithm):
                 rewards=np.asarray(record["rewards"], dtype=np.float64),
                 interventions=np.asarray(record["interventions"], dtype=bool),
                 attention=np.asarray(record["attention"], dtype=bool),
-                help_requested=np.zeros(length, dtype=bool),
+                help_requested=np.asarray(record["help_requested"], dtype=bool),
+                paused=np.asarray(record["paused"], dtype=bool),
                 distances=np.asarray(record["distances"], dtype=np.float64),
                 success=bool(info["is_success"]),
                 truncated=bool(info.get("TimeLimit.truncated", False)),
@@ -487,9 +543,8 @@ class RECAP(BaseAlgorithm):
                 ]
             )
         forced_positive = self.forced_positive_steps()
-        indicator, threshold = labeling_module.binarize_advantages(
-            advantages, self.positive_fraction, eligible=~forced_positive
-        )
+        eligible = ~forced_positive & ~buffer.paused
+        indicator, threshold = labeling_module.binarize_advantages(advantages, self.positive_fraction, eligible=eligible)
         labels = labeling_module.label_steps(
             indicator,
             forced_positive,
@@ -501,6 +556,7 @@ class RECAP(BaseAlgorithm):
             success_labels=self.success_labels,
             failure_point_smoothing=self.failure_point_smoothing,
         )
+        labels[buffer.paused] = labeling_module.DISCARDED  # nobody chose the hold action while waiting for the human
         return advantages, labels, threshold
 
     def loss_weights(self, labels: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -562,9 +618,17 @@ class RECAP(BaseAlgorithm):
         policy_steps = self.policy_gradient_steps if policy_gradient_steps is None else policy_gradient_steps
         critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
         targets = self.value_targets()
+        calibrating = self.intervention == "requests" and self.threshold == "auto"
+        if calibrating and self.threshold_calibration == "false_negative_rate" and self.iteration > 0:
+            # held out: the newest episodes, scored by the critics before they are refitted on them
+            self.uncertainty_threshold = self._calibrate_false_negative_rate()
         fit_on = self.value_training_steps()
         value_loss = self.critics.fit(buffer.observations[fit_on], targets[fit_on], critic_steps, self.batch_size, self._rng)
-        values, _, _ = self.critics.values(buffer.observations)
+        values, uncertainties, _ = self.critics.values(buffer.observations)
+        if calibrating and (self.threshold_calibration == "request_rate" or self.iteration == 0):
+            self.uncertainty_threshold = calibration.threshold_for_request_rate(
+                uncertainties[self._recent_robot_steps()], self.target_request_rate
+            )
         advantages, labels, threshold = self.compute_labels(values, targets)
         if self.iteration == 0:
             labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
@@ -585,12 +649,36 @@ class RECAP(BaseAlgorithm):
             "recap/buffer_episodes": buffer.n_episodes,
             "recap/buffer_steps": buffer.n_steps,
         }
+        if self.intervention == "requests":
+            recent = self._recent_robot_steps()
+            figures["human/threshold"] = self.uncertainty_threshold
+            figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
+            figures["human/false_negative_rate"] = calibration.false_negative_rate(
+                uncertainties[recent], metrics.fails_within(buffer, self.failure_horizon)[recent], self.uncertainty_threshold
+            )
         if self.iteration > 0 and np.isfinite(buffer.distances).any():
             accuracy = metrics.label_accuracy(buffer, labels, values, smoothing=self.failure_point_smoothing)
             figures.update({f"labels/{key}": value for key, value in accuracy.items()})
         for key, value in figures.items():
             self.logger.record(key, value)
         return figures
+
+    def _recent_robot_steps(self) -> np.ndarray:
+        """Robot-controlled steps of the newest iteration's episodes (the demonstrations' before any iteration)."""
+        buffer = self.episode_buffer
+        episode_of_step = buffer.episode_index()
+        if self.iteration == 0:
+            return buffer.sources[episode_of_step] == SOURCE_DEMONSTRATION
+        recent = buffer.iterations[episode_of_step] == buffer.iterations.max()
+        return recent & ~buffer.interventions & ~buffer.paused
+
+    def _calibrate_false_negative_rate(self) -> float:
+        buffer = self.episode_buffer
+        recent = self._recent_robot_steps()
+        _, uncertainties, _ = self.critics.values(buffer.observations[recent])
+        fails_soon = metrics.fails_within(buffer, self.failure_horizon)[recent]
+        theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, self.target_false_negative_rate)
+        return theta if np.isfinite(theta) else self.uncertainty_threshold
 
     def value_training_steps(self) -> np.ndarray:
         """Steps the value ensemble is fitted on: all, or (``value_training_data="success"``) successful episodes'."""
@@ -611,9 +699,14 @@ class RECAP(BaseAlgorithm):
         rollout = recent & (buffer.sources == SOURCE_ROLLOUT)
         episode_of_step = buffer.episode_index()
         human = buffer.interventions & rollout[episode_of_step]
-        n_rollout = int(rollout.sum())
-        self.logger.record("recap/interventions_per_episode", _count_takeovers(buffer, rollout) / max(n_rollout, 1))
+        effort = metrics.human_effort(buffer, rollout)
+        self.logger.record("recap/interventions_per_episode", effort["interventions_per_episode"])
         self.logger.record("recap/human_steps", int(human.sum()))
+        for key, value in effort.items():
+            self.logger.record(f"human/{key}", value)
+        robot_steps = ~buffer.interventions & ~buffer.paused & rollout[episode_of_step]
+        request_rate = float(np.sum(buffer.help_requested & robot_steps)) / max(int(robot_steps.sum()), 1)
+        self.logger.record("human/request_rate", request_rate)
         self.logger.record("recap/human_steps_total", int(buffer.interventions.sum()))
         self.logger.record("recap/iteration", self.iteration)
 
@@ -712,13 +805,3 @@ def _is_wrapped(env: gym.Env, wrapper_class: type[gym.Wrapper]) -> bool:
             return True
         env = env.env
     return False
-
-
-def _count_takeovers(buffer: EpisodeBuffer, episodes: np.ndarray) -> int:
-    """Number of separate expert segments in the given episodes."""
-    count = 0
-    for index in np.flatnonzero(episodes):
-        start, length = buffer.episode_starts[index], buffer.episode_lengths[index]
-        flags = buffer.interventions[start : start + length].astype(np.int8)
-        count += int(np.sum(np.diff(np.concatenate([[0], flags])) == 1))
-    return count

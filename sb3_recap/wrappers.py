@@ -8,7 +8,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-TRIGGERS = ("passive",)
+TRIGGERS = ("passive", "requests")
 
 
 def load_expert(expert: Any, expert_kwargs: dict[str, Any] | None = None) -> Any:
@@ -51,27 +51,42 @@ def expert_action(expert: Any, observation: np.ndarray, action_space: gym.spaces
     return np.clip(action, action_space.low, action_space.high)
 
 
+ROBOT, WAITING, PAUSED, EXPERT = "robot", "waiting", "paused", "expert"
+
+
 class InterventionWrapper(gym.Wrapper):
     """
-    A human expert beside the robot, who takes control by its own judgement and hands it back.
+    A human expert beside the robot, who takes control and hands it back; the expert's steps are recorded.
 
     ``trigger="passive"``: the human watches every step (``info["attention"]`` is always True) and takes over when
     the robot makes no progress (the best distance to the goal has not improved by ``progress_tolerance`` in
     ``patience`` steps) or when a push sent it away (the distance grew by ``drift_tolerance`` since the last
-    disturbance). The expert then controls for at least ``min_takeover_steps`` and at most ``max_takeover_steps``,
-    handing back once it has halved the distance it took over at.
+    disturbance).
+
+    ``trigger="requests"``: nobody watches; the algorithm calls :meth:`request_help` (through ``env_method``, which
+    works across SubprocVecEnv) when it is unsure. The robot then pauses (``pause_action``, by default zeros: hold
+    the joint targets) for ``response_delay`` steps while the human comes, and the expert takes over. With
+    ``defer=True`` (a fleet with fewer humans than robots) the robot waits, paused, until :meth:`grant_human`.
+    Attention is counted only while the human responds or controls.
+
+    In both, the expert controls for at least ``min_takeover_steps`` and at most ``max_takeover_steps``, handing
+    back once it has halved the distance it took over at. An episode end or a reset ends any takeover.
 
     ``info`` gains ``intervention`` (the expert chose this step's action), ``executed_action`` (the action actually
-    executed), ``attention`` (a human watched this step) and ``takeover`` (a takeover began after this step).
+    executed), ``attention`` (a human attended this step), ``paused`` (the robot held still, waiting for a human),
+    ``takeover`` (a passive takeover begins with the next step), ``help_requested`` and ``help_reason`` (a request
+    was accepted on this step, and why) and ``human_released`` (the human handed back after this step).
 
     :param env: the environment; its ``info`` must carry ``distance`` (or ``progress_key``) for the human to judge.
     :param expert: anything with SB3's ``predict``, or an import string.
-    :param trigger: ``"passive"``.
-    :param patience: steps without progress before the human steps in.
-    :param progress_tolerance: improvement of the best distance that counts as progress.
-    :param drift_tolerance: growth of the distance after a push that makes the human step in.
+    :param trigger: ``"passive"`` or ``"requests"``.
+    :param patience: passive: steps without progress before the human steps in.
+    :param progress_tolerance: passive: improvement of the best distance that counts as progress.
+    :param drift_tolerance: passive: growth of the distance after a push that makes the human step in.
+    :param response_delay: requests: steps the robot stays paused before the expert acts.
     :param min_takeover_steps: shortest takeover.
     :param max_takeover_steps: longest takeover.
+    :param pause_action: the action that holds the robot still (zeros by default).
     :param progress_key: the ``info`` key the human judges by.
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     """
@@ -84,8 +99,10 @@ class InterventionWrapper(gym.Wrapper):
         patience: int = 10,
         progress_tolerance: float = 0.01,
         drift_tolerance: float = 0.05,
+        response_delay: int = 2,
         min_takeover_steps: int = 5,
         max_takeover_steps: int = 25,
+        pause_action: np.ndarray | None = None,
         progress_key: str = "distance",
         expert_kwargs: dict[str, Any] | None = None,
     ):
@@ -100,6 +117,12 @@ class InterventionWrapper(gym.Wrapper):
             )
         if patience < 1:
             raise ValueError(f"patience must be >= 1, got {patience}")
+        if response_delay < 0:
+            raise ValueError(f"response_delay must be >= 0, got {response_delay}")
+        self.pause_action = np.zeros(env.action_space.shape, dtype=np.float32) if pause_action is None else pause_action
+        self.pause_action = np.asarray(self.pause_action, dtype=np.float32)
+        if self.pause_action.shape != env.action_space.shape:
+            raise ValueError(f"pause_action has shape {self.pause_action.shape}, the action space {env.action_space.shape}")
         self.expert = load_expert(expert, expert_kwargs)
         if self.expert is None:
             raise ValueError("InterventionWrapper needs an expert")
@@ -107,82 +130,144 @@ class InterventionWrapper(gym.Wrapper):
         self.patience = patience
         self.progress_tolerance = progress_tolerance
         self.drift_tolerance = drift_tolerance
+        self.response_delay = response_delay
         self.min_takeover_steps = min_takeover_steps
         self.max_takeover_steps = max_takeover_steps
         self.progress_key = progress_key
         self.enabled = True
         self.expert_control = False  # a demonstration: the expert controls every step
         self._last_obs: np.ndarray | None = None
-        self._reset_judgement()
+        self._distance = np.inf
+        self._reset_state()
 
-    def _reset_judgement(self) -> None:
-        self._in_takeover = False
-        self._takeover_steps = 0
+    def _reset_state(self) -> None:
+        self.mode = ROBOT
+        self._mode_steps = 0
         self._takeover_distance = np.inf
         self._best_distance = np.inf
         self._steps_since_progress = 0
         self._distance_at_push: float | None = None
+        self._pending_request: str | None = None
+
+    @property
+    def in_takeover(self) -> bool:
+        """A human has been asked for or is in control (waiting, responding or controlling)."""
+        return self.mode != ROBOT
 
     def set_enabled(self, enabled: bool) -> None:
-        """Switch the human's own judgement on or off (``env_method`` works across SubprocVecEnv)."""
+        """Switch interventions on or off (``env_method`` works across SubprocVecEnv)."""
         self.enabled = bool(enabled)
         if not self.enabled:
-            self._in_takeover = False
+            self.mode = ROBOT
 
     def set_expert_control(self, expert_control: bool) -> None:
         """Let the expert control every step (demonstrations) or give control back to the robot."""
         self.expert_control = bool(expert_control)
 
+    def request_help(self, reason: str = "", defer: bool = False, priority: float = 0.0) -> bool:
+        """
+        Ask for the human (``trigger="requests"``): the robot pauses from the next step on. Ignored while a human
+        is already asked for or in control.
+
+        :param reason: a short human-readable reason, reported in ``info["help_reason"]``.
+        :param defer: wait, paused, for :meth:`grant_human` instead of the human coming at once (fleets).
+        :param priority: how urgent the request is; a fleet serves the highest first, a single robot ignores it.
+        :return: whether the request was accepted.
+        """
+        if self.trigger != "requests":
+            raise RuntimeError(f"request_help needs trigger='requests', this wrapper's trigger is {self.trigger!r}")
+        if not self.enabled or self.expert_control or self.in_takeover:
+            return False
+        self._set_mode(WAITING if defer else PAUSED)
+        where = f" at {self.progress_key} {self._distance:.2f} m" if np.isfinite(self._distance) else ""
+        self._pending_request = (reason or "help requested") + where
+        return True
+
+    def grant_human(self) -> None:
+        """A human becomes free for a waiting robot: the response delay starts."""
+        if self.mode == WAITING:
+            self._set_mode(PAUSED)
+
+    def _set_mode(self, mode: str) -> None:
+        self.mode = mode
+        self._mode_steps = 0
+        if mode == EXPERT:
+            self._takeover_distance = self._distance
+        if mode == PAUSED and self.response_delay == 0:
+            self._set_mode(EXPERT)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs = obs
-        self._reset_judgement()
-        self._best_distance = float(info.get(self.progress_key, np.inf))
-        info.update(intervention=False, attention=self.enabled, takeover=False)
+        self._reset_state()
+        self._distance = self._best_distance = float(info.get(self.progress_key, np.inf))
+        info.update(intervention=False, attention=self.enabled and self.trigger == "passive", paused=False, takeover=False)
         return obs, info
 
     def step(self, action: np.ndarray):
         if self._last_obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        intervention = self.expert_control or (self.enabled and self._in_takeover)
+        mode = ROBOT if not self.enabled else self.mode
+        intervention = self.expert_control or mode == EXPERT
+        paused = not self.expert_control and mode in (WAITING, PAUSED)
         if intervention:
             action = expert_action(self.expert, self._last_obs, self.action_space)
+        elif paused:
+            action = self.pause_action
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._last_obs = obs
-        takeover = False
+        if self.progress_key not in info:
+            raise KeyError(f"the human judges progress by info[{self.progress_key!r}], which this env does not provide")
+        self._distance = float(info[self.progress_key])
+        if self.trigger == "passive":
+            attention = self.enabled or self.expert_control
+        else:
+            attention = self.expert_control or mode in (PAUSED, EXPERT)
+        released = takeover = False
         if self.enabled and not self.expert_control:
-            takeover = self._judge(info)
+            released, takeover = self._advance(mode, bool(info.get("disturbed", False)))
+        if terminated or truncated:
+            released = released or mode in (PAUSED, EXPERT)
         info.update(
             intervention=bool(intervention),
             executed_action=np.asarray(action, dtype=np.float32),
-            attention=bool(self.enabled or self.expert_control),
+            attention=bool(attention),
+            paused=bool(paused),
             takeover=takeover,
+            human_released=bool(released),
         )
+        if self._pending_request is not None:
+            info.update(help_requested=True, help_reason=self._pending_request)
+            self._pending_request = None
         return obs, reward, terminated, truncated, info
 
-    def _judge(self, info: dict[str, Any]) -> bool:
-        """Update the human's view after a step; True when a takeover begins with the next step."""
-        if self.progress_key not in info:
-            raise KeyError(f"the passive human judges by info[{self.progress_key!r}], which this env does not provide")
-        distance = float(info[self.progress_key])
-        if self._in_takeover:
-            self._takeover_steps += 1
+    def _advance(self, mode: str, disturbed: bool) -> tuple[bool, bool]:
+        """Move the state machine on after a step; returns (the human handed back, a passive takeover begins)."""
+        self._mode_steps += 1
+        distance = self._distance
+        if mode == PAUSED and self._mode_steps >= self.response_delay:
+            self._set_mode(EXPERT)
+        elif mode == EXPERT:
             recovered = distance <= 0.5 * self._takeover_distance
-            long_enough = self._takeover_steps >= self.min_takeover_steps
-            if self._takeover_steps >= self.max_takeover_steps or (long_enough and recovered):
-                self._in_takeover = False
+            long_enough = self._mode_steps >= self.min_takeover_steps
+            if self._mode_steps >= self.max_takeover_steps or (long_enough and recovered):
+                self._set_mode(ROBOT)
                 self._best_distance, self._steps_since_progress, self._distance_at_push = distance, 0, None
-            return False
+                return True, False
+        elif mode == ROBOT and self.trigger == "passive":
+            return False, self._judge(distance, disturbed)
+        return False, False
+
+    def _judge(self, distance: float, disturbed: bool) -> bool:
+        """The passive human's view after a robot step; True when it takes over from the next step."""
         if distance < self._best_distance - self.progress_tolerance:
             self._best_distance, self._steps_since_progress = distance, 0
         else:
             self._steps_since_progress += 1
-        if info.get("disturbed"):
+        if disturbed:
             self._distance_at_push = distance
         drifted = self._distance_at_push is not None and distance > self._distance_at_push + self.drift_tolerance
         if self._steps_since_progress >= self.patience or drifted:
-            self._in_takeover = True
-            self._takeover_steps = 0
-            self._takeover_distance = distance
+            self._set_mode(EXPERT)
             return True
         return False

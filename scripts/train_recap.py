@@ -6,13 +6,10 @@ python scripts/train_recap.py [--timesteps 20000] [--seed 0] [--output logs/reca
 import argparse
 import pathlib
 
-import gymnasium as gym
-import numpy as np
-from stable_baselines3.common.evaluation import evaluate_policy
-
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.envs import ReachExpert
+from sb3_recap.evaluation import evaluate_success_rate
 
 
 def main() -> None:
@@ -30,19 +27,9 @@ def main() -> None:
     model.save(output)
     buffer_path = model.save_episode_buffer(output.with_name(output.name + "_episodes"))
 
-    env = gym.make("RecapReach-v0")
-    env.reset(seed=10_000 + args.seed)
-    successes = []
-    evaluate_policy(
-        model,
-        env,
-        n_eval_episodes=args.eval_episodes,
-        deterministic=True,
-        warn=False,
-        callback=lambda local_vars, _: successes.append(local_vars["info"]["is_success"]) if local_vars["done"] else None,
-    )
+    success = evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + args.seed)
     human = int(model.episode_buffer.interventions.sum())
-    print(f"\nevaluation: success rate {np.mean(successes):.2f} over {args.eval_episodes} episodes (deterministic, no human)")
+    print(f"\nevaluation: success rate {success:.2f} over {args.eval_episodes} episodes (deterministic, no human)")
     print(f"training: {model.num_timesteps} env steps, {human} of them by the expert, {model.iteration} iterations")
     print(f"model saved to {output}.zip, episodes to {buffer_path}")
 

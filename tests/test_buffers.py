@@ -155,7 +155,7 @@ def test_unknown_attribute_raises_attribute_error():
 
 def test_nbytes_counts_steps():
     buffer = filled_buffer()
-    step_bytes = 10 * (OBS_DIM * 4 + ACT_DIM * 4 + 8 + 3 * 1 + 8)
+    step_bytes = 10 * (OBS_DIM * 4 + ACT_DIM * 4 + 8 + 4 * 1 + 8)  # four bool flags per step
     assert buffer.nbytes() == step_bytes + 8 * len(EPISODE_FIELDS) * 3
 
 

@@ -471,9 +471,7 @@ def test_smooth_values_hand_made():
 @PROPERTY_SETTINGS
 @given(
     st.lists(st.integers(1, 10), min_size=1, max_size=6).flatmap(
-        lambda lengths: st.tuples(
-            st.just(lengths), st.lists(st.floats(-1, 0), min_size=sum(lengths), max_size=sum(lengths))
-        )
+        lambda lengths: st.tuples(st.just(lengths), st.lists(st.floats(-1, 0), min_size=sum(lengths), max_size=sum(lengths)))
     ),
     st.sampled_from([3, 5, 7, 21]),
 )
@@ -501,7 +499,9 @@ def layout_and_values(draw, value=tie_prone_value, min_episodes=0):
 def test_failure_points_match_per_episode_failure_point(case):
     lengths, values = case
     got = failure_points(values, starts_of(lengths), np.array(lengths, dtype=np.int64))
-    expected = [failure_point(values[start : start + length]) for start, length in zip(starts_of(lengths), lengths)]
+    expected = [
+        failure_point(values[start : start + length]) for start, length in zip(starts_of(lengths), lengths, strict=True)
+    ]
     assert got.shape == (len(lengths),)
     np.testing.assert_array_equal(got, expected)
 
@@ -513,7 +513,9 @@ def test_smoothed_failure_points_match_per_episode_loop(case, window):
     lengths, values = case
     got = failure_points(values, starts_of(lengths), np.array(lengths, dtype=np.int64), smoothing=window)
     smoothed = reference_smooth(values, lengths, window)
-    expected = [failure_point(smoothed[start : start + length]) for start, length in zip(starts_of(lengths), lengths)]
+    expected = [
+        failure_point(smoothed[start : start + length]) for start, length in zip(starts_of(lengths), lengths, strict=True)
+    ]
     np.testing.assert_array_equal(got, expected)
 
 
@@ -563,9 +565,7 @@ def test_failure_point_rise_then_fall(success_labels, indicator):
 @pytest.mark.parametrize("smoothing", [None, 3])
 def test_failure_point_drift_away_is_all_negative(success_labels, smoothing):
     case = one_episode(DRIFT_AWAY, success=False)
-    labels = label_steps(
-        **case, labeling="failure_point", success_labels=success_labels, failure_point_smoothing=smoothing
-    )
+    labels = label_steps(**case, labeling="failure_point", success_labels=success_labels, failure_point_smoothing=smoothing)
     np.testing.assert_array_equal(labels, [NEGATIVE] * 4)
     assert not np.any(labels == DISCARDED)
 
@@ -653,6 +653,8 @@ def test_failure_point_smoothing_stays_inside_episodes():
         ),
         # falls from K = 0: 0.5, 0 (the value rises), 0.375, 0.125 -> floor where it rises
         ([-0.25, -0.75, -0.5, -0.875], 0, [1.0, 0.1, 0.1 + 0.9 * 0.75, 0.1 + 0.9 * 0.25], [0, 0, 0, 0]),
+        # the steepest fall (0.625 at step 0) comes before K = 2: the scale is the steepest fall from K on (0.5)
+        ([-0.25, -0.875, -0.125, -0.375, -0.5], 2, [0.25, 0.5, 0.55, 0.325, 1.0], [1, 1, 0, 0, 0]),
         # K at the last step: its own fall (-0.5 against -1) is the steepest
         ([-0.75, -0.625, -0.5], 2, [0.25, 0.5, 1.0], [1, 1, 0]),
     ],
@@ -714,7 +716,7 @@ def test_soft_negative_weights_properties(case):
     )
     assert weights.shape == values.shape and in_margin.shape == values.shape
     assert np.all((weights >= 0.0) & (weights <= 1.0))
-    for start, length, success, k_episode in zip(starts_of(lengths), lengths, successes, k):
+    for start, length, success, k_episode in zip(starts_of(lengths), lengths, successes, k, strict=True):
         w, margin, v = weights[start : start + length], in_margin[start : start + length], values[start : start + length]
         if success:
             np.testing.assert_array_equal(w, 1.0)

@@ -225,3 +225,255 @@ def test_wrapper_in_vec_envs(vec_env_cls):
         assert not np.allclose(infos[0]["executed_action"], 0.0)
     finally:
         env.close()
+
+
+# -- active requests (trigger="requests"): request -> pause for response_delay steps -> expert -> hand back -----------
+
+ROBOT_ACTION = np.full(2, -0.25, dtype=np.float32)
+ZEROS = np.zeros(2, dtype=np.float32)
+
+
+def steps(wrapper, n_steps):
+    """Step without resetting first; stops at an episode end."""
+    infos = []
+    for _ in range(n_steps):
+        _, _, terminated, truncated, info = wrapper.step(ROBOT_ACTION)
+        infos.append(info)
+        if terminated or truncated:
+            break
+    return infos
+
+
+def indices(infos, key):
+    return [index for index, info in enumerate(infos) if info.get(key, False)]
+
+
+def requests_wrapper(distances, episode_length=None, expert=None, **kwargs):
+    env = ScriptedDistanceEnv(distances, episode_length=episode_length)
+    wrapper = InterventionWrapper(env, expert or FakeExpert(), trigger="requests", **kwargs)
+    return env, wrapper
+
+
+def test_request_pause_takeover_hand_back():
+    # distances[t] after step t (t = index + 1); the request comes after two robot steps, at 0.8
+    distances = [1.0, 0.9, 0.8, 0.8, 0.8, 0.5, 0.35, 0.3, 0.3, 0.3, 0.3]
+    expert = FakeExpert()
+    env, wrapper = requests_wrapper(
+        distances, expert=expert, response_delay=2, min_takeover_steps=3, max_takeover_steps=10
+    )
+    wrapper.reset(seed=0)
+    infos = steps(wrapper, 2)
+    assert wrapper.request_help("unsure") is True
+    infos += steps(wrapper, 20)
+    assert len(infos) == 10
+    # indices 2, 3 paused (response delay 2); the expert takes over at 0.8 (after index 3) and acts from index 4;
+    # 0.35 <= 0.4 after index 5 is only its 2nd step (< min 3), so it hands back after index 6
+    assert indices(infos, "paused") == [2, 3]
+    assert indices(infos, "intervention") == [4, 5, 6]
+    assert indices(infos, "attention") == [2, 3, 4, 5, 6]
+    assert indices(infos, "human_released") == [6]
+    assert indices(infos, "help_requested") == [2]
+    assert "help_reason" not in infos[3] and "help_reason" not in infos[1]
+    assert "unsure" in infos[2]["help_reason"] and "at distance 0.80 m" in infos[2]["help_reason"]
+    assert not any(flags(infos, "takeover"))  # "takeover" is the passive human's flag
+    expected = [ROBOT_ACTION] * 2 + [ZEROS] * 2 + [EXPERT_ACTION] * 3 + [ROBOT_ACTION] * 3
+    for index, action in enumerate(expected):
+        np.testing.assert_array_equal(env.received_actions[index], action)
+        np.testing.assert_array_equal(infos[index]["executed_action"], action)
+    assert expert.calls == 3  # not asked during the pause
+
+
+def test_request_max_takeover_steps_hands_back_without_recovery():
+    env, wrapper = requests_wrapper([1.0] * 20, response_delay=1, min_takeover_steps=2, max_takeover_steps=4)
+    wrapper.reset(seed=0)
+    assert wrapper.request_help("stuck")
+    infos = steps(wrapper, 10)
+    assert indices(infos, "paused") == [0]
+    assert indices(infos, "intervention") == [1, 2, 3, 4]
+    assert indices(infos, "human_released") == [4]
+    assert not any(flags(infos[5:], "attention"))
+
+
+def test_request_while_asked_or_in_control_is_ignored():
+    distances = [1.0] * 4 + [0.4] * 16
+    _, wrapper = requests_wrapper(distances, response_delay=2, min_takeover_steps=2, max_takeover_steps=10)
+    wrapper.reset(seed=0)
+    assert wrapper.request_help("first") is True
+    assert wrapper.request_help("again") is False  # before any step
+    infos = steps(wrapper, 1)
+    assert wrapper.request_help("during the pause") is False
+    infos += steps(wrapper, 2)
+    assert infos[-1]["intervention"]
+    assert wrapper.request_help("during the takeover") is False
+    infos += steps(wrapper, 5)
+    # paused 0, 1; expert 2, 3 (takeover at 1.0, 0.4 <= 0.5 after its 2nd step); no extra pause or request
+    assert indices(infos, "paused") == [0, 1]
+    assert indices(infos, "intervention") == [2, 3]
+    assert indices(infos, "help_requested") == [0]
+    assert "first" in infos[0]["help_reason"]
+    assert indices(infos, "human_released") == [3]
+    assert wrapper.request_help("after hand back") is True  # back with the robot: a new request is accepted
+    infos = steps(wrapper, 1)
+    assert infos[0]["paused"] and infos[0]["help_requested"] and "after hand back" in infos[0]["help_reason"]
+
+
+def test_request_ignored_while_disabled_or_under_expert_control():
+    _, wrapper = requests_wrapper([1.0] * 10)
+    wrapper.reset(seed=0)
+    wrapper.set_enabled(False)
+    assert wrapper.request_help("disabled") is False
+    assert not any(flags(steps(wrapper, 3), "paused"))
+    wrapper.set_enabled(True)
+    wrapper.set_expert_control(True)
+    assert wrapper.request_help("demonstrating") is False
+    infos = steps(wrapper, 3)
+    assert all(flags(infos, "intervention")) and not any(flags(infos, "paused"))
+
+
+@pytest.mark.parametrize("response_delay", [1, 10])  # the episode ends inside the takeover / inside the pause
+def test_episode_end_during_request_releases_and_resets(response_delay):
+    _, wrapper = requests_wrapper(
+        [1.0] * 10, episode_length=5, response_delay=response_delay, min_takeover_steps=5, max_takeover_steps=10
+    )
+    wrapper.reset(seed=0)
+    assert wrapper.request_help("why")
+    infos = steps(wrapper, 10)
+    assert len(infos) == 5
+    assert indices(infos, "human_released") == [4]  # only on the final step
+    assert all(flags(infos, "attention"))
+    if response_delay == 1:
+        assert indices(infos, "intervention") == [1, 2, 3, 4]
+    else:
+        assert indices(infos, "paused") == [0, 1, 2, 3, 4]
+    _, reset_info = wrapper.reset(seed=0)
+    assert not reset_info["paused"] and not reset_info["intervention"] and not reset_info["attention"]
+    assert not wrapper.in_takeover
+    infos = steps(wrapper, 4)
+    for key in ("paused", "intervention", "attention", "human_released", "help_requested"):
+        assert indices(infos, key) == [], key
+
+
+@pytest.mark.parametrize("steps_before_reset", [0, 1, 3])  # pending request / paused / in takeover
+def test_reset_mid_request_returns_to_robot(steps_before_reset):
+    env, wrapper = requests_wrapper([1.0] * 20, response_delay=2, min_takeover_steps=5, max_takeover_steps=10)
+    wrapper.reset(seed=0)
+    assert wrapper.request_help("why")
+    before = steps(wrapper, steps_before_reset)
+    if steps_before_reset == 3:
+        assert before[-1]["intervention"]
+    elif steps_before_reset == 1:
+        assert before[-1]["paused"]
+    wrapper.reset(seed=0)
+    infos = steps(wrapper, 4)
+    assert indices(infos, "paused") == [] and indices(infos, "intervention") == []
+    assert indices(infos, "attention") == [] and indices(infos, "help_requested") == []
+    for action in env.received_actions[steps_before_reset:]:
+        np.testing.assert_array_equal(action, ROBOT_ACTION)
+    assert wrapper.request_help("a fresh request") is True
+
+
+def test_zero_response_delay_goes_straight_to_the_expert():
+    distances = [1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.3, 0.3]
+    env, wrapper = requests_wrapper(distances, response_delay=0, min_takeover_steps=1, max_takeover_steps=10)
+    wrapper.reset(seed=0)
+    steps(wrapper, 1)
+    assert wrapper.request_help("now")  # at 0.8
+    infos = steps(wrapper, 6)
+    # expert from the first step after the request; 0.4 <= 0.5 * 0.8 after its 3rd step -> hands back
+    assert indices(infos, "paused") == []
+    assert indices(infos, "intervention") == [0, 1, 2]
+    assert indices(infos, "attention") == [0, 1, 2]
+    assert indices(infos, "human_released") == [2]
+    assert indices(infos, "help_requested") == [0] and "at distance 0.80 m" in infos[0]["help_reason"]
+    np.testing.assert_array_equal(env.received_actions[1], EXPERT_ACTION)
+
+
+def test_deferred_request_waits_for_grant_human():
+    expert = FakeExpert()
+    env, wrapper = requests_wrapper(
+        [1.0] * 20, expert=expert, response_delay=2, min_takeover_steps=2, max_takeover_steps=2
+    )
+    wrapper.reset(seed=0)
+    wrapper.grant_human()  # nothing to grant: stays with the robot
+    assert not wrapper.in_takeover
+    assert wrapper.request_help("queued", defer=True) is True
+    infos = steps(wrapper, 3)
+    assert wrapper.request_help("again", defer=True) is False
+    # waiting: paused, but no human attends yet (and none arrives without grant_human)
+    assert flags(infos, "paused") == [True] * 3
+    assert flags(infos, "attention") == [False] * 3
+    assert flags(infos, "intervention") == [False] * 3
+    assert indices(infos, "help_requested") == [0] and "queued" in infos[0]["help_reason"]
+    wrapper.grant_human()
+    infos = steps(wrapper, 6)
+    assert indices(infos, "paused") == [0, 1]
+    assert indices(infos, "attention") == [0, 1, 2, 3]
+    assert indices(infos, "intervention") == [2, 3]
+    assert indices(infos, "human_released") == [3]
+    assert indices(infos, "help_requested") == []  # reported once, when the request was made
+    assert expert.calls == 2
+    for action in env.received_actions[:5]:
+        np.testing.assert_array_equal(action, ZEROS)
+
+
+def test_requests_without_a_request_nobody_attends():
+    _, wrapper = requests_wrapper([1.0] * 30)  # never makes progress: a passive human would step in
+    _, reset_info = wrapper.reset(seed=0)
+    assert reset_info["attention"] is False
+    infos = steps(wrapper, 29)
+    assert len(infos) == 29
+    for key in ("attention", "intervention", "paused", "takeover", "human_released", "help_requested"):
+        assert indices(infos, key) == [], key
+
+
+def test_custom_pause_action_is_sent_while_paused():
+    pause = np.array([0.1, -0.1], dtype=np.float32)
+    env, wrapper = requests_wrapper([1.0] * 10, response_delay=2, pause_action=pause)
+    wrapper.reset(seed=0)
+    wrapper.request_help()
+    infos = steps(wrapper, 2)
+    assert flags(infos, "paused") == [True, True]
+    assert infos[0]["help_reason"] == "help requested at distance 1.00 m"
+    for index in range(2):
+        np.testing.assert_array_equal(env.received_actions[index], pause)
+        np.testing.assert_array_equal(infos[index]["executed_action"], pause)
+
+
+def test_request_help_on_a_passive_wrapper_raises():
+    wrapper = InterventionWrapper(ScriptedDistanceEnv([1.0] * 5), FakeExpert())
+    wrapper.reset(seed=0)
+    with pytest.raises(RuntimeError, match="requests"):
+        wrapper.request_help("why")
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"pause_action": np.zeros(3, dtype=np.float32)}, "pause_action"),
+        ({"pause_action": np.zeros((1, 2), dtype=np.float32)}, "pause_action"),
+        ({"response_delay": -1}, "response_delay"),
+    ],
+)
+def test_bad_request_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        InterventionWrapper(ScriptedDistanceEnv([1.0] * 5), FakeExpert(), trigger="requests", **kwargs)
+
+
+def test_env_method_request_pauses_only_that_env():
+    def make():
+        return InterventionWrapper(ScriptedDistanceEnv([1.0] * 20), FakeExpert(), trigger="requests", response_delay=2)
+
+    env = DummyVecEnv([make, make])
+    try:
+        env.reset()
+        assert env.env_method("request_help", "why", indices=[1]) == [True]
+        actions = np.tile(ROBOT_ACTION, (2, 1))
+        _, _, _, infos = env.step(actions)
+        assert not infos[0]["paused"] and not infos[0]["attention"] and "help_requested" not in infos[0]
+        assert infos[1]["paused"] and infos[1]["attention"] and infos[1]["help_requested"]
+        assert "why" in infos[1]["help_reason"]
+        np.testing.assert_array_equal(env.envs[0].unwrapped.received_actions[-1], ROBOT_ACTION)
+        np.testing.assert_array_equal(env.envs[1].unwrapped.received_actions[-1], ZEROS)
+        assert env.get_attr("in_takeover") == [False, True]
+    finally:
+        env.close()

@@ -1,0 +1,83 @@
+"""Active intervention requests vs a passive human: attention, expert steps and success, same env-step budget.
+
+For each seed and each ``--interventions`` mode, RECAP trains on RecapReach-v0 (defaults unless ``-p``), then the
+policy is evaluated (100 seeded episodes, deterministic, no human). Human effort counts the robot's episodes
+(demonstrations excluded). ``--fleet ROBOTS HUMANS`` runs the requests mode on ROBOTS envs that share HUMANS.
+
+    python benchmarks/active_requests.py --seeds 0 1 2 --timesteps 20000 --interventions passive requests
+    python benchmarks/active_requests.py --seeds 0 --timesteps 20000 --interventions requests --fleet 10 1
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+import yaml
+from stable_baselines3.common.env_util import make_vec_env
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.envs import ReachExpert
+from sb3_recap.evaluation import evaluate_success_rate
+from sb3_recap.fleet import Fleet
+from sb3_recap.metrics import human_effort, uncertainty_auroc
+from sb3_recap.wrappers import InterventionWrapper
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--timesteps", type=int, default=20_000)
+    parser.add_argument("--interventions", nargs="+", default=["passive", "requests"])
+    parser.add_argument("--expert-noise", type=float, default=1.0)
+    parser.add_argument("--eval-episodes", type=int, default=100)
+    parser.add_argument("--fleet", type=int, nargs=2, metavar=("ROBOTS", "HUMANS"))
+    parser.add_argument("-p", "--param", action="append", default=[], help="RECAP keyword as key=value (YAML value)")
+    parser.add_argument("--output", help="append one JSON line per run to this file")
+    args = parser.parse_args()
+    params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
+
+    for seed in args.seeds:
+        for intervention in args.interventions:
+            start = time.perf_counter()
+            expert = ReachExpert(noise=args.expert_noise, seed=seed)
+            env, fleet = "RecapReach-v0", None
+            if args.fleet:
+                robots, humans = args.fleet
+                venv = make_vec_env(
+                    "RecapReach-v0",
+                    n_envs=robots,
+                    seed=seed,
+                    wrapper_class=InterventionWrapper,
+                    wrapper_kwargs={"expert": expert, "trigger": intervention},
+                )
+                env = fleet = Fleet(venv, humans) if intervention == "requests" else venv
+            model = RECAP("MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **params)
+            model.learn(args.timesteps)
+            buffer = model.episode_buffer
+            effort = human_effort(buffer)
+            _, uncertainties, _ = model.values(buffer.observations)
+            row = {
+                "seed": seed,
+                "intervention": intervention,
+                "params": params,
+                "fleet": args.fleet,
+                "env_steps": model.num_timesteps,
+                "success": evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed),
+                "rollout_success": float(np.mean(buffer.successes[buffer.iterations > 0])),
+                **effort,
+                "uncertainty_auroc": uncertainty_auroc(buffer, uncertainties, model.failure_horizon),
+                "threshold": model.uncertainty_threshold,
+                "seconds": round(time.perf_counter() - start, 1),
+            }
+            if fleet is not None:
+                row.update({f"fleet_{key}": value for key, value in fleet.statistics().items()})
+            print(json.dumps(row), flush=True)
+            if args.output:
+                with open(args.output, "a") as file:
+                    file.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()

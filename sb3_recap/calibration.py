@@ -1,0 +1,69 @@
+"""Thresholds for active intervention requests: when is the value ensemble's disagreement ``u(s)`` high enough?"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _finite_1d(name: str, values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional, got shape {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} contain NaN or inf")
+    return values
+
+
+def threshold_for_request_rate(uncertainties: np.ndarray, target_rate: float) -> float:
+    """
+    theta such that a share ``target_rate`` of the given states have ``u(s) > theta`` (a quantile of u over
+    recent robot-controlled states, as ThriftyDAgger sets its novelty threshold).
+
+    :param uncertainties: u(s) of recent robot-controlled states.
+    :param target_rate: wanted share of states that ask for help, in (0, 1).
+    :return: theta; ``inf`` when there are no states to calibrate on.
+    """
+    if not (np.isfinite(target_rate) and 0.0 < target_rate < 1.0):
+        raise ValueError(
+            f"target_request_rate must lie strictly between 0 and 1, got {target_rate!r} "
+            "(0 would never ask: use intervention='none'; 1 would always ask: use expert control)"
+        )
+    uncertainties = _finite_1d("uncertainties", uncertainties)
+    if len(uncertainties) == 0:
+        return float("inf")
+    # 'higher' keeps the share strictly above theta at or below the target even with few or tied values
+    return float(np.quantile(uncertainties, 1.0 - target_rate, method="higher"))
+
+
+def threshold_for_false_negative_rate(
+    uncertainties: np.ndarray, fails_soon: np.ndarray, target_false_negative_rate: float
+) -> float:
+    """
+    The largest theta whose false-negative rate stays within the target: among states that led to a failure
+    soon after (``fails_soon``), the share with ``u(s) <= theta`` (the robot would not have asked) is at most
+    ``target_false_negative_rate``.
+
+    :param uncertainties: u(s) of held-out states.
+    :param fails_soon: bool per state, the episode failed within k steps of it.
+    :param target_false_negative_rate: in (0, 1).
+    :return: theta; ``inf`` when no held-out state failed soon (nothing to catch).
+    """
+    if not (np.isfinite(target_false_negative_rate) and 0.0 < target_false_negative_rate < 1.0):
+        raise ValueError(f"target_false_negative_rate must lie strictly between 0 and 1, got {target_false_negative_rate!r}")
+    uncertainties = _finite_1d("uncertainties", uncertainties)
+    fails_soon = np.asarray(fails_soon, dtype=bool)
+    if fails_soon.shape != uncertainties.shape:
+        raise ValueError(f"fails_soon has shape {fails_soon.shape}, uncertainties {uncertainties.shape}")
+    risky = np.sort(uncertainties[fails_soon])
+    if len(risky) == 0:
+        return float("inf")
+    allowed_misses = int(np.floor(target_false_negative_rate * len(risky)))
+    # at most `allowed_misses` risky states may have u <= theta: theta just below the next risky value
+    return float(np.nextafter(risky[allowed_misses], -np.inf))
+
+
+def false_negative_rate(uncertainties: np.ndarray, fails_soon: np.ndarray, threshold: float) -> float:
+    """Share of soon-failing states in which the robot would not have asked (``u(s) <= threshold``)."""
+    uncertainties, fails_soon = np.asarray(uncertainties), np.asarray(fails_soon, dtype=bool)
+    risky = uncertainties[fails_soon]
+    return float(np.mean(risky <= threshold)) if len(risky) else float("nan")

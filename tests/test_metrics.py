@@ -1,0 +1,307 @@
+"""Label metrics against the oracle (sb3_recap/metrics.py), on hand-made episode buffers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sb3_recap.buffers import Episode, EpisodeBuffer
+from sb3_recap.labeling import DISCARDED, NEGATIVE, POSITIVE
+from sb3_recap.metrics import closest_approach_steps, distances_before, label_accuracy, truly_bad_actions
+
+D, N, P = DISCARDED, NEGATIVE, POSITIVE
+
+
+def make_episode(distances, initial_distance, success=False, interventions=None):
+    length = len(distances)
+    return Episode(
+        observations=np.zeros((length, 2)),
+        actions=np.zeros((length, 1)),
+        rewards=-np.ones(length),
+        interventions=np.zeros(length, dtype=bool) if interventions is None else np.array(interventions, dtype=bool),
+        attention=np.zeros(length, dtype=bool),
+        help_requested=np.zeros(length, dtype=bool),
+        distances=np.array(distances, dtype=np.float64),
+        success=success,
+        truncated=not success,
+        initial_distance=initial_distance,
+    )
+
+
+def make_buffer(*episodes):
+    buffer = EpisodeBuffer(observation_dim=2, action_dim=1)
+    for episode in episodes:
+        buffer.add(episode)
+    return buffer
+
+
+# The brief's example: closer, closer, farther, farther. Distances before each action: 1.0, 0.8, 0.6, 0.7.
+BASE_DISTANCES, BASE_INITIAL = [0.8, 0.6, 0.7, 0.9], 1.0
+BASE_VALUES = np.array([-0.5, -0.2, -0.3, -0.6])  # argmax at step 1, K* = 2
+
+
+def base_episode(**kwargs):
+    return make_episode(BASE_DISTANCES, BASE_INITIAL, **kwargs)
+
+
+def assert_figures(got, expected):
+    for name, value in expected.items():
+        if isinstance(value, float) and math.isnan(value):
+            assert math.isnan(got[name]), name
+        else:
+            assert got[name] == pytest.approx(value, abs=1e-12), name
+
+
+# -- oracle per step ----------------------------------------------------------------------------------------------
+
+
+def test_oracle_of_one_failed_episode():
+    buffer = make_buffer(base_episode())
+    np.testing.assert_allclose(distances_before(buffer), [1.0, 0.8, 0.6, 0.7])
+    np.testing.assert_array_equal(truly_bad_actions(buffer), [False, False, True, True])
+    np.testing.assert_array_equal(closest_approach_steps(buffer), [2])
+
+
+def test_oracle_restarts_at_each_reset():
+    # the second episode starts from its own reset distance, not from the first episode's last distance
+    buffer = make_buffer(base_episode(), make_episode([0.4, 0.5, 0.3], 0.3), make_episode([2.0], 1.5, success=True))
+    np.testing.assert_allclose(distances_before(buffer), [1.0, 0.8, 0.6, 0.7, 0.3, 0.4, 0.5, 1.5])
+    np.testing.assert_array_equal(truly_bad_actions(buffer), [False, False, True, True, True, True, False, True])
+    np.testing.assert_array_equal(closest_approach_steps(buffer), [2, 0, 0])  # K* relative to each episode's start
+
+
+def test_closest_approach_ties_go_to_the_earliest_step():
+    buffer = make_buffer(make_episode([0.5, 0.7, 0.5, 0.9], 0.8))  # before: 0.8, 0.5, 0.7, 0.5
+    np.testing.assert_array_equal(closest_approach_steps(buffer), [1])
+
+
+@pytest.mark.parametrize(
+    ("after", "tolerance", "bad"),
+    [
+        (0.9995, 0.001, True),  # 0.5 mm closer is not enough with a 1 mm tolerance
+        (0.9995, 0.0, False),
+        (0.998, 0.001, False),
+        (1.0, 0.0, True),  # standing still is not getting closer
+        (1.2, 0.0, True),
+    ],
+)
+def test_tolerance(after, tolerance, bad):
+    buffer = make_buffer(make_episode([after], 1.0))
+    np.testing.assert_array_equal(truly_bad_actions(buffer, tolerance), [bad])
+    figures = label_accuracy(buffer, np.array([N]), np.array([-0.5]), tolerance=tolerance)
+    assert figures["bad_fraction"] == float(bad)
+    if bad:
+        assert figures["negative_precision"] == 1.0 and figures["negative_recall"] == 1.0
+        assert math.isnan(figures["good_labelled_negative"])  # no good action to mislabel
+    else:
+        assert figures["negative_precision"] == 0.0 and figures["good_labelled_negative"] == 1.0
+        assert math.isnan(figures["negative_recall"])  # no bad action to find
+
+
+# -- label accuracy -----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("labels", "expected"),
+    [
+        (
+            [D, D, N, N],
+            {
+                "negative_precision": 1.0,
+                "negative_recall": 1.0,
+                "negative_precision_after_closest": 1.0,
+                "good_labelled_negative": 0.0,
+                "discarded_fraction": 0.5,
+            },
+        ),
+        (  # trajectory-like: everything negative
+            [N, N, N, N],
+            {
+                "negative_precision": 0.5,
+                "negative_recall": 1.0,
+                "negative_precision_after_closest": 0.5,
+                "good_labelled_negative": 1.0,
+                "discarded_fraction": 0.0,
+            },
+        ),
+        (  # exactly wrong
+            [N, N, D, D],
+            {
+                "negative_precision": 0.0,
+                "negative_recall": 0.0,
+                "negative_precision_after_closest": 0.0,
+                "good_labelled_negative": 1.0,
+                "discarded_fraction": 0.5,
+            },
+        ),
+        (  # no negatives at all: precision undefined
+            [P, P, P, D],
+            {
+                "negative_precision": float("nan"),
+                "negative_recall": 0.0,
+                "negative_precision_after_closest": float("nan"),
+                "good_labelled_negative": 0.0,
+                "discarded_fraction": 0.25,
+            },
+        ),
+    ],
+)
+def test_label_accuracy_one_failed_episode(labels, expected):
+    figures = label_accuracy(make_buffer(base_episode()), np.array(labels), BASE_VALUES)
+    assert_figures(figures, {**expected, "bad_fraction": 0.5, "failure_point_error": 1.0, "n_failed_episodes": 1})
+
+
+@pytest.mark.parametrize(("argmax", "error"), [(0, 2.0), (1, 1.0), (2, 0.0), (3, 1.0)])
+def test_failure_point_error(argmax, error):
+    values = np.full(4, -0.8)
+    values[argmax] = -0.1
+    figures = label_accuracy(make_buffer(base_episode()), np.array([N] * 4), values)
+    assert figures["failure_point_error"] == error
+
+
+# rises to a peak at step 6 with a spike at step 1; the oracle is closest at step 6
+SPIKED_VALUES = np.array([-0.8, -0.1, -0.8, -0.7, -0.6, -0.4, -0.2, -0.4, -0.6, -0.7, -0.8, -0.9])
+V_DISTANCES_BEFORE = [1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
+
+
+@pytest.mark.parametrize(("smoothing", "error"), [(None, 5.0), (5, 0.0)])
+def test_failure_point_error_with_smoothing(smoothing, error):
+    buffer = make_buffer(make_episode([*V_DISTANCES_BEFORE[1:], 1.0], V_DISTANCES_BEFORE[0]))
+    np.testing.assert_array_equal(closest_approach_steps(buffer), [6])
+    figures = label_accuracy(buffer, np.full(12, N), SPIKED_VALUES, smoothing=smoothing)
+    assert figures["failure_point_error"] == error
+
+
+@pytest.mark.parametrize(
+    ("labels", "precision", "after_closest"),
+    [
+        # before: 1.0, 1.1, 0.7, 0.6, 0.8 -> bad = [T, F, F, T, T], K* = 3
+        ([N, N, N, N, N], 3 / 5, 2 / 5),
+        ([N, D, D, N, N], 1.0, 2 / 3),
+        ([D, D, D, N, N], 1.0, 1.0),
+        ([D, N, N, D, D], 0.0, 0.0),
+        ([N, D, D, D, D], 1.0, 0.0),  # a truly bad action, but before the closest approach
+    ],
+)
+def test_negative_precision_after_closest(labels, precision, after_closest):
+    buffer = make_buffer(make_episode([1.1, 0.7, 0.6, 0.8, 0.9], 1.0))
+    np.testing.assert_array_equal(truly_bad_actions(buffer), [True, False, False, True, True])
+    np.testing.assert_array_equal(closest_approach_steps(buffer), [3])
+    figures = label_accuracy(buffer, np.array(labels), np.full(5, -0.5))
+    assert figures["negative_precision"] == pytest.approx(precision)
+    assert figures["negative_precision_after_closest"] == pytest.approx(after_closest)
+
+
+def test_successful_episodes_are_left_out():
+    # a successful episode full of truly bad actions labelled negative, placed before and after the failed one
+    success = make_episode([1.2, 1.4, 0.0], 1.0, success=True)
+    buffer = make_buffer(success, base_episode(), success)
+    labels = np.array([N, N, N] + [N, N, N, N] + [N, N, N])
+    values = np.concatenate([[-0.1, -0.9, -0.9], BASE_VALUES, [-0.1, -0.9, -0.9]])  # success K = 0, K* = 0: error 0
+    figures = label_accuracy(buffer, labels, values)
+    expected = label_accuracy(make_buffer(base_episode()), np.array([N] * 4), BASE_VALUES)
+    assert_figures(figures, expected)
+    assert_figures(
+        figures,
+        {
+            "negative_precision": 0.5,
+            "negative_recall": 1.0,
+            "good_labelled_negative": 1.0,
+            "bad_fraction": 0.5,
+            "failure_point_error": 1.0,
+            "n_failed_episodes": 1,
+        },
+    )
+
+
+def test_intervention_steps_are_left_out():
+    # step 3 (bad, labelled negative) was the expert's: only steps 0, 1, 2 count
+    buffer = make_buffer(base_episode(interventions=[0, 0, 0, 1]))
+    figures = label_accuracy(buffer, np.array([N, N, N, N]), BASE_VALUES)
+    assert_figures(
+        figures,
+        {
+            "negative_precision": 1 / 3,
+            "negative_recall": 1.0,
+            "good_labelled_negative": 1.0,
+            "discarded_fraction": 0.0,
+            "bad_fraction": 1 / 3,
+            "negative_precision_after_closest": 1 / 3,
+        },
+    )
+    # an expert step that is discarded does not count as discarded either
+    figures = label_accuracy(make_buffer(base_episode(interventions=[1, 0, 0, 0])), np.array([D, D, N, N]), BASE_VALUES)
+    assert figures["discarded_fraction"] == pytest.approx(1 / 3)
+
+
+def test_precision_is_pooled_over_failed_episodes():
+    # A: before 1.0, 0.9, 0.8, 0.7 -> bad [F, F, F, T], K* = 3; all four negative (precision 1/4 on its own)
+    # B: before 1.0, 1.1 -> bad [T, F], K* = 0; labels [N, D] (precision 1 on its own)
+    # pooled: 2 of 5 negatives are bad (0.4), not the mean of the per-episode precisions (0.625)
+    buffer = make_buffer(make_episode([0.9, 0.8, 0.7, 0.8], 1.0), make_episode([1.1, 0.9], 1.0))
+    labels = np.array([N, N, N, N, N, D])
+    values = np.array([-0.5, -0.1, -0.6, -0.7, -0.9, -0.2])  # K: A 1 (error 2), B 1 (error 1)
+    figures = label_accuracy(buffer, labels, values)
+    assert_figures(
+        figures,
+        {
+            "negative_precision": 0.4,
+            "negative_recall": 1.0,
+            "negative_precision_after_closest": 0.4,
+            "good_labelled_negative": 3 / 4,
+            "discarded_fraction": 1 / 6,
+            "bad_fraction": 2 / 6,
+            "failure_point_error": 1.5,
+            "n_failed_episodes": 2,
+        },
+    )
+
+
+@pytest.mark.parametrize(
+    ("distances", "initial_distance"),
+    [
+        ([np.nan] * 3, np.nan),  # an env that gives no oracle at all (the Episode default)
+        ([np.nan] * 3, 0.5),  # a reset distance, but none after the steps
+    ],
+)
+def test_episodes_without_oracle_distances_are_left_out(distances, initial_distance):
+    without_oracle = make_episode(distances, initial_distance)
+    buffer = make_buffer(without_oracle, base_episode(), without_oracle)
+    labels = np.array([N, N, N] + [D, D, N, N] + [N, N, N])
+    values = np.concatenate([[-0.9, -0.1, -0.9], BASE_VALUES, [-0.9, -0.1, -0.9]])
+    figures = label_accuracy(buffer, labels, values)
+    assert_figures(
+        figures,
+        {
+            "negative_precision": 1.0,
+            "negative_recall": 1.0,
+            "negative_precision_after_closest": 1.0,
+            "good_labelled_negative": 0.0,
+            "discarded_fraction": 0.5,
+            "bad_fraction": 0.5,
+            "failure_point_error": 1.0,
+        },
+    )
+
+
+def test_only_successes_give_undefined_figures():
+    buffer = make_buffer(make_episode([0.5, 0.0], 1.0, success=True))
+    figures = label_accuracy(buffer, np.array([P, P]), np.array([-0.2, -0.1]))
+    assert figures["n_failed_episodes"] == 0
+    for name in ("negative_precision", "negative_recall", "discarded_fraction", "failure_point_error", "bad_fraction"):
+        assert math.isnan(figures[name]), name
+
+
+@pytest.mark.parametrize(
+    ("labels", "values"),
+    [
+        (np.array([N, N, N]), BASE_VALUES),
+        (np.array([N, N, N, N, N]), BASE_VALUES),
+        (np.array([N, N, N, N]), BASE_VALUES[:3]),
+        (np.array([[N, N, N, N]]), BASE_VALUES),
+        (np.array([N, N, N, N]), BASE_VALUES[None, :]),
+    ],
+)
+def test_label_accuracy_rejects_shape_mismatch(labels, values):
+    with pytest.raises(ValueError):
+        label_accuracy(make_buffer(base_episode()), labels, values)
