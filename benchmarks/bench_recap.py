@@ -3,6 +3,8 @@
 1. One batched forward of the value ensemble (5 members) against a single member, at the batch sizes the
    algorithm uses (one robot per step, a few envs, a training minibatch).
 2. ``RECAP.learn`` env steps per second against SB3 PPO's ``learn`` on RecapReach-v0 at the same budget.
+3. Collection env steps per second with ``intervention="requests"`` (the ensemble's u(s) on every step, theta set
+   so high that nobody is called: the cost of asking, not of the expert) against ``intervention="none"``.
 
     python benchmarks/bench_recap.py [--timesteps 20000]
 """
@@ -14,11 +16,13 @@ import time
 import gymnasium as gym
 import torch as th
 from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 from sb3_recap.envs import ReachExpert
+from sb3_recap.wrappers import InterventionWrapper
 
 
 def forward_seconds(ensemble: ValueEnsemble, batch_size: int, repeats: int) -> float:
@@ -38,10 +42,21 @@ def learn_fps(model, timesteps: int) -> float:
     return model.num_timesteps / (time.perf_counter() - start)
 
 
+def collection_fps(model: RECAP, n_steps: int) -> float:
+    """Env steps per second of collect_rollouts alone (no training), after a warm-up."""
+    model._setup_learn(n_steps, None)
+    callback = model._init_callback(None)
+    model.collect_rollouts(model.env, callback, 200)
+    start = time.perf_counter()
+    model.collect_rollouts(model.env, callback, n_steps)
+    return n_steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=300)
+    parser.add_argument("--collection-steps", type=int, default=4000)
     args = parser.parse_args()
     print(f"machine: {platform.machine()}, {th.get_num_threads()} torch threads, torch {th.__version__}")
 
@@ -51,6 +66,23 @@ def main() -> None:
     for batch_size in (1, 8, 256):
         t5, t1 = forward_seconds(five, batch_size, args.repeats), forward_seconds(one, batch_size, args.repeats)
         print(f"  batch {batch_size:>4}: 5 members {t5 * 1e6:8.1f} us, 1 member {t1 * 1e6:8.1f} us, ratio {t5 / t1:.2f}")
+
+    print("\ncollection only (no training), 5 critics:")
+    for n_envs in (1, 8):
+        none = RECAP("MlpPolicy", make_vec_env("RecapReach-v0", n_envs=n_envs, seed=0), intervention="none", seed=0)
+        wrapped = make_vec_env(
+            "RecapReach-v0",
+            n_envs=n_envs,
+            seed=0,
+            wrapper_class=InterventionWrapper,
+            wrapper_kwargs={"expert": ReachExpert(), "trigger": "requests"},
+        )
+        requests = RECAP("MlpPolicy", wrapped, intervention="requests", expert=ReachExpert(), threshold=1e9, seed=0)
+        fps_none, fps_requests = collection_fps(none, args.collection_steps), collection_fps(requests, args.collection_steps)
+        print(
+            f"  {n_envs} env(s): none {fps_none:7.0f} steps/s, requests {fps_requests:7.0f} steps/s, "
+            f"ratio {fps_requests / fps_none:.2f}  (target >= 0.9)"
+        )
 
     print(f"\nlearn() on RecapReach-v0, {args.timesteps} env steps, one env, defaults:")
     recap = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=0), seed=0)

@@ -25,14 +25,23 @@ def threshold_for_request_rate(uncertainties: np.ndarray, target_rate: float) ->
     """
     if not (np.isfinite(target_rate) and 0.0 < target_rate < 1.0):
         raise ValueError(
-            f"target_request_rate must lie strictly between 0 and 1, got {target_rate!r} "
+            f"target_rate (RECAP's target_request_rate) must lie strictly between 0 and 1, got {target_rate!r} "
             "(0 would never ask: use intervention='none'; 1 would always ask: use expert control)"
         )
     uncertainties = _finite_1d("uncertainties", uncertainties)
     if len(uncertainties) == 0:
         return float("inf")
-    # 'higher' keeps the share strictly above theta at or below the target even with few or tied values
-    return float(np.quantile(uncertainties, 1.0 - target_rate, method="higher"))
+    # theta is the (k+1)-th largest value: at most k = floor(rate * n) states lie strictly above it, fewer on ties
+    n_asking = _largest_count_within(target_rate, len(uncertainties))
+    return float(np.sort(uncertainties)[len(uncertainties) - 1 - n_asking])
+
+
+def _largest_count_within(fraction: float, n: int) -> int:
+    """The largest k <= n with k / n <= fraction, robust to floating point (0.29 * 100 is 28.999...)."""
+    k = int(np.floor(fraction * n))
+    while k + 1 <= n and (k + 1) / n <= fraction:
+        k += 1
+    return min(k, n - 1) if n else 0
 
 
 def threshold_for_false_negative_rate(
@@ -57,7 +66,7 @@ def threshold_for_false_negative_rate(
     risky = np.sort(uncertainties[fails_soon])
     if len(risky) == 0:
         return float("inf")
-    allowed_misses = int(np.floor(target_false_negative_rate * len(risky)))
+    allowed_misses = _largest_count_within(target_false_negative_rate, len(risky))
     # at most `allowed_misses` risky states may have u <= theta: theta just below the next risky value
     return float(np.nextafter(risky[allowed_misses], -np.inf))
 

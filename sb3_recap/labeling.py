@@ -231,8 +231,11 @@ def failure_points(
     episode_of_step, position, starts = episode_layout(episode_starts, episode_lengths)
     if len(starts) == 0:
         return np.zeros(0, dtype=np.int64)
-    episode_max = np.maximum.reduceat(values, starts)
-    candidates = np.where(values == episode_max[episode_of_step], position, np.iinfo(np.int64).max)
+    episode_max = np.maximum.reduceat(values, starts)[episode_of_step]
+    # smoothed plateaus come out of a running sum and differ in their last bits: they must still tie to the earliest
+    tolerance = 1e-12 * np.maximum(1.0, np.abs(episode_max)) if smoothing and smoothing > 1 else 0.0
+    at_max = values >= episode_max - tolerance
+    candidates = np.where(at_max, position, np.iinfo(np.int64).max)
     return np.minimum.reduceat(candidates, starts)  # the earliest step at each episode's maximum
 
 

@@ -79,7 +79,8 @@ def label_accuracy(
     closest = closest_approach_steps(buffer)
     after_closest = position >= closest[episode_of_step]
     k = failure_points(values, buffer.episode_starts, buffer.episode_lengths, smoothing)
-    failed_with_oracle = failed_episode & np.isfinite(buffer.initial_distances)
+    complete = np.logical_and.reduceat(has_oracle, buffer.episode_starts) if buffer.n_episodes else np.zeros(0, bool)
+    failed_with_oracle = failed_episode & complete  # K* needs every distance of the episode
     return {
         "negative_precision": _ratio(np.sum(negative & bad), np.sum(negative)),
         "negative_recall": _ratio(np.sum(negative & bad), np.sum(bad)),

@@ -59,6 +59,14 @@ def test_request_rate_share_never_above_target(uncertainties, target):
 
 
 @settings(max_examples=300, deadline=None)
+@given(uncertainty_lists, targets)
+def test_request_rate_share_at_most_target(uncertainties, target):
+    # the stricter promise of the implementation ('higher' keeps the share at or below the target, even with ties)
+    theta = threshold_for_request_rate(np.array(uncertainties), target)
+    assert share_above(uncertainties, theta) <= target
+
+
+@settings(max_examples=300, deadline=None)
 @given(st.lists(st.floats(0.0, 1e6, allow_nan=False), min_size=1, max_size=200, unique=True), targets)
 def test_request_rate_share_not_far_below_target_with_distinct_values(uncertainties, target):
     # without ties the quantile can be off by at most about one state below the target

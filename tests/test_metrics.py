@@ -268,7 +268,8 @@ def test_episodes_without_oracle_distances_are_left_out(distances, initial_dista
     without_oracle = make_episode(distances, initial_distance)
     buffer = make_buffer(without_oracle, base_episode(), without_oracle)
     labels = np.array([N, N, N] + [D, D, N, N] + [N, N, N])
-    values = np.concatenate([[-0.9, -0.1, -0.9], BASE_VALUES, [-0.9, -0.1, -0.9]])
+    # their K (2) is far from any K* they could be given (0): counted, they would move failure_point_error off 1
+    values = np.concatenate([[-0.9, -0.9, -0.1], BASE_VALUES, [-0.9, -0.9, -0.1]])
     figures = label_accuracy(buffer, labels, values)
     assert_figures(
         figures,
@@ -305,3 +306,20 @@ def test_only_successes_give_undefined_figures():
 def test_label_accuracy_rejects_shape_mismatch(labels, values):
     with pytest.raises(ValueError):
         label_accuracy(make_buffer(base_episode()), labels, values)
+
+
+def test_missing_reset_distance_leaves_out_only_the_first_step():
+    # before: NaN, 0.8, 0.6, 0.7 -> steps 1, 2, 3 count: bad [F, T, T], and a missing distance is never the closest
+    buffer = make_buffer(make_episode(BASE_DISTANCES, np.nan))
+    np.testing.assert_array_equal(closest_approach_steps(buffer), [2])
+    figures = label_accuracy(buffer, np.array([D, N, N, N]), BASE_VALUES)
+    assert_figures(
+        figures,
+        {
+            "negative_precision": 2 / 3,
+            "negative_recall": 1.0,
+            "good_labelled_negative": 1.0,
+            "discarded_fraction": 0.0,
+            "bad_fraction": 2 / 3,
+        },
+    )

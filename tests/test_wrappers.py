@@ -258,9 +258,7 @@ def test_request_pause_takeover_hand_back():
     # distances[t] after step t (t = index + 1); the request comes after two robot steps, at 0.8
     distances = [1.0, 0.9, 0.8, 0.8, 0.8, 0.5, 0.35, 0.3, 0.3, 0.3, 0.3]
     expert = FakeExpert()
-    env, wrapper = requests_wrapper(
-        distances, expert=expert, response_delay=2, min_takeover_steps=3, max_takeover_steps=10
-    )
+    env, wrapper = requests_wrapper(distances, expert=expert, response_delay=2, min_takeover_steps=3, max_takeover_steps=10)
     wrapper.reset(seed=0)
     infos = steps(wrapper, 2)
     assert wrapper.request_help("unsure") is True
@@ -390,9 +388,7 @@ def test_zero_response_delay_goes_straight_to_the_expert():
 
 def test_deferred_request_waits_for_grant_human():
     expert = FakeExpert()
-    env, wrapper = requests_wrapper(
-        [1.0] * 20, expert=expert, response_delay=2, min_takeover_steps=2, max_takeover_steps=2
-    )
+    env, wrapper = requests_wrapper([1.0] * 20, expert=expert, response_delay=2, min_takeover_steps=2, max_takeover_steps=2)
     wrapper.reset(seed=0)
     wrapper.grant_human()  # nothing to grant: stays with the robot
     assert not wrapper.in_takeover
