@@ -60,6 +60,8 @@ class ValueEnsemble(nn.Module):
             self.biases.append(nn.Parameter(bias))
         self.activation = activation_fn()
         self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
+        self._bin_values_numpy = self.bin_values.numpy().astype(np.float32)
+        self._numpy_weights: list[tuple[np.ndarray, np.ndarray]] | None = None
         self.optimizer = th.optim.Adam(self.parameters(), lr=learning_rate)
 
     @property
@@ -79,6 +81,37 @@ class ValueEnsemble(nn.Module):
     def member_values(self, observations: th.Tensor) -> th.Tensor:
         """Expected normalised value of every member, shape (M, batch)."""
         return th.softmax(self.forward(observations), dim=-1) @ self.bin_values
+
+    def variance_numpy(self, observations: np.ndarray) -> np.ndarray:
+        """
+        ``u(s) = Var_i V_i(s)`` of a few observations, evaluated in numpy: the collection step's hot path, where torch's
+        per-operation overhead is several times the arithmetic. Equal to :meth:`values`' variance up to float32
+        rounding; the weights are copied once after each change (``fit``, ``load_state_dict``).
+
+        :param observations: shape (n, observation_dim).
+        :return: variances, shape (n,).
+        """
+        if self._numpy_weights is None:
+            self._numpy_weights = [
+                (weight.detach().cpu().numpy().copy(), bias.detach().cpu().numpy().copy())
+                for weight, bias in zip(self.weights, self.biases, strict=True)
+            ]
+        if not isinstance(self.activation, nn.ReLU):
+            return self.values(observations)[1]
+        hidden = np.asarray(observations, dtype=np.float32)[None]
+        last = len(self._numpy_weights) - 1
+        for layer, (weight, bias) in enumerate(self._numpy_weights):
+            hidden = hidden @ weight + bias
+            if layer < last:
+                np.maximum(hidden, 0.0, out=hidden)
+        hidden -= hidden.max(axis=-1, keepdims=True)
+        np.exp(hidden, out=hidden)
+        members = (hidden @ self._bin_values_numpy) / hidden.sum(axis=-1)
+        return members.var(axis=0)
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # noqa: D102 (nn.Module's)
+        self._numpy_weights = None
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def two_hot(self, targets: th.Tensor) -> th.Tensor:
         """Project scalar targets in [-1, 0] onto the two neighbouring bins, shape (batch, n_bins)."""
@@ -149,4 +182,5 @@ class ValueEnsemble(nn.Module):
             self.optimizer.step()
             losses.append(loss.item())
         self.eval()
+        self._numpy_weights = None
         return float(np.mean(losses)) / self.n_critics if losses else float("nan")

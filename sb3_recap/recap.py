@@ -431,13 +431,10 @@ class RECAP(BaseAlgorithm):
             else:
                 with th.no_grad():
                     # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
-                    observations_t = th.as_tensor(observations, dtype=th.float32, device=self.device)
-                    actions = self.policy(observations_t).cpu().numpy()
-                    if requesting:  # u(s) from the same observation tensor, all members in one batched forward
-                        uncertainties = self.critics.member_values(observations_t).var(dim=0, unbiased=False).cpu().numpy()
+                    actions = self.policy(th.as_tensor(observations, dtype=th.float32, device=self.device)).cpu().numpy()
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
-                if requesting:
-                    self._request_help(env, uncertainties)
+                if requesting:  # u(s) of the same observations, all members in one batched (numpy) forward
+                    self._request_help(env, self.critics.variance_numpy(observations))
             # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)
             reset_infos = getattr(env.unwrapped, "reset_infos", None) or [{}] * env.num_envs
             for index, record in enumerate(self._in_progress):

@@ -218,3 +218,20 @@ def test_fit_on_empty_data():
     ensemble = make_ensemble()
     with pytest.raises(ValueError):
         ensemble.fit(np.zeros((0, OBS_DIM)), np.zeros(0), gradient_steps=5, batch_size=4, generator=np.random.default_rng(0))
+
+
+def test_numpy_variance_matches_and_follows_weight_changes():
+    """The collection hot path's numpy u(s) equals the torch ensemble's, also after fit() and load_state_dict()."""
+    ensemble = ValueEnsemble(6, n_critics=4, net_arch=[16, 16])
+    observations = np.random.default_rng(0).normal(size=(9, 6)).astype(np.float32)
+    np.testing.assert_allclose(ensemble.variance_numpy(observations), ensemble.values(observations)[1], rtol=1e-4, atol=1e-9)
+    before = ensemble.variance_numpy(observations)
+    targets = -np.random.default_rng(1).random(9)
+    ensemble.fit(observations, targets, gradient_steps=20, batch_size=9, generator=np.random.default_rng(2))
+    after = ensemble.variance_numpy(observations)
+    assert not np.allclose(before, after)
+    np.testing.assert_allclose(after, ensemble.values(observations)[1], rtol=1e-4, atol=1e-9)
+    other = ValueEnsemble(6, n_critics=4, net_arch=[16, 16])
+    other.variance_numpy(observations)  # fills its cache with its own weights
+    other.load_state_dict(ensemble.state_dict())
+    np.testing.assert_allclose(other.variance_numpy(observations), after, rtol=1e-5, atol=1e-10)
