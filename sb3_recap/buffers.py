@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2 added the per-step "paused" flag; version 1 files read with paused all False
+READABLE_VERSIONS = (1, 2)
 
 STEP_FIELDS = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
 EPISODE_FIELDS = (
@@ -219,12 +220,16 @@ class EpisodeBuffer:
             raise ValueError(f"{path} is not a readable .npz episode buffer ({error})") from error
         if str(contents.get("format", "")) != FORMAT_NAME:
             raise ValueError(f"{path} is not an sb3_recap episode buffer (expected format {FORMAT_NAME!r})")
-        missing = [name for name in STEP_FIELDS + EPISODE_FIELDS + ("dims", "version") if name not in contents]
+        if "version" not in contents:
+            raise ValueError(f"{path} lacks the fields ['version'] of an episode buffer")
+        version = int(contents["version"])
+        if version not in READABLE_VERSIONS:
+            raise ValueError(f"{path} has episode-buffer version {version}; this sb3_recap reads versions {READABLE_VERSIONS}")
+        if version == 1 and "actions" in contents:
+            contents["paused"] = np.zeros(len(contents["actions"]), dtype=bool)
+        missing = [name for name in STEP_FIELDS + EPISODE_FIELDS + ("dims",) if name not in contents]
         if missing:
             raise ValueError(f"{path} lacks the fields {missing} of an episode buffer")
-        if int(contents["version"]) != FORMAT_VERSION:
-            version = int(contents["version"])
-            raise ValueError(f"{path} has episode-buffer version {version}; this sb3_recap reads {FORMAT_VERSION}")
         buffer = cls(*(int(x) for x in contents["dims"]))
         lengths = contents["episode_lengths"]
         if lengths.sum() != len(contents["actions"]) or np.any(lengths < 1):

@@ -438,3 +438,15 @@ def test_load_wrong_version_says_which(tmp_path):
 def test_load_missing_file(tmp_path):
     with pytest.raises(FileNotFoundError):
         EpisodeBuffer.load(tmp_path / "nothing.npz")
+
+
+def test_version_1_file_without_paused_flags_loads(tmp_path):
+    buffer = filled_buffer()
+    path = buffer.save(tmp_path / "current.npz")
+    with np.load(path, allow_pickle=False) as archive:
+        contents = {name: archive[name] for name in archive.files if name != "paused"}
+    contents["version"] = np.array(1)
+    np.savez(tmp_path / "old.npz", **contents)
+    loaded = EpisodeBuffer.load(tmp_path / "old.npz")
+    assert loaded.n_steps == buffer.n_steps and not loaded.paused.any()
+    np.testing.assert_array_equal(loaded.observations, buffer.observations)
