@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_recap  # noqa: F401
-from sb3_recap import RECAP
+from sb3_recap import RECAP, calibration, metrics
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
 from sb3_recap.envs import ReachExpert
 from sb3_recap.wrappers import InterventionWrapper
@@ -330,3 +330,60 @@ def test_value_training_data_success_fits_on_successes_only():
 def test_bad_labelling_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         fast_model(**kwargs)
+
+
+def test_requests_mode_asks_calibrates_and_accounts(tmp_path):
+    model = fast_model(intervention="requests", target_request_rate=0.1)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(1000)
+    buffer = model.episode_buffer
+    assert np.isfinite(model.uncertainty_threshold)
+    rollout_steps = ~(buffer.sources == SOURCE_DEMONSTRATION)[buffer.episode_index()]
+    assert buffer.help_requested[rollout_steps].any() and buffer.paused[rollout_steps].any()
+    # nobody watches: attention only while the human responds or controls
+    attention = buffer.attention & rollout_steps
+    assert np.all(attention <= (buffer.paused | buffer.interventions))
+    assert attention.sum() < rollout_steps.sum()
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("human/attention_steps", "human/threshold", "human/uncertainty_auroc", "human/request_rate"):
+        assert key in header
+
+
+def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
+    model = fast_model(intervention="requests", threshold=1e9)
+    model.learn(600)
+    assert model.uncertainty_threshold == 1e9
+    assert not model.episode_buffer.help_requested.any()
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"intervention": "requests", "expert": None}, "needs an expert"),
+        ({"threshold": -1.0}, "threshold"),
+        ({"threshold": "sometimes"}, "threshold"),
+        ({"target_request_rate": 0.0}, "target_request_rate"),
+        ({"target_request_rate": 1.0}, "target_request_rate"),
+        ({"target_false_negative_rate": 1.5}, "target_false_negative_rate"),
+        ({"threshold_calibration": "vibes"}, "threshold_calibration"),
+    ],
+)
+def test_bad_request_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        fast_model(**kwargs)
+
+
+def test_false_negative_calibration_meets_its_target():
+    model = fast_model(intervention="requests", threshold_calibration="false_negative_rate", target_false_negative_rate=0.3)
+    model.learn(1000)
+    buffer = model.episode_buffer
+    recent = model._recent_robot_steps()
+    fails_soon = metrics.fails_within(buffer, model.failure_horizon)[recent]
+    assert fails_soon.any()  # the short run has failures to calibrate on
+    theta = model._calibrate_false_negative_rate()
+    _, uncertainties, _ = model.values(buffer.observations[recent])
+    assert calibration.false_negative_rate(uncertainties, fails_soon, theta) <= 0.3
+    # and it is the largest such theta: the next risky uncertainty above it would miss too many
+    above = np.sort(uncertainties[fails_soon & (uncertainties > theta)])
+    if len(above):
+        assert calibration.false_negative_rate(uncertainties, fails_soon, above[0]) > 0.3

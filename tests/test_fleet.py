@@ -1,0 +1,112 @@
+"""Fleet (sb3_recap/fleet.py): robots sharing few humans, requests queued by priority."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.envs import ReachExpert
+from sb3_recap.fleet import Fleet
+from sb3_recap.wrappers import InterventionWrapper
+
+
+def robots(n, vec_env_cls=DummyVecEnv, trigger="requests", **wrapper_kwargs):
+    return make_vec_env(
+        "RecapReach-v0",
+        n_envs=n,
+        seed=0,
+        vec_env_cls=vec_env_cls,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={"expert": ReachExpert(), "trigger": trigger, **wrapper_kwargs},
+    )
+
+
+def hold(fleet, n_steps):
+    infos_per_step = []
+    for _ in range(n_steps):
+        _, _, _, infos = fleet.step(np.zeros((fleet.num_envs, 7), dtype=np.float32))
+        infos_per_step.append(infos)
+    return infos_per_step
+
+
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_one_human_serves_the_most_uncertain_robot_first(vec_env_cls):
+    fleet = Fleet(robots(3, vec_env_cls, response_delay=1, min_takeover_steps=2, max_takeover_steps=2), n_humans=1)
+    try:
+        fleet.reset()
+        accepted = [fleet.env_method("request_help", "why", priority=p, indices=[i])[0] for i, p in enumerate([0.1, 0.3, 0.2])]
+        assert accepted == [True, True, True] and fleet.free_humans == 0
+        # robot 0 asked first and got the only human; 1 (0.3) and 2 (0.2) wait, paused
+        first = hold(fleet, 1)[0]
+        assert [info["paused"] for info in first] == [True, True, True]
+        assert [info["waiting_for_human"] for info in first] == [False, True, True]
+        # robot 0: 1 response step (done) + 2 expert steps, then hands back; robot 1 is next, not robot 2
+        steps = hold(fleet, 3)
+        assert [info["intervention"] for info in steps[0]] == [True, False, False]
+        assert steps[1][0]["human_released"] and steps[1][0]["intervention"]
+        assert steps[2][1]["paused"] and not steps[2][1]["waiting_for_human"]  # robot 1 now has the human
+        assert steps[2][2]["waiting_for_human"]
+        statistics = fleet.statistics()
+        assert statistics["robots_per_human"] == 3 and statistics["requests"] == 3 and statistics["waiting_steps"] > 0
+    finally:
+        fleet.close()
+
+
+def test_as_many_humans_as_robots_nobody_waits():
+    fleet = Fleet(robots(3, response_delay=1), n_humans=3)
+    fleet.reset()
+    for index in range(3):
+        fleet.env_method("request_help", "why", priority=0.5, indices=[index])
+    infos = hold(fleet, 1)[0]
+    assert not any(info["waiting_for_human"] for info in infos)
+    assert fleet.statistics()["waiting_steps"] == 0
+
+
+def test_requests_are_not_queued_twice_and_other_methods_pass_through():
+    fleet = Fleet(robots(2), n_humans=1)
+    fleet.reset()
+    assert fleet.env_method("request_help", "why", indices=[0]) == [True]
+    assert fleet.env_method("request_help", "again", indices=[0]) == [False]
+    assert fleet.statistics()["requests"] == 1
+    assert fleet.env_method("set_enabled", True) == [None, None]
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: Fleet(robots(2), n_humans=0), "n_humans"),
+        (lambda: Fleet(robots(2, trigger="passive"), n_humans=1), "trigger='requests'"),
+        (lambda: Fleet(make_vec_env("RecapReach-v0", n_envs=2), n_humans=1), "InterventionWrapper"),
+    ],
+)
+def test_bad_fleets(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_recap_learns_with_a_fleet():
+    fleet = Fleet(robots(4), n_humans=1)
+    model = RECAP(
+        "MlpPolicy",
+        fleet,
+        expert=ReachExpert(noise=0.5, seed=0),
+        intervention="requests",
+        target_request_rate=0.2,
+        n_steps=400,
+        n_demo_episodes=2,
+        batch_size=64,
+        policy_gradient_steps=10,
+        critic_gradient_steps=10,
+        pretrain_gradient_steps=10,
+        n_critics=2,
+        critic_net_arch=[32],
+        policy_kwargs=dict(net_arch=[32]),
+        seed=0,
+    )
+    model.learn(1200)
+    buffer = model.episode_buffer
+    assert fleet.statistics()["requests"] > 0 and buffer.help_requested.any() and buffer.paused.any()
+    # paused steps are nobody's decision: never labelled, never positive
+    assert np.all(model.last_labels[buffer.paused] == -1)
