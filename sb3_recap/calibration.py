@@ -6,7 +6,9 @@ import numpy as np
 
 
 def _finite_1d(name: str, values: np.ndarray) -> np.ndarray:
-    values = np.asarray(values, dtype=np.float64)
+    values = np.asarray(values)
+    # keep float32 inputs in float32: a theta placed between two float32 values must survive the comparison with them
+    values = values if values.dtype in (np.float32, np.float64) else values.astype(np.float64)
     if values.ndim != 1:
         raise ValueError(f"{name} must be one-dimensional, got shape {values.shape}")
     if not np.all(np.isfinite(values)):
@@ -68,7 +70,7 @@ def threshold_for_false_negative_rate(
         return float("inf")
     allowed_misses = _largest_count_within(target_false_negative_rate, len(risky))
     # at most `allowed_misses` risky states may have u <= theta: theta just below the next risky value
-    return float(np.nextafter(risky[allowed_misses], -np.inf))
+    return float(np.nextafter(risky[allowed_misses], risky.dtype.type(-np.inf)))
 
 
 def false_negative_rate(uncertainties: np.ndarray, fails_soon: np.ndarray, threshold: float) -> float:

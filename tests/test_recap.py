@@ -374,8 +374,11 @@ def test_bad_request_arguments(kwargs, message):
 
 
 def test_false_negative_calibration_meets_its_target():
-    model = fast_model(intervention="requests", threshold_calibration="false_negative_rate", target_false_negative_rate=0.3)
-    model.learn(1000)
+    model = fast_model(
+        intervention="requests", threshold_calibration="false_negative_rate", target_false_negative_rate=0.3, n_steps=800
+    )
+    model.learn(800)  # the demonstrations and one iteration, whose failures the next calibration sees
+    assert model.iteration == 1
     buffer = model.episode_buffer
     recent = model._recent_robot_steps()
     fails_soon = metrics.fails_within(buffer, model.failure_horizon)[recent]
