@@ -4,7 +4,8 @@
    algorithm uses (one robot per step, a few envs, a training minibatch).
 2. ``RECAP.learn`` env steps per second against SB3 PPO's ``learn`` on RecapReach-v0 at the same budget.
 3. Collection env steps per second with ``intervention="requests"`` (the ensemble's u(s) on every step, theta set
-   so high that nobody is called: the cost of asking, not of the expert) against ``intervention="none"``.
+   so high that nobody is called: the cost of asking, not of the expert) against ``intervention="none"``, both on
+   the same InterventionWrapper-ed envs.
 
     python benchmarks/bench_recap.py [--timesteps 20000]
 """
@@ -69,15 +70,19 @@ def main() -> None:
 
     print("\ncollection only (no training), 5 critics:")
     for n_envs in (1, 8):
-        none = RECAP("MlpPolicy", make_vec_env("RecapReach-v0", n_envs=n_envs, seed=0), intervention="none", seed=0)
-        wrapped = make_vec_env(
-            "RecapReach-v0",
-            n_envs=n_envs,
-            seed=0,
-            wrapper_class=InterventionWrapper,
-            wrapper_kwargs={"expert": ReachExpert(), "trigger": "requests"},
-        )
-        requests = RECAP("MlpPolicy", wrapped, intervention="requests", expert=ReachExpert(), threshold=1e9, seed=0)
+        # the same wrapped envs for both, so that the difference is the cost of computing u(s) and asking
+
+        def wrapped_envs(n_envs: int = n_envs):
+            return make_vec_env(
+                "RecapReach-v0",
+                n_envs=n_envs,
+                seed=0,
+                wrapper_class=InterventionWrapper,
+                wrapper_kwargs={"expert": ReachExpert(), "trigger": "requests"},
+            )
+
+        none = RECAP("MlpPolicy", wrapped_envs(), intervention="none", seed=0)
+        requests = RECAP("MlpPolicy", wrapped_envs(), intervention="requests", expert=ReachExpert(), threshold=1e9, seed=0)
         fps_none, fps_requests = collection_fps(none, args.collection_steps), collection_fps(requests, args.collection_steps)
         print(
             f"  {n_envs} env(s): none {fps_none:7.0f} steps/s, requests {fps_requests:7.0f} steps/s, "
