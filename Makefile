@@ -20,7 +20,8 @@ $(STAMP): setup.cfg pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 train: install
-	$(BIN)/python scripts/train_recap.py
+	$(BIN)/python train.py --algo recap --env RecapReach-v0 -f logs -P --seed 0
+	$(BIN)/python -m sb3_recap.evaluation -f logs --algo recap --env RecapReach-v0
 
 test: install
 	$(BIN)/python -m pytest tests -q

@@ -296,6 +296,12 @@ class RECAP(BaseAlgorithm):
                     "pass an env id or a gymnasium env and RECAP wraps it, or build the VecEnv with "
                     "make_vec_env(..., wrapper_class=InterventionWrapper, wrapper_kwargs=dict(expert=..., trigger=...))"
                 )
+            triggers = set(env.get_attr("trigger"))
+            if triggers != {self.intervention}:
+                raise ValueError(
+                    f"intervention={self.intervention!r} but the envs' InterventionWrapper trigger is {sorted(triggers)}; "
+                    "they must match"
+                )
             return env
         if isinstance(env, gym.Env) and not _is_wrapped(env, InterventionWrapper):
             env = InterventionWrapper(env, self.expert, trigger=self.intervention, **self.intervention_kwargs)

@@ -181,6 +181,14 @@ def test_set_env_wraps_and_checks(trained):
         trained.set_env(make_vec_env("RecapReach-v0", n_envs=1))
     with pytest.raises(ValueError):
         trained.set_env(make_vec_env("Pendulum-v1", n_envs=1))
+    requests_envs = make_vec_env(
+        "RecapReach-v0",
+        n_envs=1,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={"expert": ReachExpert(), "trigger": "requests"},
+    )
+    with pytest.raises(ValueError, match="must match"):
+        trained.set_env(requests_envs)  # the model's intervention is "passive"
 
 
 def test_expert_import_string_survives_save(tmp_path):

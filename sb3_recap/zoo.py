@@ -1,0 +1,152 @@
+"""RECAP as one more ``--algo`` of rl-baselines3-zoo: ALGOS, an Optuna sampler, and config checks."""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import pathlib
+from typing import Any
+
+import optuna
+import yaml
+from rl_zoo3 import hyperparams_opt, utils
+
+from sb3_recap.recap import RECAP
+
+# Keys the zoo's ExperimentManager consumes itself before constructing the algorithm.
+ZOO_KEYS = {
+    "n_timesteps",
+    "n_envs",
+    "normalize",
+    "env_wrapper",
+    "vec_env_wrapper",
+    "callback",
+    "frame_stack",
+    "monitor_kwargs",
+    "env_kwargs",
+    "eval_env_kwargs",
+    "policy",
+    "policy_kwargs",
+}
+
+
+def recap_hyperparameters() -> dict[str, inspect.Parameter]:
+    """RECAP's constructor keywords (what a zoo YAML may set), excluding the ones the zoo passes itself."""
+    parameters = dict(inspect.signature(RECAP.__init__).parameters)
+    for internal in ("self", "env", "_init_setup_model", "tensorboard_log", "verbose", "seed", "device"):
+        parameters.pop(internal, None)
+    return parameters
+
+
+def check_recap_config(hyperparams: dict[str, Any], source: str = "config") -> None:
+    """
+    Fail fast, before any env or training: every key must be a RECAP keyword or a zoo key, and every value must
+    have its default's type (numbers may be int or float; None and "auto" where the default allows them).
+
+    :raises ValueError: one line naming the key and what is allowed.
+    """
+    allowed = recap_hyperparameters()
+    for key, value in hyperparams.items():
+        if key in ZOO_KEYS:
+            continue
+        if key not in allowed:
+            names = sorted(set(allowed) | ZOO_KEYS)
+            raise ValueError(f"{source}: unknown RECAP hyperparameter {key!r}; allowed: {', '.join(names)}")
+        default = allowed[key].default
+        if default is None or value is None or isinstance(value, str) and value.startswith(("lin_", "sb3_recap")):
+            continue
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, (int, float)):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if key == "threshold":
+                ok = ok or value == "auto"
+        elif isinstance(default, str):
+            ok = isinstance(value, str) or (key == "threshold" and isinstance(value, (int, float)))
+        else:
+            ok = True
+        if not ok:
+            raise ValueError(
+                f"{source}: RECAP hyperparameter {key!r} must be a {type(default).__name__} like its default "
+                f"{default!r}, got {value!r} ({type(value).__name__})"
+            )
+
+
+def sample_recap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """Optuna search space for RECAP (rl_zoo3's sampler signature)."""
+    return {
+        "positive_fraction": trial.suggest_float("positive_fraction", 0.1, 0.5),
+        "indicator_dropout": trial.suggest_float("indicator_dropout", 0.1, 0.5),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+        "n_steps": trial.suggest_categorical("n_steps", [1000, 2000, 4000]),
+        "policy_gradient_steps": trial.suggest_categorical("policy_gradient_steps", [200, 500, 1000]),
+        "critic_gradient_steps": trial.suggest_categorical("critic_gradient_steps", [100, 300, 600]),
+        "n_critics": trial.suggest_categorical("n_critics", [2, 5, 10]),
+    }
+
+
+def convert_recap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """The sampled values are RECAP keywords already."""
+    return dict(sampled_params)
+
+
+def register() -> None:
+    """Make ``recap`` an algorithm of rl_zoo3's train, exp_manager and enjoy (they share ``rl_zoo3.utils.ALGOS``)."""
+    utils.ALGOS["recap"] = RECAP
+    hyperparams_opt.HYPERPARAMS_SAMPLER["recap"] = sample_recap_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER["recap"] = convert_recap_params
+
+
+CONFIG_FOLDER = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
+
+
+def _flag_value(arguments: list[str], names: tuple[str, ...], default: str | None = None) -> str | None:
+    for index, argument in enumerate(arguments):
+        if argument in names and index + 1 < len(arguments):
+            return arguments[index + 1]
+    return default
+
+
+def _command_line_hyperparams(arguments: list[str]) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("-params", "--hyperparams", type=str, nargs="+", action=utils.StoreDict, default={})
+    known, _ = parser.parse_known_args(arguments)
+    return known.hyperparams
+
+
+def prepare_zoo_arguments(arguments: list[str]) -> list[str]:
+    """
+    Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf zoo_configs/<algo>.yml``, and check
+    the env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits with
+    one line naming what is wrong.
+
+    :param arguments: rl_zoo3 command-line arguments.
+    :return: the arguments to hand to ``rl_zoo3.train.train``.
+    """
+    import gymnasium as gym
+
+    import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+
+    register()
+    arguments = list(arguments)
+    algo = _flag_value(arguments, ("--algo",), "ppo")
+    env_id = _flag_value(arguments, ("--env",), "CartPole-v1")
+    if "--gym-packages" not in arguments:
+        arguments += ["--gym-packages", "sb3_recap"]
+    config = _flag_value(arguments, ("-conf", "--conf-file"))
+    if config is None and (CONFIG_FOLDER / f"{algo}.yml").exists():
+        config = str(CONFIG_FOLDER / f"{algo}.yml")
+        arguments += ["-conf", config]
+    try:
+        if env_id not in gym.registry:
+            raise ValueError(f"env {env_id!r} is not registered; sb3_recap registers RecapReach-v0")
+        if algo == "recap" and config is not None:
+            with open(config) as file:
+                sections = yaml.safe_load(file) or {}
+            if env_id not in sections and "default" not in sections:
+                raise ValueError(f"{config} has no section for {env_id!r}; it has {sorted(sections)}")
+            hyperparams = {**sections.get(env_id, sections.get("default", {})), **_command_line_hyperparams(arguments)}
+            check_recap_config(hyperparams, source=f"{config} [{env_id}]")
+    except (ValueError, OSError) as error:
+        raise SystemExit(f"train.py: error: {error}") from None
+    return arguments

@@ -1,0 +1,122 @@
+"""rl-zoo runs through train.py (sb3_recap/zoo.py): RECAP variants, SB3 baselines, Optuna, reloading, bad configs."""
+
+import pathlib
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from sb3_recap import RECAP
+from sb3_recap.zoo import check_recap_config, prepare_zoo_arguments
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FAST_RECAP = "n_steps:300 n_demo_episodes:2 pretrain_gradient_steps:10 critic_gradient_steps:10 policy_gradient_steps:10"
+
+
+def run_train(tmp_path, *arguments, check=True):
+    command = [sys.executable, str(ROOT / "train.py"), "--env", "RecapReach-v0", "-f", str(tmp_path / "logs"), *arguments]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=None)
+    if check:
+        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return result
+
+
+@pytest.mark.parametrize("config", ["recap.yml", "recap_original.yml", "recap_fpd.yml", "recap_air.yml"])
+def test_recap_variants_train_and_reload(tmp_path, config):
+    run_train(
+        tmp_path,
+        "--algo",
+        "recap",
+        "-conf",
+        str(ROOT / "zoo_configs" / config),
+        "-n",
+        "700",
+        "--seed",
+        "1",
+        "-params",
+        *FAST_RECAP.split(),
+    )
+    folder = tmp_path / "logs" / "recap" / "RecapReach-v0_1"
+    model = RECAP.load(folder / "RecapReach-v0.zip")
+    variant = yaml.safe_load((ROOT / "zoo_configs" / config).read_text())["RecapReach-v0"]
+    assert model.labeling == variant["labeling"] and model.intervention == variant["intervention"]
+    assert model.num_timesteps >= 700
+    assert model.n_steps == 300 and model.expert_spec == "sb3_recap.envs:ReachExpert"  # -params override the file
+    if config == "recap.yml":  # the zoo's enjoy and our evaluation entry point find the run
+        enjoy = [sys.executable, str(ROOT / "enjoy.py"), "--algo", "recap", "--env", "RecapReach-v0", "-f", "logs"]
+        result = subprocess.run([*enjoy, "--no-render", "-n", "30"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0 and "RecapReach-v0_1" in result.stdout, result.stderr[-2000:]
+        evaluate = [sys.executable, "-m", "sb3_recap.evaluation", "-f", "logs", "-n", "3"]
+        result = subprocess.run(evaluate, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_sb3_baselines_from_zoo_configs(tmp_path, algo):
+    result = run_train(
+        tmp_path, "--algo", algo, "-n", "300", "-params", "learning_starts:100" if algo == "sac" else "n_steps:64"
+    )
+    assert f"zoo_configs/{algo}.yml" in result.stdout
+    assert (tmp_path / "logs" / algo / "RecapReach-v0_1" / "RecapReach-v0.zip").exists()
+    # success is logged for the baselines too
+    monitor = next((tmp_path / "logs" / algo / "RecapReach-v0_1").glob("*.monitor.csv"))
+    assert "is_success" in monitor.read_text().splitlines()[1]
+
+
+def test_optimize_two_trials(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    result = run_train(
+        tmp_path,
+        "--algo",
+        "recap",
+        "-optimize",
+        "--n-trials",
+        "2",
+        "--n-jobs",
+        "1",
+        "-n",
+        "400",
+        "--n-evaluations",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--storage",
+        storage,
+        "--study-name",
+        "recap-test",
+        "-params",
+        *FAST_RECAP.split()[1:],
+    )
+    import optuna
+
+    study = optuna.load_study(study_name="recap-test", storage=storage)
+    assert len(study.trials) == 2 and "positive_fraction" in study.trials[0].params, result.stdout[-2000:]
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        (["no_such_key:1"], "unknown RECAP hyperparameter 'no_such_key'; allowed:"),
+        (["positive_fraction:'a lot'"], "'positive_fraction' must be a float"),
+        (["labeling:3"], "'labeling' must be a str"),
+    ],
+)
+def test_bad_configs_fail_in_one_line_before_training(tmp_path, params, message):
+    result = run_train(tmp_path, "--algo", "recap", "-n", "300", "-params", *params, check=False)
+    assert result.returncode != 0
+    last_line = result.stderr.strip().splitlines()[-1]
+    assert message in last_line and last_line.startswith("train.py: error:")
+    assert not (tmp_path / "logs").exists()  # nothing was built
+
+
+def test_unknown_env_and_missing_section():
+    with pytest.raises(SystemExit, match="not registered"):
+        prepare_zoo_arguments(["--algo", "recap", "--env", "NoSuchEnv-v9"])
+    with pytest.raises(SystemExit, match="no section for 'Pendulum-v1'"):
+        prepare_zoo_arguments(["--algo", "recap", "--env", "Pendulum-v1"])
+
+
+def test_check_recap_config_accepts_the_shipped_configs():
+    for config in sorted((ROOT / "zoo_configs").glob("recap*.yml")):
+        check_recap_config(yaml.safe_load(config.read_text())["RecapReach-v0"], source=config.name)

@@ -1,0 +1,12 @@
+# SB3 SAC baseline on RecapReach-v0 with the dense reward; rl-zoo's MuJoCo-style settings, not tuned here.
+RecapReach-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  env_kwargs: {reward_type: dense}
+  learning_starts: 1000
+  learning_rate: 0.0003
+  batch_size: 256
+  gamma: 0.98
+  buffer_size: 100000
+  policy_kwargs: dict(net_arch=[256, 256])
+  monitor_kwargs: dict(info_keywords=('is_success',))
