@@ -7,10 +7,16 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 
 def evaluate_success_rate(
-    model: Any, env_id: str = "RecapReach-v0", n_episodes: int = 100, seed: int = 0, **env_kwargs: Any
+    model: Any,
+    env_id: str = "RecapReach-v0",
+    n_episodes: int = 100,
+    seed: int = 0,
+    vec_normalize_path: str | None = None,
+    **env_kwargs: Any,
 ) -> float:
     """
     Share of ``n_episodes`` that end with ``info["is_success"]``, acting deterministically (RECAP: on "positive").
@@ -19,10 +25,15 @@ def evaluate_success_rate(
     :param env_id: a fresh env without interventions is made from this id.
     :param n_episodes: evaluation episodes (>= 100 for a standard error near 5 points).
     :param seed: seeds the sequence of evaluation episodes.
+    :param vec_normalize_path: observation statistics (``vecnormalize.pkl``) the model was trained with, if any.
     :param env_kwargs: keyword arguments of the env.
     """
     env = gym.make(env_id, **env_kwargs)
     env.reset(seed=seed)
+    if vec_normalize_path is not None:
+        # the statistics are frozen: evaluation must not update them, and rewards stay raw
+        env = VecNormalize.load(vec_normalize_path, DummyVecEnv([lambda: env]))
+        env.training, env.norm_reward = False, False
     successes: list[bool] = []
 
     def record(local_vars: dict, _globals: dict) -> None:
@@ -60,7 +71,9 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"no trained model at {path}")
     model = ALGOS[args.algo].load(path)
     env_kwargs = {"reward_type": "dense"} if args.algo != "recap" and args.env == "RecapReach-v0" else {}
-    rate = evaluate_success_rate(model, args.env, args.n_episodes, args.seed, **env_kwargs)
+    statistics = os.path.join(algo_folder, f"{args.env}_{exp_id}", args.env, "vecnormalize.pkl")
+    statistics = statistics if os.path.exists(statistics) else None
+    rate = evaluate_success_rate(model, args.env, args.n_episodes, args.seed, statistics, **env_kwargs)
     print(f"evaluation: success rate {rate:.2f} over {args.n_episodes} episodes (deterministic, no human), model {path}")
 
 

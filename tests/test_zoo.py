@@ -62,6 +62,12 @@ def test_sb3_baselines_from_zoo_configs(tmp_path, algo):
     # success is logged for the baselines too
     monitor = next((tmp_path / "logs" / algo / "RecapReach-v0_1").glob("*.monitor.csv"))
     assert "is_success" in monitor.read_text().splitlines()[1]
+    # evaluated with its frozen VecNormalize statistics where it has them (ppo.yml normalises)
+    has_statistics = (tmp_path / "logs" / algo / "RecapReach-v0_1" / "RecapReach-v0" / "vecnormalize.pkl").exists()
+    assert has_statistics == (algo == "ppo")
+    evaluate = [sys.executable, "-m", "sb3_recap.evaluation", "-f", "logs", "--algo", algo, "-n", "2"]
+    result = subprocess.run(evaluate, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
 
 
 def test_optimize_two_trials(tmp_path):
