@@ -9,11 +9,11 @@ policy is evaluated (100 seeded episodes, deterministic, no human). Human effort
 """
 
 import argparse
-import json
 import time
 
 import numpy as np
 import yaml
+from reporting import report  # benchmarks/reporting.py, next to this script
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
@@ -73,10 +73,7 @@ def main() -> None:
             }
             if fleet is not None:
                 row.update({f"fleet_{key}": value for key, value in fleet.statistics().items()})
-            print(json.dumps(row), flush=True)
-            if args.output:
-                with open(args.output, "a") as file:
-                    file.write(json.dumps(row) + "\n")
+            report(row, args.output)
 
 
 if __name__ == "__main__":

@@ -7,11 +7,12 @@ evaluated on 100 seeded episodes (deterministic). The best setting per algorithm
 """
 
 import argparse
-import json
 import pathlib
 import subprocess
 import sys
 import time
+
+from reporting import report  # benchmarks/reporting.py, next to this script
 
 from sb3_recap.evaluation import evaluate_success_rate
 from sb3_recap.zoo import register
@@ -56,10 +57,7 @@ def main() -> None:
                 ),
                 "seconds": round(time.perf_counter() - start, 1),
             }
-            print(json.dumps(row), flush=True)
-            if args.output:
-                with open(args.output, "a") as file:
-                    file.write(json.dumps(row) + "\n")
+            report(row, args.output)
 
 
 if __name__ == "__main__":

@@ -10,11 +10,11 @@ every stored step once, and both labellings are computed from those values and s
 """
 
 import argparse
-import json
 import pathlib
 import time
 
 import yaml
+from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -68,10 +68,7 @@ def main() -> None:
             name = "_".join([f"seed{seed}", *(f"{key}-{value}" for key, value in params.items())])
             model.save(folder / name)
             model.save_episode_buffer(folder / f"{name}_episodes")
-        print(json.dumps(row), flush=True)
-        if args.output:
-            with open(args.output, "a") as file:
-                file.write(json.dumps(row) + "\n")
+        report(row, args.output)
 
 
 if __name__ == "__main__":

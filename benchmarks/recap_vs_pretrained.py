@@ -9,10 +9,10 @@ env-step budget and is evaluated again. Evaluations: ``evaluate_policy``, determ
 """
 
 import argparse
-import json
 import time
 
 import yaml
+from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -54,10 +54,7 @@ def main() -> None:
             "recap_success": final,
             "seconds": round(time.perf_counter() - start, 1),
         }
-        print(json.dumps(row), flush=True)
-        if args.output:
-            with open(args.output, "a") as file:
-                file.write(json.dumps(row) + "\n")
+        report(row, args.output)
 
 
 if __name__ == "__main__":

@@ -10,15 +10,6 @@ from sb3_recap.critics import ValueEnsemble
 OBS_DIM = 4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """These models are tiny: one thread is as fast, and far faster when other processes load the cores."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def make_ensemble(seed=0, **kwargs):
     th.manual_seed(seed)
     kwargs = {"n_critics": 3, "n_bins": 21, "net_arch": (16, 8), **kwargs}

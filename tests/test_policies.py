@@ -22,15 +22,6 @@ OBSERVATION_SPACE = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """These models are tiny: one thread is as fast, and far faster when other processes load the cores."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def constant_schedule(value):
     return lambda _: value
 
