@@ -701,10 +701,9 @@ class RECAP(BaseAlgorithm):
         recent = buffer.iterations == self.iteration
         rollout = recent & (buffer.sources == SOURCE_ROLLOUT)
         episode_of_step = buffer.episode_index()
-        human = buffer.interventions & rollout[episode_of_step]
         effort = metrics.human_effort(buffer, rollout)
         self.logger.record("recap/interventions_per_episode", effort["interventions_per_episode"])
-        self.logger.record("recap/human_steps", int(human.sum()))
+        self.logger.record("recap/human_steps", effort["expert_steps"])
         for key, value in effort.items():
             self.logger.record(f"human/{key}", value)
         robot_steps = ~buffer.interventions & ~buffer.paused & rollout[episode_of_step]
@@ -759,7 +758,7 @@ class RECAP(BaseAlgorithm):
             raise ValueError(f"total_timesteps must be an integer >= 0, got {total_timesteps!r}")
         if self.env is None:
             raise ValueError("RECAP.learn needs an env: pass one to the constructor, load() or set_env()")
-        self._prepare_env(self.env)
+        self._prepare_env(self.env)  # a VecEnv set since construction is checked again (wrapper, trigger)
         if reset_num_timesteps:
             self._in_progress = []
         total_timesteps, callback = self._setup_learn(
