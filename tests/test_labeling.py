@@ -22,6 +22,7 @@ from sb3_recap.labeling import (
     n_step_advantages,
     normalise_returns,
     smooth_values,
+    step_count_targets,
     soft_negative_weights,
     step_count_rewards,
 )
@@ -757,3 +758,19 @@ def test_soft_negative_weights_reject_bad_arguments(margin_steps, margin_decay, 
             margin_decay=margin_decay,
             floor=floor,
         )
+
+
+@given(
+    st.lists(st.tuples(st.integers(1, 30), st.booleans()), min_size=1, max_size=12),
+    st.floats(0, 200),
+    st.integers(1, 150),
+)
+def test_vectorised_step_count_targets_equal_per_episode_targets(episodes, failure_cost, max_episode_steps):
+    """RECAP fits its critics on step_count_targets: it must equal episode_targets episode by episode."""
+    lengths = np.array([length for length, _ in episodes], dtype=np.int64)
+    successes = np.array([success for _, success in episodes])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    expected = np.concatenate(
+        [episode_targets(int(length), bool(success), failure_cost, max_episode_steps) for length, success in episodes]
+    )
+    np.testing.assert_allclose(step_count_targets(starts, lengths, successes, failure_cost, max_episode_steps), expected)
