@@ -22,9 +22,9 @@ from sb3_recap.labeling import (
     n_step_advantages,
     normalise_returns,
     smooth_values,
-    step_count_targets,
     soft_negative_weights,
     step_count_rewards,
+    step_count_targets,
 )
 
 PROPERTY_SETTINGS = settings(max_examples=150, deadline=None)
