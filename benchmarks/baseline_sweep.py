@@ -21,6 +21,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 SETTINGS = {
     "sac": [[], ["gamma:0.95"], ["learning_rate:0.001"], ["batch_size:512", "gamma:0.95"]],
     "ppo": [[], ["gamma:0.95"], ["n_envs:1", "n_steps:1024"], ["n_epochs:20", "gamma:0.95"]],
+    "sacfd": [[], ["env_kwargs:dict(reward_type='recap')"]],
 }
 
 
@@ -29,6 +30,7 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--algos", nargs="+", default=list(SETTINGS))
+    parser.add_argument("--settings", type=int, nargs="+", help="indices into each algorithm's settings (default: all)")
     parser.add_argument("--folder", default="logs/baseline_sweep")
     parser.add_argument("--output", help="append one JSON line per setting")
     args = parser.parse_args()
@@ -37,11 +39,14 @@ def main() -> None:
 
     for algo in args.algos:
         for index, overrides in enumerate(SETTINGS[algo]):
+            if args.settings is not None and index not in args.settings:
+                continue
             folder = pathlib.Path(args.folder) / f"{algo}_{index}"
             start = time.perf_counter()
             command = [sys.executable, str(ROOT / "train.py"), "--algo", algo, "--env", "RecapReach-v0", "-n"]
             command += [str(args.timesteps), "--seed", str(args.seed), "-f", str(folder)]
             command += ["-params", *overrides] if overrides else []
+            command += ["--eval-freq", "-1", "--num-threads", "1"]
             subprocess.run(command, check=True, capture_output=True)
             run = folder / algo / "RecapReach-v0_1"
             model = ALGOS[algo].load(run / "RecapReach-v0.zip")

@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 
 def evaluate_success_rate(
@@ -34,6 +34,17 @@ def evaluate_success_rate(
         # the statistics are frozen: evaluation must not update them, and rewards stay raw
         env = VecNormalize.load(vec_normalize_path, DummyVecEnv([lambda: env]))
         env.training, env.norm_reward = False, False
+    try:
+        return success_rate(model, env, n_episodes)
+    finally:
+        env.close()
+
+
+def success_rate(model: Any, env: gym.Env | VecEnv, n_episodes: int) -> float:
+    """
+    Share of ``n_episodes`` of ``env`` (seeded and wrapped by the caller) that end with ``info["is_success"]``,
+    acting deterministically.
+    """
     successes: list[bool] = []
 
     def record(local_vars: dict, _globals: dict) -> None:
@@ -41,7 +52,6 @@ def evaluate_success_rate(
             successes.append(bool(local_vars["info"].get("is_success", False)))
 
     evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, callback=record, warn=False)
-    env.close()
     return float(np.mean(successes))
 
 

@@ -67,15 +67,19 @@ class InterventionWrapper(gym.Wrapper):
     works across SubprocVecEnv) when it is unsure. The robot then pauses (``pause_action``, by default zeros: hold
     the joint targets) for ``response_delay`` steps while the human comes, and the expert takes over. With
     ``defer=True`` (a fleet with fewer humans than robots) the robot waits, paused, until :meth:`grant_human`.
-    Attention is counted only while the human responds or controls.
+    Attention is counted only while the human responds or controls. The passive human's judgement still runs
+    on the robot's steps, unseen and without acting, so ``info["passive_would_take_over"]`` tells when a watching
+    human would have stepped in (to compare request timing with the passive human's on the same episodes).
 
     In both, the expert controls for at least ``min_takeover_steps`` and at most ``max_takeover_steps``, handing
     back once it has halved the distance it took over at. An episode end or a reset ends any takeover.
 
     ``info`` gains ``intervention`` (the expert chose this step's action), ``executed_action`` (the action actually
     executed), ``attention`` (a human attended this step), ``paused`` (the robot held still, waiting for a human),
-    ``takeover`` (a passive takeover begins with the next step), ``help_requested`` and ``help_reason`` (a request
-    was accepted on this step, and why) and ``human_released`` (the human handed back after this step).
+    ``takeover`` (a passive takeover begins with the next step), ``passive_would_take_over`` (a passive human would
+    take over from the next step: ``takeover`` in passive mode, the unseen judgement in requests mode),
+    ``help_requested`` and ``help_reason`` (a request was accepted on this step, and why) and ``human_released``
+    (the human handed back after this step).
 
     :param env: the environment; its ``info`` must carry ``distance`` (or ``progress_key``) for the human to judge.
     :param expert: anything with SB3's ``predict``, or an import string.
@@ -223,9 +227,11 @@ class InterventionWrapper(gym.Wrapper):
             attention = self.enabled or self.expert_control
         else:
             attention = self.expert_control or mode in (PAUSED, EXPERT)
-        released = takeover = False
+        released = takeover = would_take_over = False
         if self.enabled and not self.expert_control:
             released, takeover = self._advance(mode, bool(info.get("disturbed", False)))
+            if self.trigger == "requests" and mode == ROBOT and self.mode == ROBOT:
+                would_take_over = self._judge(self._distance, bool(info.get("disturbed", False)))
         if terminated or truncated:
             released = released or mode in (PAUSED, EXPERT)
         info.update(
@@ -234,6 +240,7 @@ class InterventionWrapper(gym.Wrapper):
             attention=bool(attention),
             paused=bool(paused),
             takeover=takeover,
+            passive_would_take_over=bool(takeover or would_take_over),
             human_released=bool(released),
         )
         if self._pending_request is not None:
@@ -254,12 +261,13 @@ class InterventionWrapper(gym.Wrapper):
                 self._set_mode(ROBOT)
                 self._best_distance, self._steps_since_progress, self._distance_at_push = distance, 0, None
                 return True, False
-        elif mode == ROBOT and self.trigger == "passive":
-            return False, self._judge(distance, disturbed)
+        elif mode == ROBOT and self.trigger == "passive" and self._judge(distance, disturbed):
+            self._set_mode(EXPERT)
+            return False, True
         return False, False
 
     def _judge(self, distance: float, disturbed: bool) -> bool:
-        """The passive human's view after a robot step; True when it takes over from the next step."""
+        """The passive human's view after a robot step; True when it would take over from the next step."""
         if distance < self._best_distance - self.progress_tolerance:
             self._best_distance, self._steps_since_progress = distance, 0
         else:
@@ -268,6 +276,7 @@ class InterventionWrapper(gym.Wrapper):
             self._distance_at_push = distance
         drifted = self._distance_at_push is not None and distance > self._distance_at_push + self.drift_tolerance
         if self._steps_since_progress >= self.patience or drifted:
-            self._set_mode(EXPERT)
+            # judged afresh from here, as after a hand-back
+            self._best_distance, self._steps_since_progress, self._distance_at_push = distance, 0, None
             return True
         return False

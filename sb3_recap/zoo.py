@@ -12,6 +12,7 @@ import yaml
 from rl_zoo3 import hyperparams_opt, utils
 
 from sb3_recap.recap import RECAP
+from sb3_recap.sacfd import SACfD
 
 # Keys the zoo's ExperimentManager consumes itself before constructing the algorithm.
 ZOO_KEYS = {
@@ -91,10 +92,16 @@ def convert_recap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
 
 
 def register() -> None:
-    """Make ``recap`` an algorithm of rl_zoo3's train, exp_manager and enjoy (they share ``rl_zoo3.utils.ALGOS``)."""
+    """
+    Make ``recap`` and ``sacfd`` (SAC with demonstrations and corrections) algorithms of rl_zoo3's train,
+    exp_manager and enjoy (they share ``rl_zoo3.utils.ALGOS``); ``sacfd`` is tuned with SAC's sampler.
+    """
     utils.ALGOS["recap"] = RECAP
+    utils.ALGOS["sacfd"] = SACfD
     hyperparams_opt.HYPERPARAMS_SAMPLER["recap"] = sample_recap_params
     hyperparams_opt.HYPERPARAMS_CONVERTER["recap"] = convert_recap_params
+    hyperparams_opt.HYPERPARAMS_SAMPLER["sacfd"] = hyperparams_opt.HYPERPARAMS_SAMPLER["sac"]
+    hyperparams_opt.HYPERPARAMS_CONVERTER["sacfd"] = hyperparams_opt.HYPERPARAMS_CONVERTER["sac"]
 
 
 CONFIG_FOLDER = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"

@@ -1,0 +1,333 @@
+"""
+The study: four RECAP variants, SAC with demonstrations and corrections (SACfD), SB3's PPO and SAC and behaviour
+cloning on RecapReach-v0, each seed a zoo run (``train.py`` with a config of ``zoo_configs/``) under one env-step
+budget, measured the same way by :class:`StudyCallback`; then ``docs/results.md`` and its plots are written from
+the run records (:mod:`sb3_recap.results`).
+
+    python -m sb3_recap.benchmark                  # the full study (make study)
+    python -m sb3_recap.benchmark --quick -f /tmp/study --docs /tmp/docs   # minutes: the same pipeline, tiny runs
+    python -m sb3_recap.benchmark --report-only    # rewrite the report from the finished runs
+
+Runs are independent processes (``--jobs``, default 2, one torch thread each). A finished run leaves
+``record.json`` in its folder and is not redone; an interrupted one is started again from scratch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import dataclasses
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+from typing import Any
+
+from sb3_recap.callbacks import LearningCurveCallback
+from sb3_recap.evaluation import success_rate
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "zoo_configs"
+ENV_ID = "RecapReach-v0"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A row of the study: a zoo algorithm, its config and hyperparameter overrides (``-params``)."""
+
+    algo: str
+    config: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+    demonstrations_only: bool = False  # BC: stop once the demonstrations are collected and fitted
+    minutes: float = 2.5  # rough cost at the full budget, to start the longest runs first
+
+
+METHODS = {
+    "RECAP": Method("recap", "recap_original.yml"),
+    "RECAP+FPD": Method("recap", "recap_fpd.yml"),
+    "RECAP+AIR": Method("recap", "recap_air.yml"),
+    "RECAP+both": Method("recap", "recap.yml"),
+    "SACfD": Method("sacfd", "sacfd.yml", minutes=11),
+    "PPO": Method("ppo", "ppo.yml", minutes=1),
+    "SAC": Method("sac", "sac.yml", minutes=11),
+    "BC": Method("recap", "recap_original.yml", demonstrations_only=True, minutes=0.3),
+}
+
+# One change each to RECAP+both (recap.yml); its main-study runs are the baseline row.
+ABLATIONS = {
+    "n_critics=2": Method("recap", "recap.yml", (("n_critics", 2),)),
+    "n_critics=10": Method("recap", "recap.yml", (("n_critics", 10),)),
+    "positive_fraction=0.1": Method("recap", "recap.yml", (("positive_fraction", 0.1),)),
+    "positive_fraction=0.5": Method("recap", "recap.yml", (("positive_fraction", 0.5),)),
+    "value_training_data=success": Method("recap", "recap.yml", (("value_training_data", "success"),)),
+    "failure_margin=soft": Method("recap", "recap.yml", (("failure_margin", "soft"),)),
+}
+# Guidance acts at inference only: RECAP+both's trained models are evaluated again with these beta (no retraining).
+GUIDANCE_VALUES = (1.5, 2.5)
+QUICK_ABLATIONS = ("n_critics=2", "failure_margin=soft")
+
+# --quick: every algorithm's iteration made tiny, so the whole pipeline runs in a couple of minutes.
+QUICK_OVERRIDES = {
+    "recap": {
+        "n_steps": 200,
+        "n_demo_episodes": 2,
+        "pretrain_gradient_steps": 10,
+        "policy_gradient_steps": 10,
+        "critic_gradient_steps": 10,
+        "batch_size": 64,
+    },
+    "sacfd": {"n_demo_episodes": 2, "batch_size": 32},
+    "sac": {"learning_starts": 100, "batch_size": 32},
+    "ppo": {"n_steps": 128, "batch_size": 32, "n_epochs": 2},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """What every run of one study shares."""
+
+    budget: int = 20_000
+    seeds: tuple[int, ...] = (0, 1, 2)
+    ablation_seeds: tuple[int, ...] = (0,)
+    eval_freq: int = 2000
+    n_eval_episodes: int = 50
+    n_final_episodes: int = 100
+    ablations: tuple[str, ...] = tuple(ABLATIONS)
+    quick: bool = False
+
+    @classmethod
+    def quick_settings(cls) -> Settings:
+        return cls(
+            400, (0,), (0,), eval_freq=200, n_eval_episodes=3, n_final_episodes=5, ablations=QUICK_ABLATIONS, quick=True
+        )
+
+
+class StudyCallback(LearningCurveCallback):
+    """
+    The learning curve and human effort of :class:`LearningCurveCallback`, a final evaluation on more episodes
+    at the end, and for RECAP the label accuracy of its last labelling; all written to ``record_path`` as JSON
+    (atomically), with the RECAP episodes and model kept beside it for the plots.
+
+    :param record_path: where the run's record goes.
+    :param n_final_episodes: episodes of the final evaluation.
+    :param record: fields copied into the record (method, seed, command, ...).
+    :param guidance_values: RECAP: also evaluate the final policy with these guidance weights (inference only).
+    """
+
+    def __init__(
+        self,
+        record_path: str,
+        n_final_episodes: int = 100,
+        record: dict[str, Any] | None = None,
+        guidance_values: tuple[float, ...] = (),
+        **kwargs: Any,
+    ):
+        super().__init__(**kwargs)
+        self.record_path = pathlib.Path(record_path)
+        self.n_final_episodes = n_final_episodes
+        self.record = dict(record or {})
+        self.guidance_values = tuple(guidance_values)
+        self._written = False
+
+    def _on_training_end(self) -> None:
+        if self._written:  # rl_zoo3 calls on_training_end of its first callback a second time
+            return
+        self._written = True
+        training_seconds = self.training_seconds
+        final = self.evaluate(self.n_final_episodes)
+        record = {
+            **self.record,
+            "env_steps": int(self.model.num_timesteps),
+            "success": final,
+            "training_seconds": round(training_seconds, 1),
+            "evaluation_seconds": round(self.evaluation_seconds, 1),
+            "curve": [list(point) for point in self.curve],
+            "effort": self.summary(),
+            "takeover_timing": [list(row) for row in self.takeover_timing],
+            **self._recap_figures(),
+        }
+        write_json_atomically(self.record_path, record)
+
+    def _recap_figures(self) -> dict[str, Any]:
+        from sb3_recap.metrics import label_accuracy, uncertainty_auroc
+        from sb3_recap.recap import RECAP
+
+        model = self.model
+        if not isinstance(model, RECAP) or model.episode_buffer is None or model.episode_buffer.n_steps == 0:
+            return {}
+        buffer = model.episode_buffer
+        values, uncertainties, _ = model.values(buffer.observations)
+        _, labels, _ = model.compute_labels(values, model.value_targets())
+        folder = self.record_path.parent
+        model.save_episode_buffer(folder / "episodes.npz")
+        model.save(folder / "model")
+        trained_guidance, guided = model.policy.guidance, {}
+        for guidance in self.guidance_values:
+            model.policy.guidance = guidance
+            self.eval_env.seed(self.eval_seed)
+            guided[str(guidance)] = success_rate(model, self.eval_env, self.n_final_episodes)
+        model.policy.guidance = trained_guidance
+        return {
+            "guidance_success": guided,
+            "labeling": model.labeling,
+            "labels": label_accuracy(buffer, labels, values, smoothing=model.failure_point_smoothing),
+            "uncertainty_auroc": uncertainty_auroc(buffer, uncertainties, model.failure_horizon),
+            "threshold": model.uncertainty_threshold if model.intervention == "requests" else None,
+        }
+
+
+def write_json_atomically(path: pathlib.Path, data: Any) -> None:
+    """Write ``data`` as JSON to a temporary file beside ``path``, then rename: a reader never sees half a file."""
+    temporary = path.with_name(path.name + ".tmp")
+    with open(temporary, "w") as file:
+        json.dump(data, file, indent=1, default=float)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(temporary, path)
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One seed of one method (or ablation)."""
+
+    name: str
+    method: Method
+    seed: int
+    group: str  # "main" or "ablation"
+
+    @property
+    def folder_name(self) -> str:
+        return f"{self.group}/{self.name.replace('+', '_').replace('=', '-')}/seed_{self.seed}"
+
+
+def zoo_value(value: Any) -> str:
+    """A Python literal as rl_zoo3's ``-params`` evaluates it."""
+    return repr(value)
+
+
+def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]:
+    """The ``train.py`` command line of a run."""
+    method = run.method
+    overrides = dict(method.overrides)
+    if settings.quick:
+        overrides = {**QUICK_OVERRIDES.get(method.algo, {}), **overrides}
+    budget = 1 if method.demonstrations_only else settings.budget
+    record = {
+        "name": run.name,
+        "group": run.group,
+        "algo": method.algo,
+        "config": method.config,
+        "overrides": overrides,
+        "seed": run.seed,
+        "budget": settings.budget,
+        "quick": settings.quick,
+    }
+    callback = {
+        "sb3_recap.benchmark.StudyCallback": {
+            "record_path": str(folder / "record.json"),
+            "n_final_episodes": settings.n_final_episodes,
+            "eval_freq": settings.eval_freq,
+            "n_eval_episodes": settings.n_eval_episodes,
+            "eval_seed": 10_000 + run.seed,
+            "record": record,
+            "guidance_values": GUIDANCE_VALUES if run.name == "RECAP+both" else (),
+        }
+    }
+    command = [sys.executable, str(ROOT / "train.py"), "--algo", method.algo, "--env", ENV_ID]
+    command += ["-conf", str(CONFIGS / method.config), "-n", str(budget), "--seed", str(run.seed)]
+    command += ["-f", str(folder / "zoo"), "--eval-freq", "-1", "--num-threads", "1", "--verbose", "0"]
+    command += ["-params", *(f"{key}:{zoo_value(value)}" for key, value in overrides.items()), f"callback:{[callback]!r}"]
+    return command
+
+
+def plan(settings: Settings, methods: list[str] | None = None, ablations: bool = True) -> list[Run]:
+    """Every run of the study, the longest first (so that two workers finish close together)."""
+    runs = [Run(name, METHODS[name], seed, "main") for name in (methods or METHODS) for seed in settings.seeds]
+    if ablations:
+        seeds = settings.ablation_seeds
+        runs += [Run(name, ABLATIONS[name], seed, "ablation") for name in settings.ablations for seed in seeds]
+    return sorted(runs, key=lambda run: -run.method.minutes)
+
+
+def execute(run: Run, study_folder: pathlib.Path, settings: Settings) -> tuple[Run, str]:
+    """Train and measure one run unless its record exists; a half-finished run is wiped and started again."""
+    folder = study_folder / run.folder_name
+    if (folder / "record.json").exists():
+        return run, "done before"
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    command = run_command(run, folder, settings)
+    environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    started = time.perf_counter()
+    with open(folder / "train.log", "w") as log:
+        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=environment, cwd=ROOT)
+    if result.returncode != 0 or not (folder / "record.json").exists():
+        raise RuntimeError(f"{run.name} seed {run.seed} failed (exit {result.returncode}); see {folder / 'train.log'}")
+    record = json.loads((folder / "record.json").read_text())
+    record["command"] = command
+    record["wall_seconds"] = round(time.perf_counter() - started, 1)
+    write_json_atomically(folder / "record.json", record)
+    return run, f"{time.perf_counter() - started:.0f} s, success {record['success']:.2f}"
+
+
+def run_study(study_folder: pathlib.Path, settings: Settings, jobs: int = 2, **plan_kwargs: Any) -> float:
+    """Run (or resume) every run of the study in ``jobs`` parallel processes; returns the wall-clock seconds."""
+    runs = plan(settings, **plan_kwargs)
+    started = time.perf_counter()
+    failures = []
+    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(execute, run, study_folder, settings) for run in runs]
+        for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
+            try:
+                run, outcome = future.result()
+                print(f"[{done}/{len(runs)}] {run.name} seed {run.seed}: {outcome}", flush=True)
+            except RuntimeError as error:
+                failures.append(str(error))
+                print(f"[{done}/{len(runs)}] {error}", flush=True)
+    if failures:
+        raise SystemExit("some runs failed:\n" + "\n".join(failures))
+    return time.perf_counter() - started
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_recap.benchmark", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("-f", "--folder", default="logs/study", help="where the runs go")
+    parser.add_argument("--docs", default="docs", help="where results.md and images/ go")
+    parser.add_argument("--quick", action="store_true", help="tiny runs, one seed: the pipeline end to end in minutes")
+    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel")
+    parser.add_argument("--seeds", type=int, nargs="+", help="seeds of the main runs (default 0 1 2; --quick: 0)")
+    parser.add_argument("--ablation-seeds", type=int, nargs="+", help="seeds of the ablation runs (default 0)")
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), help="only these methods")
+    parser.add_argument("--no-ablations", action="store_true")
+    parser.add_argument("--report-only", action="store_true", help="only rewrite the report from finished runs")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    settings = Settings.quick_settings() if args.quick else Settings()
+    if args.seeds:
+        settings = dataclasses.replace(settings, seeds=tuple(args.seeds))
+    if args.ablation_seeds:
+        settings = dataclasses.replace(settings, ablation_seeds=tuple(args.ablation_seeds))
+    study_folder = pathlib.Path(args.folder)
+    study_folder.mkdir(parents=True, exist_ok=True)
+    command = " ".join(["python -m sb3_recap.benchmark", *(argv if argv is not None else sys.argv[1:])])
+    if not args.report_only:
+        seconds = run_study(study_folder, settings, args.jobs, methods=args.methods, ablations=not args.no_ablations)
+        history = study_folder / "study_runs.jsonl"
+        with open(history, "a") as file:  # every invocation's wall-clock, resumed ones included
+            file.write(json.dumps({"command": command, "seconds": round(seconds, 1), "jobs": args.jobs}) + "\n")
+        print(f"study: {seconds / 60:.1f} min")
+    from sb3_recap.results import write_report
+
+    report = write_report(study_folder, pathlib.Path(args.docs), command=command, settings=dataclasses.asdict(settings))
+    print(f"report: {report}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,300 @@
+"""
+The study's report, generated from its run records (``record.json`` under the study folder), never typed by hand:
+``docs/results.md`` with the main and ablation tables and the plots in ``docs/images/``.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import platform
+from collections import defaultdict
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+# Main table: (column, how the cell is made); see main_rows.
+MAIN_COLUMNS = (
+    "Method",
+    "Seeds",
+    "Success",
+    "Label precision",
+    "Label recall",
+    "|K − K*|",
+    "Interventions / episode",
+    "Attention steps",
+    "Human steps",
+    "Env steps to 80%",
+    "Env steps to 90%",
+    "Human steps to 80%",
+    "Human steps to 90%",
+    "Wall-clock [s]",
+)
+ABLATION_COLUMNS = (
+    "Setting",
+    "Seeds",
+    "Success",
+    "Label precision",
+    "|K − K*|",
+    "Interventions / episode",
+    "Attention steps",
+    "Uncertainty AUROC",
+)
+HUMAN_IN_THE_LOOP = ("RECAP", "RECAP+FPD", "RECAP+AIR", "RECAP+both", "SACfD", "BC")
+
+
+def load_records(folder: str | pathlib.Path) -> list[dict[str, Any]]:
+    """Every finished run's record under ``folder``, in a fixed order."""
+    return [json.loads(path.read_text()) for path in sorted(pathlib.Path(folder).glob("*/*/seed_*/record.json"))]
+
+
+def group_records(records: list[dict[str, Any]], group: str) -> dict[str, list[dict[str, Any]]]:
+    """Records of one group (``"main"``, ``"ablation"``) by run name, each list sorted by seed."""
+    groups: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for record in records:
+        if record["group"] == group:
+            groups[record["name"]].append(record)
+    return {name: sorted(runs, key=lambda record: record["seed"]) for name, runs in groups.items()}
+
+
+def steps_to_success(curve: list[list[float]], threshold: float, column: int = 0) -> float:
+    """Env steps (``column`` 0) or human steps (1) at the first evaluation reaching ``threshold``; inf if never."""
+    for point in curve:
+        if point[3] >= threshold:
+            return float(point[column])
+    return float("inf")
+
+
+def _label(record: dict[str, Any], key: str) -> float | None:
+    value = record.get("labels", {}).get(key)
+    return None if value is None or not np.isfinite(value) else float(value)
+
+
+def run_figures(record: dict[str, Any]) -> dict[str, float | None]:
+    """The per-run numbers behind one table row (None where a figure does not apply)."""
+    effort = record["effort"]
+    human = effort["human_steps"] > 0
+    return {
+        "Success": record["success"],
+        "Label precision": _label(record, "negative_precision"),
+        "Label recall": _label(record, "negative_recall"),
+        "|K − K*|": _label(record, "failure_point_error"),
+        "Interventions / episode": effort["interventions_per_episode"] if human else None,
+        "Attention steps": effort["attention_steps"] if human else None,
+        "Human steps": effort["human_steps"] if human else None,
+        "Env steps to 80%": steps_to_success(record["curve"], 0.8, 0),
+        "Env steps to 90%": steps_to_success(record["curve"], 0.9, 0),
+        "Human steps to 80%": steps_to_success(record["curve"], 0.8, 1) if human else None,
+        "Human steps to 90%": steps_to_success(record["curve"], 0.9, 1) if human else None,
+        "Wall-clock [s]": record["training_seconds"],
+        "Uncertainty AUROC": record.get("uncertainty_auroc"),
+    }
+
+
+def format_cell(column: str, values: list[float | None]) -> str:
+    """
+    mean ± std (ddof 0) over the seeds; None (does not apply) gives "—". For steps-to-success columns inf means
+    "never reached": the mean is over the seeds that got there, with how many did.
+    """
+    if all(value is None for value in values):
+        return "—"
+    if column.startswith(("Env steps to", "Human steps to")):
+        reached = [value for value in values if value is not None and np.isfinite(value)]
+        return f"{np.mean(reached):,.0f} ({len(reached)}/{len(values)})" if reached else "not reached"
+    present = [value for value in values if value is not None and np.isfinite(value)]
+    if not present:
+        return "—"
+    decimals = {"Attention steps": 0, "Human steps": 0, "Wall-clock [s]": 0, "|K − K*|": 1}.get(column, 2)
+    mean, std = np.mean(present), np.std(present)
+    return f"{mean:,.{decimals}f} ± {std:,.{decimals}f}" if len(present) > 1 else f"{mean:,.{decimals}f}"
+
+
+def table_rows(groups: dict[str, list[dict[str, Any]]], columns: tuple[str, ...], order: list[str]) -> list[list[str]]:
+    """One row of formatted cells per run name in ``order`` (names without runs are left out)."""
+    rows = []
+    for name in order:
+        if name not in groups:
+            continue
+        figures = [run_figures(record) for record in groups[name]]
+        rows.append([name, str(len(figures)), *(format_cell(column, [f[column] for f in figures]) for column in columns[2:])])
+    return rows
+
+
+def markdown_table(columns: tuple[str, ...], rows: list[list[str]]) -> str:
+    """A GitHub markdown table (``|`` inside a cell escaped)."""
+
+    def line(cells: list[str] | tuple[str, ...]) -> str:
+        return "| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |"
+
+    return "\n".join([line(columns), "|" + "|".join("---" for _ in columns) + "|", *(line(row) for row in rows)])
+
+
+def guidance_rows(records: list[dict[str, Any]]) -> list[list[str]]:
+    """Success of the same trained models with each guidance weight at inference (1: as trained)."""
+    weights = sorted({float(beta) for record in records for beta in record.get("guidance_success", {})})
+    rows = [["1 (trained)", str(len(records)), format_cell("Success", [record["success"] for record in records])]]
+    for beta in weights:
+        values = [record["guidance_success"].get(str(beta)) for record in records]
+        rows.append([f"{beta:g}", str(sum(value is not None for value in values)), format_cell("Success", values)])
+    return rows
+
+
+def machine_description() -> str:
+    """CPU model, cores and the versions that produced the numbers."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    packages = ("sb3_recap", "stable_baselines3", "sb3_contrib", "rl_zoo3", "gymnasium", "mujoco", "torch", "numpy")
+    versions = []
+    for package in packages:
+        try:
+            versions.append(f"{package} {metadata.version(package.replace('_', '-'))}")
+        except metadata.PackageNotFoundError:
+            continue
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}; " + ", ".join(versions)
+
+
+def _study_seconds(folder: pathlib.Path) -> list[float]:
+    history = folder / "study_runs.jsonl"
+    if not history.exists():
+        return []
+    return [json.loads(line)["seconds"] for line in history.read_text().splitlines() if line.strip()]
+
+
+def write_plots(folder: pathlib.Path, groups: dict[str, list[dict[str, Any]]], images: pathlib.Path) -> dict[str, str]:
+    """The study's PNGs; returns {what: file name}."""
+    from sb3_recap import plots
+
+    images.mkdir(parents=True, exist_ok=True)
+    written = {
+        "curve_env": plots.plot_learning_curves(groups, images / "study_success_vs_env_steps.png", x="env").name,
+        "curve_human": plots.plot_learning_curves(
+            {name: runs for name, runs in groups.items() if name in HUMAN_IN_THE_LOOP},
+            images / "study_success_vs_human_steps.png",
+            x="human",
+        ).name,
+        "effort": plots.plot_human_effort(
+            {name: runs for name, runs in groups.items() if name in HUMAN_IN_THE_LOOP}, images / "study_human_effort.png"
+        ).name,
+    }
+    timing = {name: runs for name, runs in groups.items() if any(run.get("takeover_timing") for run in runs)}
+    if any(row[1] >= 0 for runs in timing.values() for run in runs for row in run["takeover_timing"]):
+        written["timing"] = plots.plot_takeover_timing(timing, images / "study_request_timing.png").name
+    fpd = groups.get("RECAP+FPD") or groups.get("RECAP+both")
+    if fpd:
+        run_folder = folder / "main" / fpd[0]["name"].replace("+", "_") / f"seed_{fpd[0]['seed']}"
+        if (run_folder / "model.zip").exists():
+            from sb3_recap.buffers import EpisodeBuffer
+            from sb3_recap.recap import RECAP
+
+            model = RECAP.load(run_folder / "model.zip", device="cpu")
+            buffer = EpisodeBuffer.load(run_folder / "episodes.npz")
+            _, _, member_values = model.values(buffer.observations)
+            try:
+                path = plots.plot_failure_points(
+                    buffer, member_values, images / "study_failed_episodes.png", 3, model.failure_point_smoothing
+                )
+                written["failed"] = path.name
+            except ValueError:  # no failed episode with oracle distances (a tiny --quick run)
+                pass
+    return written
+
+
+def write_report(
+    folder: str | pathlib.Path, docs: str | pathlib.Path, command: str = "", settings: dict[str, Any] | None = None
+) -> pathlib.Path:
+    """
+    Write ``docs/results.md`` and ``docs/images/study_*.png`` from the runs under ``folder``.
+
+    :param folder: the study folder.
+    :param docs: the folder for results.md (images go to ``docs/images``).
+    :param command: the command that ran the study.
+    :param settings: the study's shared settings (budget, seeds, evaluation).
+    :return: the path of results.md.
+    """
+    from sb3_recap.benchmark import ABLATIONS, METHODS
+
+    folder, docs = pathlib.Path(folder), pathlib.Path(docs)
+    records = load_records(folder)
+    if not records:
+        raise ValueError(f"no finished run (record.json) under {folder}")
+    main, ablation = group_records(records, "main"), group_records(records, "ablation")
+    images = docs / "images"
+    plots_written = write_plots(folder, main, images)
+    settings = settings or {}
+    seconds = _study_seconds(folder)
+    lines = [
+        "# Results: four RECAP variants vs SB3 baselines on RecapReach-v0",
+        "",
+        "Generated by `python -m sb3_recap.benchmark` from the run records; do not edit by hand (the reading below",
+        "is kept in `docs/results_reading.md` and included).",
+        "",
+        f"- Command: `{command}`" if command else "- Command: `python -m sb3_recap.benchmark`",
+        f"- Env-step budget per run: {settings.get('budget', '?'):,} (demonstrations and human steps included); "
+        f"seeds {list(settings.get('seeds', []))}, ablation seeds {list(settings.get('ablation_seeds', []))}.",
+        f"- Success: {settings.get('n_final_episodes', '?')} seeded evaluation episodes at the end (deterministic, "
+        f"no human); the learning curves: {settings.get('n_eval_episodes', '?')} episodes every "
+        f"{settings.get('eval_freq', '?'):,} env steps. Mean ± std over seeds (ddof 0).",
+        f"- Machine: {machine_description()}.",
+        f"- Study wall-clock: {sum(seconds) / 60:.1f} min over {len(seconds)} invocation(s), {len(records)} runs."
+        if seconds
+        else f"- {len(records)} runs.",
+        "",
+        "## Main table",
+        "",
+        markdown_table(MAIN_COLUMNS, table_rows(main, MAIN_COLUMNS, list(METHODS))),
+        "",
+        "Label precision / recall: of the negative labels on the robot's steps of failed episodes, against the oracle",
+        "(an action is bad when it does not bring the hand closer); `|K − K*|`: detected vs true closest approach.",
+        "Both from the run's last values and labelling (trajectory labels for RECAP and RECAP+AIR). Attention steps:",
+        "steps a human attended in the robot's episodes (passive: all of them). Human steps: expert-controlled steps,",
+        "demonstrations included. Steps to X%: first learning-curve evaluation at or above X (seeds that got there);",
+        "wall-clock: training only, evaluations excluded, two runs sharing the two cores.",
+        "",
+    ]
+    titles = {
+        "curve_env": "Success vs env steps",
+        "curve_human": "Success vs human steps",
+        "effort": "Human effort per method",
+        "failed": "Failed episodes: value, K and K*",
+        "timing": "Request timing vs the passive human's",
+    }
+    lines += ["## Plots", ""]
+    for key, name in plots_written.items():
+        lines += [f"### {titles[key]}", "", f"![{titles[key]}](images/{name})", ""]
+    if ablation:
+        base = {"RECAP+both (base)": main.get("RECAP+both", [])} if "RECAP+both" in main else {}
+        lines += [
+            "## Ablations",
+            "",
+            "One change each to RECAP+both (`zoo_configs/recap.yml`: n_critics 5, positive_fraction 0.3, value on all",
+            "data, hard margin, guidance 1); the base row is RECAP+both of the main table.",
+            "",
+            markdown_table(
+                ABLATION_COLUMNS,
+                table_rows({**base, **ablation}, ABLATION_COLUMNS, [*base, *ABLATIONS]),
+            ),
+            "",
+        ]
+    if any(record.get("guidance_success") for record in main.get("RECAP+both", [])):
+        lines += [
+            "Guidance β acts at inference only, so RECAP+both's trained models (every seed) are evaluated again with",
+            "β > 1 on the same evaluation episodes:",
+            "",
+            markdown_table(("Guidance β", "Seeds", "Success"), guidance_rows(main["RECAP+both"])),
+            "",
+        ]
+    reading = docs / "results_reading.md"
+    if reading.exists():
+        lines += ["## Reading", "", reading.read_text().strip(), ""]
+    output = docs / "results.md"
+    output.write_text("\n".join(lines))
+    return output

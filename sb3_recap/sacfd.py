@@ -1,0 +1,209 @@
+"""
+SAC from demonstrations and corrections (HIL-SERL / RLPD style), the human-in-the-loop peer of RECAP.
+
+SB3's own SAC with two changes: a replay buffer that keeps the human's transitions (demonstrations and
+interventions) apart and samples them half-and-half with the online ones, and a demonstration phase before the
+first robot step. The human is the same ``InterventionWrapper`` (passive trigger) RECAP uses, so demonstrations,
+corrections and the human-effort accounting are the same.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, TrainFreq
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from sb3_recap.callbacks import HumanEffortCallback
+from sb3_recap.wrappers import InterventionWrapper
+
+
+class MixedReplayBuffer(ReplayBuffer):
+    """
+    Online transitions, plus a second buffer of the human's (demonstrations and interventions) from which a fixed
+    share of every minibatch is drawn. Interventions enter both buffers, demonstrations only the human one.
+
+    :param demonstration_fraction: share of each minibatch drawn from the human's transitions, in [0, 1).
+    :param demonstration_buffer_size: capacity of the human buffer (default: ``buffer_size``).
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        demonstration_fraction: float = 0.5,
+        demonstration_buffer_size: int | None = None,
+    ):
+        if not 0.0 <= demonstration_fraction < 1.0:
+            raise ValueError(f"demonstration_fraction must be in [0, 1), got {demonstration_fraction!r}")
+        super().__init__(
+            buffer_size, observation_space, action_space, device, n_envs, optimize_memory_usage, handle_timeout_termination
+        )
+        self.demonstration_fraction = demonstration_fraction
+        self.demonstrations = ReplayBuffer(
+            demonstration_buffer_size or buffer_size,
+            observation_space,
+            action_space,
+            device,
+            n_envs=1,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self.collecting_demonstrations = False  # demonstrations go to the human buffer only
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store a step of every env; rows the expert acted in (``info["intervention"]``) also go to the human buffer."""
+        for index, info in enumerate(infos):
+            if self.collecting_demonstrations or info.get("intervention", False):
+                row = slice(index, index + 1)
+                self.demonstrations.add(obs[row], next_obs[row], action[row], reward[row], done[row], [info])
+        if not self.collecting_demonstrations:
+            super().add(obs, next_obs, action, reward, done, infos)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """``demonstration_fraction`` of the batch from the human buffer (while it has data), the rest online."""
+        n_human = int(round(batch_size * self.demonstration_fraction)) if self.demonstrations.size() > 0 else 0
+        if self.size() == 0:
+            n_human = batch_size
+        online = super().sample(batch_size - n_human, env) if n_human < batch_size else None
+        human = self.demonstrations.sample(n_human, env) if n_human > 0 else None
+        if online is None or human is None:
+            return online if human is None else human
+        return ReplayBufferSamples(
+            *(None if a is None else th.cat([a, b]) for a, b in zip(online, human, strict=True))  # type: ignore[arg-type]
+        )
+
+
+class SACfD(SAC):
+    """
+    SAC with demonstrations and human corrections in its replay (HIL-SERL / RLPD style).
+
+    The env must be wrapped in :class:`~sb3_recap.wrappers.InterventionWrapper` (``trigger="passive"``): before the
+    first robot step its expert records ``n_demo_episodes`` demonstrations; afterwards it corrects the robot by its
+    own judgement. The action stored is the one executed (the expert's during a correction). Every env step,
+    the human's included, counts in ``total_timesteps``. All other arguments are SB3 ``SAC``'s.
+
+    :param n_demo_episodes: demonstrations recorded before the first robot step.
+    :param demonstration_fraction: share of every minibatch drawn from the human's transitions.
+    """
+
+    def __init__(
+        self,
+        policy: str | type,
+        env: GymEnv | str,
+        n_demo_episodes: int = 20,
+        demonstration_fraction: float = 0.5,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ):
+        if not isinstance(n_demo_episodes, (int, np.integer)) or n_demo_episodes < 0:
+            raise ValueError(f"n_demo_episodes must be an integer >= 0, got {n_demo_episodes!r}")
+        replay_buffer_class = replay_buffer_class or MixedReplayBuffer
+        if not issubclass(replay_buffer_class, MixedReplayBuffer):
+            raise ValueError(f"SACfD needs a MixedReplayBuffer (sub)class, got {replay_buffer_class.__name__}")
+        replay_buffer_kwargs = {"demonstration_fraction": demonstration_fraction, **(replay_buffer_kwargs or {})}
+        self.n_demo_episodes = int(n_demo_episodes)
+        self.demonstration_fraction = demonstration_fraction
+        self.demonstrations_collected = False
+        super().__init__(
+            policy, env, replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs, **kwargs
+        )
+        if self.env is not None:
+            self._check_env(self.env)
+
+    @staticmethod
+    def _check_env(env: VecEnv) -> None:
+        if not all(env.env_is_wrapped(InterventionWrapper)):
+            raise ValueError(
+                "SACfD needs its env wrapped in sb3_recap.wrappers.InterventionWrapper(expert, trigger='passive') "
+                "(in a zoo config: env_wrapper); the wrapper's expert demonstrates and corrects"
+            )
+        triggers = env.get_attr("trigger")
+        if any(trigger != "passive" for trigger in triggers):
+            raise ValueError(f"SACfD never asks for help: the InterventionWrapper trigger must be 'passive', got {triggers}")
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(env, force_reset)
+        self._check_env(self.env)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False):
+        # the human-effort figures are part of this algorithm's logs, as they are of RECAP's
+        callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+        return super()._init_callback([HumanEffortCallback(log=True), *callbacks], progress_bar)
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        """SAC's collection, preceded once by the demonstrations."""
+        wants_demonstrations = not self.demonstrations_collected and self.n_demo_episodes > 0
+        if wants_demonstrations and not self._collect_demonstrations(env, callback, replay_buffer):
+            return RolloutReturn(0, 0, continue_training=False)
+        self.demonstrations_collected = True
+        return super().collect_rollouts(env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval)
+
+    def _collect_demonstrations(self, env: VecEnv, callback: BaseCallback, replay_buffer: ReplayBuffer) -> bool:
+        assert isinstance(replay_buffer, MixedReplayBuffer) and self._last_obs is not None
+        demonstration = True  # noqa: F841  (read by callbacks through update_locals, as in RECAP's collection)
+        env.env_method("set_expert_control", True)
+        replay_buffer.collecting_demonstrations = True
+        try:
+            finished = 0
+            while finished < self.n_demo_episodes:
+                actions = np.zeros((env.num_envs, *self.action_space.shape), dtype=np.float32)  # the expert replaces them
+                new_obs, rewards, dones, infos = env.step(actions)
+                self.num_timesteps += env.num_envs
+                callback.update_locals(locals())
+                if not callback.on_step():
+                    return False
+                self._update_info_buffer(infos, dones)
+                self._store_transition(replay_buffer, actions, new_obs, rewards, dones, infos)
+                finished += int(np.sum(dones))
+        finally:
+            replay_buffer.collecting_demonstrations = False
+            env.env_method("set_expert_control", False)
+            callback.update_locals({"demonstration": False})  # callbacks keep the locals they were given last
+        self.demonstrations_collected = True
+        return True
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store what was executed: the expert's action replaces the policy's where the expert acted."""
+        buffer_action = np.array(buffer_action, dtype=np.float32, copy=True)
+        for index, info in enumerate(infos):
+            if info.get("intervention", False):
+                buffer_action[index] = self.policy.scale_action(np.asarray(info["executed_action"], dtype=np.float32))
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)

@@ -1,0 +1,137 @@
+"""The study end to end in --quick mode: runs through the zoo, records, resuming, and the generated report."""
+
+import json
+import pathlib
+import re
+
+import numpy as np
+import pytest
+
+from sb3_recap import benchmark, results
+
+
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    folder, docs = tmp_path_factory.mktemp("study"), tmp_path_factory.mktemp("docs")
+    benchmark.main(["--quick", "-f", str(folder), "--docs", str(docs)])
+    return folder, docs
+
+
+def table(markdown: str, first_column: str) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the markdown table whose first header cell is ``first_column``."""
+    lines = markdown.splitlines()
+    start = next(index for index, line in enumerate(lines) if line.startswith(f"| {first_column} |"))
+    rows = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip().replace("\\|", "|") for cell in re.split(r"(?<!\\)\|", line)[1:-1]])
+    return rows[0], rows[2:]
+
+
+def test_every_planned_run_left_a_record(quick_study):
+    folder, _ = quick_study
+    settings = benchmark.Settings.quick_settings()
+    records = results.load_records(folder)
+    planned = {(run.name, run.seed) for run in benchmark.plan(settings)}
+    assert {(record["name"], record["seed"]) for record in records} == planned
+    for record in records:
+        assert record["env_steps"] >= (1 if record["name"] == "BC" else settings.budget)
+        assert record["command"][1].endswith("train.py")  # every run went through the zoo
+        assert 0.0 <= record["success"] <= 1.0
+        steps = [point[0] for point in record["curve"]]
+        assert steps == sorted(steps) and all(point[1] <= point[0] for point in record["curve"])
+
+
+def test_main_table_has_the_columns_and_every_method(quick_study):
+    _, docs = quick_study
+    header, rows = table((docs / "results.md").read_text(), "Method")
+    assert tuple(header) == results.MAIN_COLUMNS
+    assert [row[0] for row in rows] == list(benchmark.METHODS)
+    assert all(len(row) == len(header) for row in rows)
+    for image in ("study_success_vs_env_steps.png", "study_success_vs_human_steps.png", "study_human_effort.png"):
+        assert (docs / "images" / image).stat().st_size > 0
+        assert f"images/{image}" in (docs / "results.md").read_text()
+
+
+def test_every_number_in_the_main_table_comes_from_the_records(quick_study):
+    """One seed per method in --quick, so each cell is that run's figure, formatted; recomputed here from JSON."""
+    folder, docs = quick_study
+    header, rows = table((docs / "results.md").read_text(), "Method")
+    by_name = {record["name"]: record for record in results.load_records(folder) if record["group"] == "main"}
+    for row in rows:
+        record, cells = by_name[row[0]], dict(zip(header, row, strict=True))
+        assert cells["Success"] == f"{record['success']:.2f}"
+        assert cells["Wall-clock [s]"] == f"{record['training_seconds']:,.0f}"
+        effort = record["effort"]
+        if effort["human_steps"]:
+            assert cells["Human steps"] == f"{effort['human_steps']:,}"
+            assert cells["Attention steps"] == f"{effort['attention_steps']:,}"
+            assert cells["Interventions / episode"] == f"{effort['interventions_per_episode']:.2f}"
+        else:
+            assert cells["Human steps"] == cells["Attention steps"] == "—"
+        precision = record.get("labels", {}).get("negative_precision")
+        if precision is not None and np.isfinite(precision):
+            assert cells["Label precision"] == f"{precision:.2f}"
+        reached = [point[0] for point in record["curve"] if point[3] >= 0.8]
+        assert cells["Env steps to 80%"] == (f"{reached[0]:,.0f} (1/1)" if reached else "not reached")
+
+
+def test_report_follows_the_records(quick_study, tmp_path):
+    """Change a record and regenerate: the table changes with it (nothing in the report is fixed text)."""
+    folder, _ = quick_study
+    copy = tmp_path / "study"
+    for path in folder.glob("main/*/seed_*/record.json"):
+        target = copy / path.relative_to(folder)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        record = json.loads(path.read_text())
+        record["success"] = 0.123 if record["name"] == "PPO" else record["success"]
+        target.write_text(json.dumps(record))
+    output = results.write_report(copy, tmp_path / "docs")
+    _, rows = table(output.read_text(), "Method")
+    assert {row[0]: row[2] for row in rows}["PPO"] == "0.12"
+
+
+def test_finished_runs_are_not_redone_and_interrupted_ones_are(quick_study):
+    folder, _ = quick_study
+    settings = benchmark.Settings.quick_settings()
+    bc = benchmark.Run("BC", benchmark.METHODS["BC"], 0, "main")
+    record = folder / bc.folder_name / "record.json"
+    before = record.stat().st_mtime_ns
+    assert benchmark.execute(bc, folder, settings)[1] == "done before"
+    assert record.stat().st_mtime_ns == before
+    # an interrupted run: its folder without a record (and a stale half-written file) is wiped and run again
+    record.unlink()
+    (folder / bc.folder_name / "record.json.tmp").write_text("{")
+    _, outcome = benchmark.execute(bc, folder, settings)
+    assert outcome != "done before"
+    assert json.loads(record.read_text())["name"] == "BC"
+    assert not (folder / bc.folder_name / "record.json.tmp").exists()
+
+
+def test_a_failing_run_is_reported(tmp_path):
+    broken = benchmark.Method("recap", "recap.yml", (("n_critics", 0),))
+    run = benchmark.Run("broken", broken, 0, "main")
+    with pytest.raises(RuntimeError, match="broken seed 0 failed"):
+        benchmark.execute(run, tmp_path, benchmark.Settings.quick_settings())
+    assert (tmp_path / run.folder_name / "train.log").exists()
+
+
+@pytest.mark.parametrize("argv", [["--jobs", "0"], ["--methods", "TRPO"]])
+def test_bad_arguments(argv):
+    with pytest.raises(SystemExit):
+        benchmark.main(argv)
+
+
+def test_report_needs_runs(tmp_path):
+    with pytest.raises(ValueError, match="no finished run"):
+        results.write_report(tmp_path, tmp_path / "docs")
+
+
+def test_run_command_is_a_zoo_command():
+    settings = benchmark.Settings()
+    run = benchmark.Run("RECAP+FPD", benchmark.METHODS["RECAP+FPD"], 2, "main")
+    command = benchmark.run_command(run, pathlib.Path("/tmp/x"), settings)
+    assert command[command.index("-conf") + 1].endswith("zoo_configs/recap_fpd.yml")
+    assert command[command.index("-n") + 1] == "20000" and command[command.index("--seed") + 1] == "2"
+    assert any(argument.startswith("callback:") for argument in command)
