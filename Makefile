@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: install train test lint format bench
+.PHONY: install train test lint format bench study
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -36,3 +36,7 @@ format: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_env.py
+
+# The study (docs/results.md and its plots): about an hour on 2 cores; resumable, finished runs are kept in logs/study.
+study: install
+	$(BIN)/python -m sb3_recap.benchmark

@@ -306,6 +306,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), help="only these methods")
     parser.add_argument("--no-ablations", action="store_true")
     parser.add_argument("--report-only", action="store_true", help="only rewrite the report from finished runs")
+    parser.add_argument("--readme", help="refresh this README's headline block (default: README.md, not with --quick)")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
@@ -325,7 +326,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"study: {seconds / 60:.1f} min")
     from sb3_recap.results import write_report
 
-    report = write_report(study_folder, pathlib.Path(args.docs), command=command, settings=dataclasses.asdict(settings))
+    readme = args.readme or (None if args.quick else str(ROOT / "README.md"))
+    report = write_report(study_folder, pathlib.Path(args.docs), command, dataclasses.asdict(settings), readme)
     print(f"report: {report}")
 
 

@@ -36,6 +36,15 @@ class HumanEffortCallback(BaseCallback):
         self.takeover_timing: list[tuple[int, int, int, bool]] = []
 
     def _init_callback(self) -> None:
+        if getattr(self, "_position", np.zeros(0)).shape != (self.training_env.num_envs,):
+            self._reset_episode_state()
+
+    def _on_training_start(self) -> None:
+        # Per-env episode state carries over a learn(reset_num_timesteps=False), as the envs do; counts always do.
+        if self.locals.get("reset_num_timesteps", True):
+            self._reset_episode_state()
+
+    def _reset_episode_state(self) -> None:
         n_envs = self.training_env.num_envs
         self._expert_before = np.zeros(n_envs, dtype=bool)
         self._position = np.zeros(n_envs, dtype=np.int64)
@@ -140,11 +149,12 @@ class LearningCurveCallback(HumanEffortCallback):
 
     def _init_callback(self) -> None:
         super()._init_callback()
-        self.eval_env: Any = DummyVecEnv([lambda: gym.make(self.env_id, **self.env_kwargs)])
-        if self.model.get_vec_normalize_env() is not None:
-            self.eval_env = VecNormalize(self.eval_env, training=False, norm_reward=False)
-        self._next_evaluation = self.eval_freq
-        self._start = time.perf_counter()
+        if not hasattr(self, "eval_env"):  # once: a later learn() call continues the same curve
+            self.eval_env: Any = DummyVecEnv([lambda: gym.make(self.env_id, **self.env_kwargs)])
+            if self.model.get_vec_normalize_env() is not None:
+                self.eval_env = VecNormalize(self.eval_env, training=False, norm_reward=False)
+            self._start = time.perf_counter()
+        self._next_evaluation = (self.env_steps // self.eval_freq + 1) * self.eval_freq
 
     def evaluate(self, n_episodes: int | None = None) -> float:
         """Success rate now, on the seeded evaluation episodes; appended to :attr:`curve`."""

@@ -41,6 +41,17 @@ ABLATION_COLUMNS = (
     "Attention steps",
     "Uncertainty AUROC",
 )
+HEADLINE_COLUMNS = (
+    "Method",
+    "Seeds",
+    "Success",
+    "Human steps",
+    "Attention steps",
+    "Env steps to 80%",
+    "Human steps to 80%",
+    "Wall-clock [s]",
+)
+README_START, README_END = "<!-- study:start -->", "<!-- study:end -->"
 HUMAN_IN_THE_LOOP = ("RECAP", "RECAP+FPD", "RECAP+AIR", "RECAP+both", "SACfD", "BC")
 
 
@@ -162,11 +173,19 @@ def machine_description() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}; " + ", ".join(versions)
 
 
-def _study_seconds(folder: pathlib.Path) -> list[float]:
+def _number(value: Any) -> str:
+    return f"{value:,}" if isinstance(value, (int, float)) else "?"
+
+
+def _study_history(folder: pathlib.Path) -> list[dict[str, Any]]:
     history = folder / "study_runs.jsonl"
     if not history.exists():
         return []
-    return [json.loads(line)["seconds"] for line in history.read_text().splitlines() if line.strip()]
+    return [json.loads(line) for line in history.read_text().splitlines() if line.strip()]
+
+
+def _study_seconds(folder: pathlib.Path) -> list[float]:
+    return [entry["seconds"] for entry in _study_history(folder)]
 
 
 def write_plots(folder: pathlib.Path, groups: dict[str, list[dict[str, Any]]], images: pathlib.Path) -> dict[str, str]:
@@ -185,8 +204,13 @@ def write_plots(folder: pathlib.Path, groups: dict[str, list[dict[str, Any]]], i
             {name: runs for name, runs in groups.items() if name in HUMAN_IN_THE_LOOP}, images / "study_human_effort.png"
         ).name,
     }
-    timing = {name: runs for name, runs in groups.items() if any(run.get("takeover_timing") for run in runs)}
-    if any(row[1] >= 0 for runs in timing.values() for run in runs for row in run["takeover_timing"]):
+    # the runs that asked for help (a help request is recorded as its step, -1 for none)
+    timing = {
+        name: runs
+        for name, runs in groups.items()
+        if any(row[1] >= 0 for run in runs for row in run.get("takeover_timing", []))
+    }
+    if timing:
         written["timing"] = plots.plot_takeover_timing(timing, images / "study_request_timing.png").name
     fpd = groups.get("RECAP+FPD") or groups.get("RECAP+both")
     if fpd:
@@ -208,8 +232,71 @@ def write_plots(folder: pathlib.Path, groups: dict[str, list[dict[str, Any]]], i
     return written
 
 
+TIMING_COLUMNS = (
+    "Method",
+    "Robot episodes",
+    "With a request",
+    "Passive would take over",
+    "Both",
+    "Request first (of both)",
+    "Median lead [steps]",
+    "Failed, passive only",
+)
+
+
+def timing_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
+    """
+    Request timing against the passive human's judgement on the same robot episodes (all seeds pooled): how often
+    each happened, which came first, and by how many steps the request led (passive step minus request step).
+    """
+    rows = []
+    for name, records in groups.items():
+        timing = np.array([row for record in records for row in record.get("takeover_timing", [])], dtype=np.float64)
+        timing = timing.reshape(-1, 4)
+        if not len(timing) or not np.any(timing[:, 1] >= 0):
+            continue
+        request, passive, success = timing[:, 1] >= 0, timing[:, 2] >= 0, timing[:, 3] > 0
+        both = request & passive
+        lead = timing[both, 2] - timing[both, 1]
+        rows.append(
+            [
+                name,
+                f"{len(timing):,}",
+                f"{np.mean(request):.2f}",
+                f"{np.mean(passive):.2f}",
+                f"{np.mean(both):.2f}",
+                f"{np.mean(lead > 0):.2f}" if both.any() else "—",
+                f"{np.median(lead):+.0f}" if both.any() else "—",
+                f"{np.mean(~request & passive & ~success):.2f}",
+            ]
+        )
+    return rows
+
+
+def update_readme(readme: pathlib.Path, main: dict[str, list[dict[str, Any]]], order: list[str], plot: str | None) -> None:
+    """Replace the README's generated block (between the study markers) with the headline table and one plot."""
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        raise ValueError(f"{readme} has no {README_START} ... {README_END} block for the study's headline")
+    block = [
+        README_START,
+        "",
+        markdown_table(HEADLINE_COLUMNS, table_rows(main, HEADLINE_COLUMNS, order)),
+        "",
+        *([f"![Success vs env steps](docs/images/{plot})", ""] if plot else []),
+        README_END,
+    ]
+    before, rest = text.split(README_START, 1)
+    after = rest.split(README_END, 1)[1]
+    readme.write_text(before + "\n".join(block) + after)
+
+
 def write_report(
-    folder: str | pathlib.Path, docs: str | pathlib.Path, command: str = "", settings: dict[str, Any] | None = None
+    folder: str | pathlib.Path,
+    docs: str | pathlib.Path,
+    command: str = "",
+    settings: dict[str, Any] | None = None,
+    readme: str | pathlib.Path | None = None,
 ) -> pathlib.Path:
     """
     Write ``docs/results.md`` and ``docs/images/study_*.png`` from the runs under ``folder``.
@@ -218,6 +305,7 @@ def write_report(
     :param docs: the folder for results.md (images go to ``docs/images``).
     :param command: the command that ran the study.
     :param settings: the study's shared settings (budget, seeds, evaluation).
+    :param readme: also refresh this README's headline block (between the study markers).
     :return: the path of results.md.
     """
     from sb3_recap.benchmark import ABLATIONS, METHODS
@@ -227,22 +315,32 @@ def write_report(
     if not records:
         raise ValueError(f"no finished run (record.json) under {folder}")
     main, ablation = group_records(records, "main"), group_records(records, "ablation")
+    main = {name: main[name] for name in [*METHODS, *sorted(main)] if name in main}  # the study's order
     images = docs / "images"
     plots_written = write_plots(folder, main, images)
-    settings = settings or {}
+    # what the runs themselves say wins over the caller's settings (a --report-only call may not know them)
+    settings = {
+        **(settings or {}),
+        "budget": max(record["budget"] for record in records),
+        "seeds": sorted({record["seed"] for record in records if record["group"] == "main"}),
+        "ablation_seeds": sorted({record["seed"] for record in records if record["group"] == "ablation"}),
+    }
     seconds = _study_seconds(folder)
+    # the commands that ran the runs (a --report-only call only rewrote this file)
+    ran = [entry["command"] for entry in _study_history(folder)] or [command or "python -m sb3_recap.benchmark"]
+    commands = ", then ".join(f"`{text}`" for text in dict.fromkeys(ran))
     lines = [
         "# Results: four RECAP variants vs SB3 baselines on RecapReach-v0",
         "",
         "Generated by `python -m sb3_recap.benchmark` from the run records; do not edit by hand (the reading below",
         "is kept in `docs/results_reading.md` and included).",
         "",
-        f"- Command: `{command}`" if command else "- Command: `python -m sb3_recap.benchmark`",
-        f"- Env-step budget per run: {settings.get('budget', '?'):,} (demonstrations and human steps included); "
+        f"- Command: {commands}.",
+        f"- Env-step budget per run: {_number(settings.get('budget'))} (demonstrations and human steps included); "
         f"seeds {list(settings.get('seeds', []))}, ablation seeds {list(settings.get('ablation_seeds', []))}.",
-        f"- Success: {settings.get('n_final_episodes', '?')} seeded evaluation episodes at the end (deterministic, "
-        f"no human); the learning curves: {settings.get('n_eval_episodes', '?')} episodes every "
-        f"{settings.get('eval_freq', '?'):,} env steps. Mean ± std over seeds (ddof 0).",
+        f"- Success: {_number(settings.get('n_final_episodes'))} seeded evaluation episodes at the end (deterministic, "
+        f"no human); the learning curves: {_number(settings.get('n_eval_episodes'))} episodes every "
+        f"{_number(settings.get('eval_freq'))} env steps. Mean ± std over seeds (ddof 0).",
         f"- Machine: {machine_description()}.",
         f"- Study wall-clock: {sum(seconds) / 60:.1f} min over {len(seconds)} invocation(s), {len(records)} runs."
         if seconds
@@ -270,13 +368,31 @@ def write_report(
     lines += ["## Plots", ""]
     for key, name in plots_written.items():
         lines += [f"### {titles[key]}", "", f"![{titles[key]}](images/{name})", ""]
+    timing = timing_rows(main)
+    if timing:
+        lines += [
+            "## Request timing",
+            "",
+            "Per robot episode of the requests runs (seeds pooled): the first help request, and the first step a passive",
+            "human would have taken over, judged unseen on the same episode (`info['passive_would_take_over']`). Shares of",
+            "robot episodes; lead = passive step − request step (positive: the request came first); the last column is",
+            "the share of episodes that failed with no request although a watching human would have stepped in.",
+            "",
+            markdown_table(TIMING_COLUMNS, timing),
+            "",
+        ]
     if ablation:
-        base = {"RECAP+both (base)": main.get("RECAP+both", [])} if "RECAP+both" in main else {}
+        base = {}
+        if "RECAP+both" in main:
+            ablation_seeds = {record["seed"] for runs in ablation.values() for record in runs}
+            same_seeds = [record for record in main["RECAP+both"] if record["seed"] in ablation_seeds]
+            base = {"RECAP+both (base)": main["RECAP+both"], "RECAP+both (base, ablation seeds)": same_seeds}
         lines += [
             "## Ablations",
             "",
             "One change each to RECAP+both (`zoo_configs/recap.yml`: n_critics 5, positive_fraction 0.3, value on all",
-            "data, hard margin, guidance 1); the base row is RECAP+both of the main table.",
+            "data, hard margin, guidance 1); the base rows are RECAP+both of the main table, all seeds and the ablation",
+            "seeds only (the like-for-like comparison).",
             "",
             markdown_table(
                 ABLATION_COLUMNS,
@@ -297,4 +413,6 @@ def write_report(
         lines += ["## Reading", "", reading.read_text().strip(), ""]
     output = docs / "results.md"
     output.write_text("\n".join(lines))
+    if readme is not None:
+        update_readme(pathlib.Path(readme), main, list(METHODS), plots_written.get("curve_env"))
     return output

@@ -148,8 +148,14 @@ class SACfD(SAC):
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False):
         # the human-effort figures are part of this algorithm's logs, as they are of RECAP's
+        # one counter for the model's lifetime, so that a continued learn() keeps counting (RECAP's come from its buffer)
+        if getattr(self, "_human_effort", None) is None:
+            self._human_effort = HumanEffortCallback(log=True)
         callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
-        return super()._init_callback([HumanEffortCallback(log=True), *callbacks], progress_bar)
+        return super()._init_callback([self._human_effort, *callbacks], progress_bar)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_human_effort"]
 
     def collect_rollouts(
         self,

@@ -1,0 +1,93 @@
+"""The study report's pure parts: cells, steps-to-success, tables."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sb3_recap import results
+
+CURVE = [[2000, 900, 900, 0.40, 1.0], [4000, 1300, 1300, 0.85, 2.0], [6000, 1500, 1500, 0.95, 3.0]]
+
+
+@pytest.mark.parametrize(
+    ("threshold", "column", "expected"),
+    [(0.8, 0, 4000.0), (0.9, 0, 6000.0), (0.8, 1, 1300.0), (0.3, 0, 2000.0), (0.99, 0, math.inf), (0.95, 1, 1500.0)],
+)
+def test_steps_to_success(threshold, column, expected):
+    assert results.steps_to_success(CURVE, threshold, column) == expected
+
+
+@pytest.mark.parametrize(
+    ("column", "values", "expected"),
+    [
+        ("Success", [0.5, 0.7, 0.9], "0.70 ± 0.16"),
+        ("Success", [0.25], "0.25"),
+        ("Success", [None, None], "—"),
+        ("Label precision", [0.5, float("nan")], "0.50"),  # a seed without failed episodes has no precision
+        ("Human steps", [1000, 3000], "2,000 ± 1,000"),
+        ("|K − K*|", [3.0, 5.0], "4.0 ± 1.0"),
+        ("Env steps to 80%", [4000.0, math.inf, 6000.0], "5,000 (2/3)"),
+        ("Env steps to 80%", [math.inf, math.inf], "not reached"),
+        ("Human steps to 90%", [None, None], "—"),
+    ],
+)
+def test_format_cell(column, values, expected):
+    assert results.format_cell(column, values) == expected
+
+
+def test_format_cell_std_is_over_seeds_with_ddof_0():
+    values = [0.1, 0.4, 0.6, 0.9]
+    assert results.format_cell("Success", values) == f"{np.mean(values):.2f} ± {np.std(values, ddof=0):.2f}"
+
+
+def test_markdown_table_escapes_pipes():
+    text = results.markdown_table(("a", "|K − K*|"), [["x", "1"]])
+    header, separator, row = text.splitlines()
+    assert header == "| a | \\|K − K*\\| |"
+    assert separator == "|---|---|"
+    assert row == "| x | 1 |"
+
+
+def record(name, seed, success, human_steps=0, guidance=None, group="main"):
+    effort = {
+        "human_steps": human_steps,
+        "attention_steps": human_steps,
+        "interventions_per_episode": 0.5,
+        "demonstration_steps": 0,
+        "expert_steps": human_steps,
+    }
+    return {
+        "name": name,
+        "seed": seed,
+        "group": group,
+        "success": success,
+        "training_seconds": 10.0,
+        "curve": [[2000, human_steps, human_steps, success, 1.0]],
+        "effort": effort,
+        "guidance_success": guidance or {},
+    }
+
+
+def test_table_rows_aggregate_per_name_in_order():
+    groups = results.group_records(
+        [record("B", 1, 0.5), record("A", 0, 0.2, 100), record("B", 0, 0.9), record("C", 0, 1.0, group="ablation")],
+        "main",
+    )
+    assert [r["seed"] for r in groups["B"]] == [0, 1] and "C" not in groups
+    rows = results.table_rows(groups, results.MAIN_COLUMNS, ["A", "B", "missing"])
+    assert [row[0] for row in rows] == ["A", "B"]
+    cells = dict(zip(results.MAIN_COLUMNS, rows[1], strict=True))
+    assert cells["Seeds"] == "2" and cells["Success"] == "0.70 ± 0.20"
+    assert cells["Human steps"] == "—" and cells["Human steps to 80%"] == "—"  # no human in B's runs
+    assert cells["Env steps to 80%"] == "2,000 (1/2)"
+    assert dict(zip(results.MAIN_COLUMNS, rows[0], strict=True))["Human steps"] == "100"
+
+
+def test_guidance_rows():
+    runs = [
+        record("RECAP+both", 0, 0.5, guidance={"1.5": 0.6, "2.5": 0.2}),
+        record("RECAP+both", 1, 0.7, guidance={"1.5": 0.8}),
+    ]
+    rows = results.guidance_rows(runs)
+    assert rows == [["1 (trained)", "2", "0.60 ± 0.10"], ["1.5", "2", "0.70 ± 0.10"], ["2.5", "1", "0.20"]]
