@@ -9,6 +9,7 @@ corrections and the human-effort accounting are the same.
 
 from __future__ import annotations
 
+import collections
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, TrainFreq
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from sb3_recap.calibration import threshold_for_request_rate
 from sb3_recap.callbacks import HumanEffortCallback
 from sb3_recap.wrappers import InterventionWrapper
 
@@ -97,13 +99,21 @@ class SACfD(SAC):
     """
     SAC with demonstrations and human corrections in its replay (HIL-SERL / RLPD style).
 
-    The env must be wrapped in :class:`~sb3_recap.wrappers.InterventionWrapper` (``trigger="passive"``): before the
-    first robot step its expert records ``n_demo_episodes`` demonstrations; afterwards it corrects the robot by its
-    own judgement. The action stored is the one executed (the expert's during a correction). Every env step,
-    the human's included, counts in ``total_timesteps``. All other arguments are SB3 ``SAC``'s.
+    The env must be wrapped in :class:`~sb3_recap.wrappers.InterventionWrapper` with ``trigger=intervention``:
+    before the first robot step its expert records ``n_demo_episodes`` demonstrations; afterwards a passive human
+    corrects the robot by its own judgement, or, with ``intervention="requests"``, the robot asks when SAC's own
+    critics disagree: ``u = Var_i Q_i(s, a)`` over the critic ensemble (``policy_kwargs=dict(n_critics=...)``, 2
+    by default) at the action about to be taken, above the quantile of the last ``request_window`` robot steps'
+    u that makes ``target_request_rate`` of them ask. The action stored is the one executed (the expert's during a
+    correction). Every env step, the human's included, counts in ``total_timesteps``. The human's effort is logged
+    under ``human/...`` as RECAP logs it. All other arguments are SB3 ``SAC``'s.
 
     :param n_demo_episodes: demonstrations recorded before the first robot step.
     :param demonstration_fraction: share of every minibatch drawn from the human's transitions.
+    :param intervention: ``"passive"`` or ``"requests"`` (must match the wrapper's trigger).
+    :param target_request_rate: requests: share of robot steps that should ask, in (0, 1).
+    :param request_window: requests: robot steps whose u calibrates the threshold (no request before it is full
+        to a tenth).
     """
 
     def __init__(
@@ -112,6 +122,9 @@ class SACfD(SAC):
         env: GymEnv | str,
         n_demo_episodes: int = 20,
         demonstration_fraction: float = 0.5,
+        intervention: str = "passive",
+        target_request_rate: float = 0.02,
+        request_window: int = 2000,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
@@ -122,25 +135,40 @@ class SACfD(SAC):
         if not issubclass(replay_buffer_class, MixedReplayBuffer):
             raise ValueError(f"SACfD needs a MixedReplayBuffer (sub)class, got {replay_buffer_class.__name__}")
         replay_buffer_kwargs = {"demonstration_fraction": demonstration_fraction, **(replay_buffer_kwargs or {})}
+        if intervention not in ("passive", "requests"):
+            raise ValueError(f"intervention must be 'passive' or 'requests', got {intervention!r}")
+        if not (np.isfinite(target_request_rate) and 0.0 < target_request_rate < 1.0):
+            raise ValueError(f"target_request_rate must lie strictly between 0 and 1, got {target_request_rate!r}")
+        if not isinstance(request_window, (int, np.integer)) or request_window < 10:
+            raise ValueError(f"request_window must be an integer >= 10, got {request_window!r}")
+        self.intervention = intervention
+        self.target_request_rate = float(target_request_rate)
+        self.request_window = int(request_window)
+        self.uncertainty_threshold = float("inf")
         self.n_demo_episodes = int(n_demo_episodes)
         self.demonstration_fraction = demonstration_fraction
         self.demonstrations_collected = False
         super().__init__(
             policy, env, replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs, **kwargs
         )
-        if self.env is not None:
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._recent_uncertainties: collections.deque[float] = collections.deque(maxlen=self.request_window)
+        if self.env is not None:  # here rather than in __init__: load() restores `intervention` before this runs
             self._check_env(self.env)
 
-    @staticmethod
-    def _check_env(env: VecEnv) -> None:
+    def _check_env(self, env: VecEnv) -> None:
         if not all(env.env_is_wrapped(InterventionWrapper)):
             raise ValueError(
-                "SACfD needs its env wrapped in sb3_recap.wrappers.InterventionWrapper(expert, trigger='passive') "
-                "(in a zoo config: env_wrapper); the wrapper's expert demonstrates and corrects"
+                "SACfD needs its env wrapped in sb3_recap.wrappers.InterventionWrapper(expert, "
+                f"trigger={self.intervention!r}) (in a zoo config: env_wrapper): its expert demonstrates and corrects"
             )
         triggers = env.get_attr("trigger")
-        if any(trigger != "passive" for trigger in triggers):
-            raise ValueError(f"SACfD never asks for help: the InterventionWrapper trigger must be 'passive', got {triggers}")
+        if any(trigger != self.intervention for trigger in triggers):
+            raise ValueError(
+                f"intervention={self.intervention!r} but the InterventionWrapper trigger is {triggers}; they must match"
+            )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset)
@@ -155,7 +183,7 @@ class SACfD(SAC):
         return super()._init_callback([self._human_effort, *callbacks], progress_bar)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_human_effort"]
+        return [*super()._excluded_save_params(), "_human_effort", "_recent_uncertainties"]
 
     def collect_rollouts(
         self,
@@ -197,6 +225,36 @@ class SACfD(SAC):
             callback.update_locals({"demonstration": False})  # callbacks keep the locals they were given last
         self.demonstrations_collected = True
         return True
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SAC's action; with requests, ask for help where the critics disagree about it."""
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.intervention == "requests" and self.num_timesteps >= learning_starts:
+            self._request_help(self.critic_disagreement(self._last_obs, buffer_action))
+        return action, buffer_action
+
+    def critic_disagreement(self, observations: np.ndarray, scaled_actions: np.ndarray) -> np.ndarray:
+        """``u = Var_i Q_i(s, a)`` over SAC's critic ensemble, per row (actions scaled to [-1, 1])."""
+        with th.no_grad():
+            observation_tensor, _ = self.policy.obs_to_tensor(observations)
+            action_tensor = th.as_tensor(scaled_actions, dtype=th.float32, device=self.device)
+            values = th.cat(self.critic(observation_tensor, action_tensor), dim=1)
+        return values.var(dim=1, unbiased=False).cpu().numpy()
+
+    def _request_help(self, uncertainties: np.ndarray) -> None:
+        assert self.env is not None
+        enough = len(self._recent_uncertainties) >= max(self.request_window // 10, 10)
+        if enough:
+            self.uncertainty_threshold = threshold_for_request_rate(
+                np.asarray(self._recent_uncertainties), self.target_request_rate
+            )
+        for index, uncertainty in enumerate(uncertainties):
+            self._recent_uncertainties.append(float(uncertainty))
+            if enough and uncertainty > self.uncertainty_threshold:
+                reason = f"critics disagree: u={uncertainty:.4g} > θ={self.uncertainty_threshold:.4g}"
+                self.env.env_method("request_help", reason, priority=float(uncertainty), indices=[index])
 
     def _store_transition(
         self,

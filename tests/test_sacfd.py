@@ -15,6 +15,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from sb3_recap.callbacks import HumanEffortCallback
 from sb3_recap.envs import ReachExpert
 from sb3_recap.sacfd import MixedReplayBuffer, SACfD
 from sb3_recap.wrappers import InterventionWrapper
@@ -357,3 +358,54 @@ def test_train_py_runs_sacfd(tmp_path):
     loaded = SACfD.load(models[0])
     assert loaded.n_demo_episodes == 2 and loaded.batch_size == 32 and loaded.demonstrations_collected
     assert loaded.num_timesteps >= 300
+
+
+# -- requests driven by SAC's own critic ensemble -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"intervention": "sometimes"}, "intervention must be"),
+        ({"intervention": "requests", "target_request_rate": 0.0}, "target_request_rate"),
+        ({"intervention": "requests", "target_request_rate": 1.0}, "target_request_rate"),
+        ({"intervention": "requests", "request_window": 5}, "request_window"),
+    ],
+)
+def test_bad_request_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SACfD("MlpPolicy", human_env("requests"), **{**FAST, **kwargs})
+
+
+def test_critic_disagreement_is_the_variance_over_the_critics():
+    model = SACfD("MlpPolicy", human_env("requests"), intervention="requests", **{**FAST, "policy_kwargs": {"n_critics": 3}})
+    observations = np.random.default_rng(0).normal(size=(5, 24)).astype(np.float32)
+    actions = np.random.default_rng(1).uniform(-1, 1, size=(5, 7)).astype(np.float32)
+    with th.no_grad():
+        values = np.stack([q.numpy()[:, 0] for q in model.critic(th.as_tensor(observations), th.as_tensor(actions))])
+    np.testing.assert_allclose(model.critic_disagreement(observations, actions), values.var(axis=0), rtol=1e-5, atol=1e-9)
+
+
+def test_requests_ask_at_about_the_target_rate_and_save_attention(tmp_path):
+    rate = 0.05
+    model = SACfD(
+        "MlpPolicy",
+        human_env("requests"),
+        intervention="requests",
+        target_request_rate=rate,
+        request_window=200,
+        **{**FAST, "n_demo_episodes": 1},
+    )
+    recorder = StepRecorder()
+    effort = HumanEffortCallback(log=False)
+    model.learn(800, callback=[recorder, effort])
+    summary = effort.summary()
+    assert np.isfinite(model.uncertainty_threshold)
+    assert summary["requests_per_episode"] > 0
+    assert summary["attention_steps"] < summary["env_steps"] - summary["demonstration_steps"]  # nobody watches
+    # requests are made only on robot-controlled steps, and at most at the target rate of those (plus calibration slack)
+    robot_steps = sum(not step["demonstration"] and not step["intervention"] for step in recorder.steps)
+    assert summary["requests_per_episode"] * summary["robot_episodes"] <= 2 * rate * robot_steps
+    model.save(tmp_path / "model")
+    loaded = SACfD.load(tmp_path / "model", env=human_env("requests"))
+    assert loaded.intervention == "requests" and loaded._recent_uncertainties.maxlen == 200
