@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
+import signal
 import tempfile
+import threading
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +59,20 @@ class Episode:
         return len(self.actions)
 
 
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back (main thread, POSIX) while the block runs; they are delivered right after."""
+    can_block = hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread()
+    if not can_block:
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 class EpisodeBuffer:
     """
     Whole episodes, append-only. Labels are not stored: they are derived from these facts each iteration.
@@ -80,7 +98,10 @@ class EpisodeBuffer:
     # -- filling ----------------------------------------------------------------------------------------------
 
     def add(self, episode: Episode) -> None:
-        """Append one finished episode (checked for shapes and finite values)."""
+        """
+        Append one finished episode (checked for shapes and finite values). Ctrl-C or SIGTERM arriving while it is
+        appended takes effect once it is in: the buffer never holds part of an episode.
+        """
         length = len(episode)
         if length == 0:
             raise ValueError("cannot store an episode with no steps")
@@ -97,9 +118,14 @@ class EpisodeBuffer:
             if not np.all(np.isfinite(getattr(episode, name))):
                 raise ValueError(f"episode field {name!r} contains NaN or inf; refusing to store it")
         dtypes = {"interventions": bool, "attention": bool, "help_requested": bool, "paused": bool}
+        dtypes.update(observations=np.float32, actions=np.float32)
+        steps = {name: np.asarray(getattr(episode, name), dtype=dtypes.get(name, np.float64)) for name in STEP_FIELDS}
+        with signals_deferred():
+            self._append(steps, episode, length)
+
+    def _append(self, steps: dict[str, np.ndarray], episode: Episode, length: int) -> None:
         for name in STEP_FIELDS:
-            dtype = dtypes.get(name, np.float32 if name in ("observations", "actions") else np.float64)
-            self._steps[name].append(np.asarray(getattr(episode, name), dtype=dtype))
+            self._steps[name].append(steps[name])
         self._episodes["episode_starts"].append(self._n_steps)
         self._episodes["episode_lengths"].append(length)
         self._episodes["successes"].append(bool(episode.success))

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import pathlib
+import signal
+import threading
 import time
+from collections.abc import Iterable, Iterator
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -387,6 +392,48 @@ class RECAP(BaseAlgorithm):
         self.episode_buffer = buffer
         self.demonstrations_collected = self.demonstrations_collected or bool(np.any(buffer.sources == SOURCE_DEMONSTRATION))
 
+    # SB3's replay-buffer names, so that CheckpointCallback(save_replay_buffer=True) and the zoo's --save-replay-buffer
+    # keep the episodes too. Nothing is pickled: a ".pkl" path is written as ".npz".
+    @property
+    def replay_buffer(self) -> EpisodeBuffer | None:
+        """The episode buffer, under SB3's name."""
+        return self.episode_buffer
+
+    def save_replay_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
+        """The episode buffer as ``.npz`` (SB3's name; a ``.pkl`` suffix becomes ``.npz``)."""
+        return self.save_episode_buffer(_npz_path(path))
+
+    def load_replay_buffer(self, path: str | pathlib.Path, truncate_last_traj: bool = True) -> None:
+        """Load an episode buffer saved by :meth:`save_replay_buffer` (a ``.pkl`` name is read as ``.npz``)."""
+        self.load_episode_buffer(_npz_path(path))
+
+    def save(
+        self,
+        path: str | pathlib.Path | Any,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        SB3's save, written atomically: to a temporary file in the same folder, flushed to disk, then renamed, so a
+        crash while saving never leaves a truncated zip in place of a good one. File objects are written directly.
+        """
+        if not isinstance(path, (str, pathlib.Path)):
+            super().save(path, exclude, include)
+            return
+        final = pathlib.Path(path)
+        if final.suffix == "":
+            final = final.with_suffix(".zip")  # as SB3 does
+        final.parent.mkdir(parents=True, exist_ok=True)
+        temporary = final.with_name(f".{final.name}.{os.getpid()}.tmp")
+        try:
+            super().save(temporary, exclude, include)
+            with open(temporary, "rb+") as file:
+                os.fsync(file.fileno())
+            os.replace(temporary, final)
+        finally:
+            if temporary.exists():
+                temporary.unlink()
+
     # -- inference ------------------------------------------------------------------------------------------------
 
     def predict(
@@ -747,6 +794,11 @@ class RECAP(BaseAlgorithm):
         """
         Run RECAP iterations until ``total_timesteps`` env steps (human steps and demonstrations included).
 
+        Ctrl-C (and SIGTERM, turned into KeyboardInterrupt while learning) stops it with every finished episode in
+        :attr:`episode_buffer`; an episode is never half-stored. Save it with :meth:`save_episode_buffer`, or let
+        ``CheckpointCallback(save_replay_buffer=True)`` / the zoo's ``--save-replay-buffer`` do it, then continue with
+        ``RECAP.load`` + ``load_episode_buffer`` + ``learn(reset_num_timesteps=False)``.
+
         :param total_timesteps: env-step budget.
         :param callback: SB3 callback(s), called every env step.
         :param log_interval: iterations between log dumps.
@@ -761,6 +813,18 @@ class RECAP(BaseAlgorithm):
         self._prepare_env(self.env)  # a VecEnv set since construction is checked again (wrapper, trigger)
         if reset_num_timesteps:
             self._in_progress = []
+        with _sigterm_as_keyboard_interrupt():
+            return self._learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def _learn(
+        self: SelfRECAP,
+        total_timesteps: int,
+        callback: MaybeCallback,
+        log_interval: int,
+        tb_log_name: str,
+        reset_num_timesteps: bool,
+        progress_bar: bool,
+    ) -> SelfRECAP:
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
@@ -799,6 +863,31 @@ class RECAP(BaseAlgorithm):
             return "RECAP: autonomous (expert=None): no demonstrations, no corrections"
         corrections = "no corrections" if self.intervention == "none" else f"{self.intervention} human corrections"
         return f"RECAP: expert {type(self.expert).__name__}, {self.n_demo_episodes} demonstrations, {corrections}"
+
+
+def _npz_path(path: str | pathlib.Path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    return path.with_suffix(".npz") if path.suffix == ".pkl" else path
+
+
+@contextlib.contextmanager
+def _sigterm_as_keyboard_interrupt() -> Iterator[None]:
+    """
+    While learning (main thread), SIGTERM raises KeyboardInterrupt like Ctrl-C, so whatever saves on Ctrl-C (the
+    zoo saves the model, and the episodes with --save-replay-buffer) also saves when a job scheduler stops the run.
+    """
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield  # someone else handles SIGTERM: leave it to them
+        return
+
+    def interrupt(signal_number: int, _frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signal_number}")
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _is_wrapped(env: gym.Env, wrapper_class: type[gym.Wrapper]) -> bool:

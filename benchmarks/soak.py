@@ -1,0 +1,96 @@
+"""Soak: RECAP.learn for a long run; memory and time per iteration as the episode buffer grows.
+
+Records, per iteration: stored steps, the buffer's bytes, the process's peak resident memory, and the seconds
+spent collecting and training (fixed gradient-step counts, so any growth comes from the buffer-sized work:
+relabelling every stored step and drawing minibatches from it). Prints one JSON line per iteration and a summary
+with the bytes per stored step and the time per iteration at the start and the end.
+
+    python benchmarks/soak.py --timesteps 200000 [--output soak.jsonl]
+"""
+
+import argparse
+import json
+import resource
+import time
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.envs import ReachExpert
+
+
+class IterationTimer(BaseCallback):
+    """Seconds of collection (rollout start to end) and of everything else (training) per iteration."""
+
+    def __init__(self, output: str | None):
+        super().__init__()
+        self.output = output
+        self.rows: list[dict] = []
+        self._collect_start = self._collect_end = None
+
+    def _on_rollout_start(self) -> None:
+        now = time.perf_counter()
+        if self._collect_end is not None:  # the time since the last rollout ended went to training
+            self._record(now)
+        self._collect_start = now
+
+    def _on_rollout_end(self) -> None:
+        self._collect_end = time.perf_counter()
+
+    def _on_training_end(self) -> None:
+        if self._collect_end is not None:
+            self._record(time.perf_counter())
+
+    def _record(self, now: float) -> None:
+        buffer = self.model.episode_buffer
+        row = {
+            "iteration": int(self.model.iteration),
+            "env_steps": int(self.model.num_timesteps),
+            "stored_steps": int(buffer.n_steps),
+            "buffer_bytes": int(buffer.nbytes()),
+            "peak_rss_bytes": int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024,
+            "collect_seconds": round(self._collect_end - self._collect_start, 3),
+            "train_seconds": round(now - self._collect_end, 3),
+        }
+        self.rows.append(row)
+        print(json.dumps(row), flush=True)
+        if self.output:
+            with open(self.output, "a") as file:
+                file.write(json.dumps(row) + "\n")
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--timesteps", type=int, default=200_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output")
+    args = parser.parse_args()
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=args.seed), seed=args.seed)
+    timer = IterationTimer(args.output)
+    start = time.perf_counter()
+    model.learn(args.timesteps, callback=timer)
+    rows = timer.rows[1:]  # the first is the demonstrations and pre-training
+    first, last = rows[: max(len(rows) // 10, 1)], rows[-max(len(rows) // 10, 1) :]
+    slope = np.polyfit([row["stored_steps"] for row in rows], [row["peak_rss_bytes"] for row in rows], 1)[0]
+    summary = {
+        "env_steps": model.num_timesteps,
+        "stored_steps": model.episode_buffer.n_steps,
+        "seconds": round(time.perf_counter() - start, 1),
+        "buffer_bytes_per_stored_step": model.episode_buffer.nbytes() / model.episode_buffer.n_steps,
+        "peak_rss_growth_per_stored_step": slope,
+        "peak_rss_bytes": rows[-1]["peak_rss_bytes"],
+        "train_seconds_first_tenth": float(np.mean([row["train_seconds"] for row in first])),
+        "train_seconds_last_tenth": float(np.mean([row["train_seconds"] for row in last])),
+        "collect_seconds_first_tenth": float(np.mean([row["collect_seconds"] for row in first])),
+        "collect_seconds_last_tenth": float(np.mean([row["collect_seconds"] for row in last])),
+    }
+    print(json.dumps({"summary": summary}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""A sweep of bad inputs: each gives a clear error naming what is wrong (or a documented behaviour), never a silent
+wrong label."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.buffers import Episode, EpisodeBuffer
+from sb3_recap.calibration import threshold_for_request_rate
+from sb3_recap.critics import ValueEnsemble
+from sb3_recap.envs import ReachExpert
+
+SMALL = {
+    "n_steps": 100,
+    "n_demo_episodes": 1,
+    "pretrain_gradient_steps": 2,
+    "policy_gradient_steps": 2,
+    "critic_gradient_steps": 2,
+    "batch_size": 16,
+}
+
+
+class CorruptObservation(gym.Wrapper):
+    """Returns ``value`` in one observation entry from step ``at`` on."""
+
+    def __init__(self, env, value, at=5):
+        super().__init__(env)
+        self.value, self.at, self.steps = value, at, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if self.steps >= self.at:
+            obs = obs.copy()
+            obs[3] = self.value
+        return obs, reward, terminated, truncated, info
+
+
+class NoSuccessKey(gym.Wrapper):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info.pop("is_success", None)
+        return obs, reward, terminated, truncated, info
+
+
+class BadExpert:
+    def __init__(self, mode):
+        self.mode = mode
+
+    def predict(self, observation, deterministic=True):
+        if self.mode == "raises":
+            raise ZeroDivisionError("division by zero in the controller")
+        if self.mode == "nan":
+            return np.full(7, np.nan, dtype=np.float32), None
+        if self.mode == "inf":
+            return np.full(7, np.inf, dtype=np.float32), None
+        return np.zeros(6, dtype=np.float32), None  # wrong shape
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_observation_from_the_env(value):
+    env = CorruptObservation(gym.make("RecapReach-v0"), value)
+    model = RECAP("MlpPolicy", env, expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match="non-finite observation"):
+        model.learn(200)
+    assert model.episode_buffer.n_steps == 0  # nothing corrupt was stored
+
+
+def test_env_without_is_success():
+    model = RECAP("MlpPolicy", NoSuccessKey(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match=r"info\['is_success'\]"):
+        model.learn(300)
+
+
+@pytest.mark.parametrize(
+    ("mode", "error", "message"),
+    [
+        ("raises", RuntimeError, "expert BadExpert failed.*division by zero"),
+        ("nan", ValueError, "non-finite action"),
+        ("inf", ValueError, "non-finite action"),
+        ("shape", ValueError, r"shape \(6,\), expected \(7,\)"),
+    ],
+)
+@pytest.mark.parametrize("where", ["demonstrations", "corrections"])
+def test_bad_expert(mode, error, message, where):
+    demos = 1 if where == "demonstrations" else 0
+    params = {**SMALL, "n_demo_episodes": demos}
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=BadExpert(mode), intervention="passive", seed=0, **params)
+    with pytest.raises(error, match=message):
+        model.learn(2000)
+
+
+def test_train_on_an_empty_buffer():
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **SMALL)
+    with pytest.raises(RuntimeError, match="episode buffer is empty"):
+        model.train()
+
+
+def test_zero_length_episode_is_refused():
+    buffer = EpisodeBuffer(24, 7)
+    empty = Episode(
+        observations=np.zeros((0, 24)),
+        actions=np.zeros((0, 7)),
+        rewards=np.zeros(0),
+        interventions=np.zeros(0, bool),
+        attention=np.zeros(0, bool),
+        help_requested=np.zeros(0, bool),
+        distances=np.zeros(0),
+        success=False,
+        truncated=False,
+        source=0,
+        iteration=0,
+    )
+    with pytest.raises(ValueError, match="no steps"):
+        buffer.add(empty)
+    assert buffer.n_episodes == 0
+
+
+@pytest.mark.parametrize("shape", [(5, 23), (5, 25), (24, 5, 1), ()])
+def test_value_ensemble_wrong_observation_dimension(shape):
+    ensemble = ValueEnsemble(observation_dim=24, n_critics=2)
+    with pytest.raises(ValueError, match=r"shape \(n, 24\)"):
+        ensemble.values(np.zeros(shape, dtype=np.float32))
+
+
+def test_value_ensemble_wrong_dimension_through_the_model():
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match=r"shape \(n, 24\)"):
+        model.values(np.zeros((3, 10), dtype=np.float32))
+
+
+def test_total_timesteps_zero_collects_nothing():
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **SMALL)
+    model.learn(0)
+    assert model.num_timesteps == 0 and model.episode_buffer.n_steps == 0 and not model.demonstrations_collected
+
+
+@pytest.mark.parametrize("total_timesteps", [-1, 1.5, "100", None])
+def test_bad_total_timesteps(total_timesteps):
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match="total_timesteps must be an integer >= 0"):
+        model.learn(total_timesteps)
+
+
+@pytest.mark.parametrize("name", ["target_request_rate", "target_false_negative_rate"])
+@pytest.mark.parametrize("value", [0.0, 1.0, -0.1, 1.5, float("nan")])
+def test_target_rates_outside_the_open_interval(name, value):
+    with pytest.raises(ValueError, match=name):
+        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), intervention="requests", **{name: value})
+
+
+@pytest.mark.parametrize("rate", [0.0, 1.0, -0.5, 2.0])
+def test_calibration_rejects_degenerate_rates(rate):
+    with pytest.raises(ValueError):
+        threshold_for_request_rate(np.linspace(0, 1, 50), rate)
+
+
+def test_buffer_rejects_a_nan_reward_rather_than_storing_it():
+    buffer = EpisodeBuffer(2, 1)
+    episode = Episode(
+        observations=np.zeros((2, 2)),
+        actions=np.zeros((2, 1)),
+        rewards=np.array([0.0, np.nan]),
+        interventions=np.zeros(2, bool),
+        attention=np.zeros(2, bool),
+        help_requested=np.zeros(2, bool),
+        distances=np.zeros(2),
+        success=True,
+        truncated=False,
+        source=0,
+        iteration=0,
+    )
+    with pytest.raises(ValueError, match="'rewards' contains NaN"):
+        buffer.add(episode)

@@ -1,0 +1,194 @@
+"""Interrupted runs lose nothing, checkpoints keep the episodes, saves are atomic, and runs are deterministic."""
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.buffers import EpisodeBuffer
+from sb3_recap.envs import ReachExpert
+from sb3_recap.wrappers import InterventionWrapper
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SMALL = {
+    "n_steps": 200,
+    "n_demo_episodes": 2,
+    "pretrain_gradient_steps": 5,
+    "policy_gradient_steps": 5,
+    "critic_gradient_steps": 5,
+    "batch_size": 32,
+}
+
+
+def small_model(seed: int = 0, env=None, **kwargs) -> RECAP:
+    env = env or "RecapReach-v0"
+    return RECAP("MlpPolicy", env, expert=ReachExpert(noise=1.0, seed=seed), seed=seed, **{**SMALL, **kwargs})
+
+
+def first_observations(buffer: EpisodeBuffer) -> np.ndarray:
+    return buffer.observations[buffer.episode_starts]
+
+
+def monitor_episodes(folder: pathlib.Path) -> int:
+    files = list(folder.rglob("*.monitor.csv"))
+    return sum(max(len(path.read_text().splitlines()) - 2, 0) for path in files)
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
+def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop_signal):
+    """Stop a zoo run mid-iteration; the model and episodes on disk load, and learning continues from them."""
+    params = [f"{key}:{value}" for key, value in {**SMALL, "policy_gradient_steps": 200, "critic_gradient_steps": 200}.items()]
+    command = [sys.executable, str(ROOT / "train.py"), "--algo", "recap", "--env", "RecapReach-v0", "-n", "1000000"]
+    command += ["-f", str(tmp_path), "--seed", "0", "--eval-freq", "-1", "--save-replay-buffer", "-params", *params]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 120
+    while monitor_episodes(tmp_path) < 12 and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.2)
+    assert process.poll() is None, process.stdout.read().decode()[-2000:]
+    process.send_signal(stop_signal)
+    output, _ = process.communicate(timeout=120)
+    run = tmp_path / "recap" / "RecapReach-v0_1"
+    assert (run / "RecapReach-v0.zip").exists(), output.decode()[-2000:]
+    buffer = EpisodeBuffer.load(run / "replay_buffer.npz")
+    finished = monitor_episodes(tmp_path)
+    # the monitor counts an episode as it ends; the buffer stores it a moment later, so at most one may be missing
+    assert finished - 1 <= buffer.n_episodes <= finished
+    assert len(np.unique(first_observations(buffer), axis=0)) == buffer.n_episodes  # each episode once
+
+    env = make_vec_env(
+        "RecapReach-v0", 1, seed=1, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": ReachExpert(noise=1.0)}
+    )
+    model = RECAP.load(run / "RecapReach-v0.zip", env=env)
+    model.load_replay_buffer(run / "replay_buffer.pkl")  # the name the zoo uses; the file is the .npz
+    before = model.num_timesteps
+    model.learn(300, reset_num_timesteps=False)
+    assert model.num_timesteps > before
+    np.testing.assert_array_equal(first_observations(model.episode_buffer)[: buffer.n_episodes], first_observations(buffer))
+    assert model.episode_buffer.n_episodes > buffer.n_episodes
+
+
+def test_keyboard_interrupt_in_learn_keeps_finished_episodes(monkeypatch):
+    model = small_model()
+    original = model.train
+    calls = []
+
+    def interrupted_train(*args, **kwargs):
+        calls.append(model.episode_buffer.n_episodes)
+        if len(calls) == 2:  # the first call is the pre-training on the demonstrations
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model, "train", interrupted_train)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(5000)
+    assert model.episode_buffer.n_episodes == calls[-1] > 0
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # learn puts the default handler back
+
+
+def test_sigterm_during_learn_raises_keyboard_interrupt():
+    model = small_model()
+
+    class SendSigterm(CheckpointCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 250:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return True
+
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(5000, callback=SendSigterm(save_freq=10**9, save_path="/tmp/unused"))
+    assert model.episode_buffer.n_episodes > 0
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_checkpoints_include_the_episode_buffer(tmp_path):
+    model = small_model()
+    model.learn(700, callback=CheckpointCallback(save_freq=300, save_path=str(tmp_path), save_replay_buffer=True))
+    buffers = sorted(tmp_path.glob("rl_model_replay_buffer_*_steps.npz"))
+    models = sorted(tmp_path.glob("rl_model_*_steps.zip"))
+    assert len(buffers) == len(models) >= 2
+    assert not list(tmp_path.glob("*.pkl"))  # nothing pickled
+    latest = EpisodeBuffer.load(max(buffers, key=lambda path: int(path.stem.split("_")[-2])))
+    assert 0 < latest.n_episodes <= model.episode_buffer.n_episodes
+    np.testing.assert_array_equal(
+        first_observations(latest), first_observations(model.episode_buffer)[: latest.n_episodes]
+    )
+    RECAP.load(models[-1])
+
+
+@pytest.mark.parametrize("fail_at", ["write", "fsync"])
+def test_failed_model_save_keeps_the_good_file(tmp_path, monkeypatch, fail_at):
+    model = small_model()
+    path = tmp_path / "model.zip"
+    model.save(path)
+    good = path.read_bytes()
+    if fail_at == "write":
+        import zipfile
+
+        original = zipfile.ZipFile.writestr
+
+        def half_written(self, name, *args, **kwargs):
+            if name == "pytorch_variables.pth" or name.endswith(".pth") and "critics" in name:
+                raise OSError("disk full")
+            return original(self, name, *args, **kwargs)
+
+        monkeypatch.setattr(zipfile.ZipFile, "writestr", half_written)
+    else:
+        monkeypatch.setattr(os, "fsync", lambda _fd: (_ for _ in ()).throw(OSError("I/O error")))
+    model.policy.log_std.data += 1.0  # a different model: the failed save must not replace the good one
+    with pytest.raises(OSError):
+        model.save(path)
+    assert path.read_bytes() == good
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]  # no temporary left behind
+    RECAP.load(path)
+
+
+def test_save_adds_zip_suffix_like_sb3(tmp_path):
+    small_model().save(tmp_path / "model")
+    assert (tmp_path / "model.zip").exists()
+
+
+def run_twice(vec_env: bool):
+    results = []
+    for _ in range(2):
+        th.manual_seed(123)  # anything outside RECAP's seeding must not matter either: RECAP seeds itself
+        env = (
+            make_vec_env(
+                "RecapReach-v0", 2, seed=3, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": ReachExpert(noise=1.0, seed=3)}
+            )
+            if vec_env
+            else None
+        )
+        model = small_model(seed=3, env=env)
+        model.learn(900)
+        values, _, _ = model.values(model.episode_buffer.observations)
+        _, labels, _ = model.compute_labels(values, model.value_targets())
+        parameters = th.cat([p.detach().flatten() for p in [*model.policy.parameters(), *model.critics.parameters()]])
+        results.append((model.episode_buffer, labels, parameters.numpy()))
+    return results
+
+
+@pytest.mark.parametrize("vec_env", [False, True])
+def test_same_seed_same_buffer_labels_and_parameters(vec_env):
+    (buffer_a, labels_a, parameters_a), (buffer_b, labels_b, parameters_b) = run_twice(vec_env)
+    for name in ("observations", "actions", "rewards", "interventions", "episode_lengths", "successes"):
+        np.testing.assert_array_equal(getattr(buffer_a, name), getattr(buffer_b, name), err_msg=name)
+    np.testing.assert_array_equal(labels_a, labels_b)
+    np.testing.assert_array_equal(parameters_a, parameters_b)
+
+
+def test_different_seeds_differ():
+    a = small_model(seed=0)
+    b = small_model(seed=1)
+    a.learn(300)
+    b.learn(300)
+    assert not np.array_equal(a.episode_buffer.observations[:10], b.episode_buffer.observations[:10])
