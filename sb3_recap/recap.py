@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import pathlib
 import signal
 import threading
 import time
+import zipfile
 from collections.abc import Iterable, Iterator
 from typing import Any, ClassVar, TypeVar
 
@@ -312,12 +314,24 @@ class RECAP(BaseAlgorithm):
             env = InterventionWrapper(env, self.expert, trigger=self.intervention, **self.intervention_kwargs)
         return env
 
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """SB3's seeding (python, numpy, torch, action space, env), and the expert's noise where it has ``seed()``."""
+        super().set_random_seed(seed)
+        self._seed_expert(seed)
+
+    def _seed_expert(self, seed: int | None) -> None:
+        # the demonstrations and corrections are part of the run: the same seed must give the same ones
+        expert = getattr(self, "expert", None)
+        if seed is not None and callable(getattr(expert, "seed", None)):
+            expert.seed(seed)
+
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
         if self.expert is None and self.expert_spec is not None:
             self.expert = load_expert(self.expert_spec, self.expert_kwargs)
+            self._seed_expert(self.seed)
         self.policy = self.policy_class(
             self.observation_space, self.action_space, self.lr_schedule, guidance=self.guidance, **self.policy_kwargs
         ).to(self.device)
@@ -433,6 +447,30 @@ class RECAP(BaseAlgorithm):
         finally:
             if temporary.exists():
                 temporary.unlink()
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfRECAP],
+        path: str | pathlib.Path | Any,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfRECAP:
+        """
+        SB3's load, after checking that the file is there, is a whole zip and holds a RECAP model (a clear error
+        naming the file otherwise). As with SB3, the zip's data is unpickled: load only files from a trusted source.
+        """
+        if isinstance(path, (str, pathlib.Path)):
+            candidates = [pathlib.Path(path), pathlib.Path(f"{path}.zip")]
+            found = next((candidate for candidate in candidates if candidate.is_file()), None)
+            if found is None:
+                raise FileNotFoundError(f"no saved RECAP model at {path} (nor {path}.zip)")
+            _check_saved_recap_model(found)
+            path = found
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     # -- inference ------------------------------------------------------------------------------------------------
 
@@ -863,6 +901,22 @@ class RECAP(BaseAlgorithm):
             return "RECAP: autonomous (expert=None): no demonstrations, no corrections"
         corrections = "no corrections" if self.intervention == "none" else f"{self.intervention} human corrections"
         return f"RECAP: expert {type(self.expert).__name__}, {self.n_demo_episodes} demonstrations, {corrections}"
+
+
+def _check_saved_recap_model(path: pathlib.Path) -> None:
+    """Read the zip's JSON part (no unpickling) and say what is wrong if it is not a whole RECAP model."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+            names = set(archive.namelist())
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
+        raise ValueError(f"{path} is not a whole saved model (expected a zip written by RECAP.save): {error}") from error
+    if not {"labeling", "n_critics", "positive_fraction"} <= set(data):
+        saved_by = data.get("policy_class", {}).get("__module__", "an unknown library") if isinstance(data, dict) else "?"
+        raise ValueError(f"{path} is not a RECAP model (its policy comes from {saved_by}); load it with its own algorithm")
+    missing = {"policy.pth", "critics.pth"} - names
+    if missing:
+        raise ValueError(f"{path} is a truncated RECAP model: it lacks {sorted(missing)}")
 
 
 def _npz_path(path: str | pathlib.Path) -> pathlib.Path:

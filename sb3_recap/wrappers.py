@@ -201,6 +201,8 @@ class InterventionWrapper(gym.Wrapper):
             self._set_mode(EXPERT)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None and callable(getattr(self.expert, "seed", None)):
+            self.expert.seed(seed)  # a seeded env gets a seeded human: the same corrections on a rerun
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs = obs
         self._reset_state()

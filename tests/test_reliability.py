@@ -66,7 +66,11 @@ def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop
     assert len(np.unique(first_observations(buffer), axis=0)) == buffer.n_episodes  # each episode once
 
     env = make_vec_env(
-        "RecapReach-v0", 1, seed=1, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": ReachExpert(noise=1.0)}
+        "RecapReach-v0",
+        1,
+        seed=1,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={"expert": ReachExpert(noise=1.0), "trigger": "requests"},  # zoo_configs/recap.yml's human
     )
     model = RECAP.load(run / "RecapReach-v0.zip", env=env)
     model.load_replay_buffer(run / "replay_buffer.pkl")  # the name the zoo uses; the file is the .npz
@@ -119,9 +123,7 @@ def test_checkpoints_include_the_episode_buffer(tmp_path):
     assert not list(tmp_path.glob("*.pkl"))  # nothing pickled
     latest = EpisodeBuffer.load(max(buffers, key=lambda path: int(path.stem.split("_")[-2])))
     assert 0 < latest.n_episodes <= model.episode_buffer.n_episodes
-    np.testing.assert_array_equal(
-        first_observations(latest), first_observations(model.episode_buffer)[: latest.n_episodes]
-    )
+    np.testing.assert_array_equal(first_observations(latest), first_observations(model.episode_buffer)[: latest.n_episodes])
     RECAP.load(models[-1])
 
 
@@ -131,20 +133,20 @@ def test_failed_model_save_keeps_the_good_file(tmp_path, monkeypatch, fail_at):
     path = tmp_path / "model.zip"
     model.save(path)
     good = path.read_bytes()
-    if fail_at == "write":
-        import zipfile
+    if fail_at == "write":  # the disk fills after the first tensors are in the new zip
+        original, calls = th.save, []
 
-        original = zipfile.ZipFile.writestr
+        def failing_save(*args, **kwargs):
+            calls.append(1)
+            if len(calls) == 2:
+                raise OSError("No space left on device")
+            return original(*args, **kwargs)
 
-        def half_written(self, name, *args, **kwargs):
-            if name == "pytorch_variables.pth" or name.endswith(".pth") and "critics" in name:
-                raise OSError("disk full")
-            return original(self, name, *args, **kwargs)
-
-        monkeypatch.setattr(zipfile.ZipFile, "writestr", half_written)
+        monkeypatch.setattr(th, "save", failing_save)
     else:
         monkeypatch.setattr(os, "fsync", lambda _fd: (_ for _ in ()).throw(OSError("I/O error")))
-    model.policy.log_std.data += 1.0  # a different model: the failed save must not replace the good one
+    with th.no_grad():
+        next(model.policy.parameters()).add_(1.0)  # a different model: the failed save must not replace the good one
     with pytest.raises(OSError):
         model.save(path)
     assert path.read_bytes() == good
@@ -163,7 +165,11 @@ def run_twice(vec_env: bool):
         th.manual_seed(123)  # anything outside RECAP's seeding must not matter either: RECAP seeds itself
         env = (
             make_vec_env(
-                "RecapReach-v0", 2, seed=3, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": ReachExpert(noise=1.0, seed=3)}
+                "RecapReach-v0",
+                2,
+                seed=3,
+                wrapper_class=InterventionWrapper,
+                wrapper_kwargs={"expert": ReachExpert(noise=1.0, seed=3)},
             )
             if vec_env
             else None
@@ -192,3 +198,63 @@ def test_different_seeds_differ():
     a.learn(300)
     b.learn(300)
     assert not np.array_equal(a.episode_buffer.observations[:10], b.episode_buffer.observations[:10])
+
+
+def write_not_a_zip(path: pathlib.Path, model_path: pathlib.Path) -> None:
+    path.write_bytes(b"not a zip at all")
+
+
+def write_truncated(path: pathlib.Path, model_path: pathlib.Path) -> None:
+    data = model_path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def write_other_algorithm(path: pathlib.Path, model_path: pathlib.Path) -> None:
+    from stable_baselines3 import PPO
+
+    PPO("MlpPolicy", "RecapReach-v0", n_steps=64).save(path)
+
+
+def write_without_critics(path: pathlib.Path, model_path: pathlib.Path) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(model_path) as source, zipfile.ZipFile(path, "w") as target:
+        for name in source.namelist():
+            if name != "critics.pth":
+                target.writestr(name, source.read(name))
+
+
+@pytest.mark.parametrize(
+    ("writer", "message"),
+    [
+        (write_not_a_zip, "is not a whole saved model"),
+        (write_truncated, "is not a whole saved model"),
+        (write_other_algorithm, "is not a RECAP model .*stable_baselines3"),
+        (write_without_critics, r"truncated RECAP model: it lacks \['critics.pth'\]"),
+    ],
+)
+def test_loading_a_bad_model_file_names_it(tmp_path, writer, message):
+    good = tmp_path / "good.zip"
+    small_model().save(good)
+    bad = tmp_path / "bad.zip"
+    writer(bad, good)
+    with pytest.raises(ValueError, match=message) as error:
+        RECAP.load(bad)
+    assert str(bad) in str(error.value)
+
+
+def test_loading_a_missing_model_says_where_it_looked(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"no saved RECAP model at .*missing \(nor .*missing.zip\)"):
+        RECAP.load(tmp_path / "missing")
+
+
+def test_seeded_zoo_style_expert_repeats_its_noise():
+    """An expert given by import string (as in a zoo config) is seeded by the model's seed."""
+    runs = []
+    for _ in range(2):
+        model = RECAP(
+            "MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", expert_kwargs={"noise": 1.0}, seed=5, **SMALL
+        )
+        model.learn(1)  # the demonstrations only
+        runs.append(model.episode_buffer.actions)
+    np.testing.assert_array_equal(*runs)
