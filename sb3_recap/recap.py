@@ -911,12 +911,13 @@ def _check_saved_recap_model(path: pathlib.Path) -> None:
             names = set(archive.namelist())
     except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
         raise ValueError(f"{path} is not a whole saved model (expected a zip written by RECAP.save): {error}") from error
-    if not {"labeling", "n_critics", "positive_fraction"} <= set(data):
-        saved_by = data.get("policy_class", {}).get("__module__", "an unknown library") if isinstance(data, dict) else "?"
-        raise ValueError(f"{path} is not a RECAP model (its policy comes from {saved_by}); load it with its own algorithm")
-    missing = {"policy.pth", "critics.pth"} - names
-    if missing:
-        raise ValueError(f"{path} is a truncated RECAP model: it lacks {sorted(missing)}")
+    if not {"policy.pth", "critics.pth"} <= names:  # every RECAP zip holds its policy and its value ensemble
+        policy_class = data.get("policy_class") if isinstance(data, dict) else None
+        saved_by = policy_class.get("__module__", "?") if isinstance(policy_class, dict) else "an unknown library"
+        raise ValueError(
+            f"{path} is not a RECAP model: it has no {sorted({'policy.pth', 'critics.pth'} - names)} "
+            f"(its policy comes from {saved_by}); load it with its own algorithm"
+        )
 
 
 def _npz_path(path: str | pathlib.Path) -> pathlib.Path:

@@ -8,8 +8,11 @@ import pathlib
 from typing import Any
 
 import optuna
+import rl_zoo3.train
 import yaml
 from rl_zoo3 import hyperparams_opt, utils
+from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.callbacks import CheckpointCallback
 
 from sb3_recap.recap import RECAP
 from sb3_recap.sacfd import SACfD
@@ -91,6 +94,17 @@ def convert_recap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     return dict(sampled_params)
 
 
+class RecapExperimentManager(ExperimentManager):
+    """rl_zoo3's ExperimentManager, with ``--save-replay-buffer`` also applying to the ``--save-freq`` checkpoints
+    (for RECAP: the episodes, as ``.npz``)."""
+
+    def create_callbacks(self) -> None:
+        super().create_callbacks()
+        for callback in self.callbacks:
+            if isinstance(callback, CheckpointCallback):
+                callback.save_replay_buffer = self.save_replay_buffer
+
+
 def register() -> None:
     """
     Make ``recap`` and ``sacfd`` (SAC with demonstrations and corrections) algorithms of rl_zoo3's train,
@@ -98,6 +112,7 @@ def register() -> None:
     """
     utils.ALGOS["recap"] = RECAP
     utils.ALGOS["sacfd"] = SACfD
+    rl_zoo3.train.ExperimentManager = RecapExperimentManager  # what rl_zoo3.train.train() builds
     hyperparams_opt.HYPERPARAMS_SAMPLER["recap"] = sample_recap_params
     hyperparams_opt.HYPERPARAMS_CONVERTER["recap"] = convert_recap_params
     hyperparams_opt.HYPERPARAMS_SAMPLER["sacfd"] = hyperparams_opt.HYPERPARAMS_SAMPLER["sac"]

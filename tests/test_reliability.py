@@ -229,8 +229,8 @@ def write_without_critics(path: pathlib.Path, model_path: pathlib.Path) -> None:
     [
         (write_not_a_zip, "is not a whole saved model"),
         (write_truncated, "is not a whole saved model"),
-        (write_other_algorithm, "is not a RECAP model .*stable_baselines3"),
-        (write_without_critics, r"truncated RECAP model: it lacks \['critics.pth'\]"),
+        (write_other_algorithm, "is not a RECAP model.*stable_baselines3"),
+        (write_without_critics, r"is not a RECAP model: it has no \['critics.pth'\]"),
     ],
 )
 def test_loading_a_bad_model_file_names_it(tmp_path, writer, message):
@@ -258,3 +258,18 @@ def test_seeded_zoo_style_expert_repeats_its_noise():
         model.learn(1)  # the demonstrations only
         runs.append(model.episode_buffer.actions)
     np.testing.assert_array_equal(*runs)
+
+
+def test_zoo_save_freq_checkpoints_include_the_episodes(tmp_path):
+    params = [f"{key}:{value}" for key, value in SMALL.items()]
+    command = [sys.executable, str(ROOT / "train.py"), "--algo", "recap", "--env", "RecapReach-v0", "-n", "700"]
+    command += ["-f", str(tmp_path), "--seed", "0", "--eval-freq", "-1", "--save-freq", "300", "--save-replay-buffer"]
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run([*command, "-params", *params], cwd=ROOT, check=True, capture_output=True, env=environment)
+    run = tmp_path / "recap" / "RecapReach-v0_1"
+    checkpoints = sorted(run.glob("rl_model_replay_buffer_*_steps.npz"))
+    assert len(checkpoints) == len(list(run.glob("rl_model_*_steps.zip"))) >= 2
+    final = EpisodeBuffer.load(run / "replay_buffer.npz")
+    for path in checkpoints:
+        saved = EpisodeBuffer.load(path)
+        np.testing.assert_array_equal(first_observations(saved), first_observations(final)[: saved.n_episodes])
