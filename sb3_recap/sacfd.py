@@ -103,7 +103,7 @@ class SACfD(SAC):
     before the first robot step its expert records ``n_demo_episodes`` demonstrations; afterwards a passive human
     corrects the robot by its own judgement, or, with ``intervention="requests"``, the robot asks when SAC's own
     critics disagree: ``u = Var_i Q_i(s, a)`` over the critic ensemble (``policy_kwargs=dict(n_critics=...)``, 2
-    by default) at the action about to be taken, above the quantile of the last ``request_window`` robot steps'
+    by default) at the action about to be taken, above the quantile of the last ``request_window`` collection steps'
     u that makes ``target_request_rate`` of them ask. The action stored is the one executed (the expert's during a
     correction). Every env step, the human's included, counts in ``total_timesteps``. The human's effort is logged
     under ``human/...`` as RECAP logs it. All other arguments are SB3 ``SAC``'s.
@@ -111,9 +111,9 @@ class SACfD(SAC):
     :param n_demo_episodes: demonstrations recorded before the first robot step.
     :param demonstration_fraction: share of every minibatch drawn from the human's transitions.
     :param intervention: ``"passive"`` or ``"requests"`` (must match the wrapper's trigger).
-    :param target_request_rate: requests: share of robot steps that should ask, in (0, 1).
-    :param request_window: requests: robot steps whose u calibrates the threshold (no request before it is full
-        to a tenth).
+    :param target_request_rate: requests: share of the recent u values above the threshold, in (0, 1).
+    :param request_window: requests: how many recent u values (one per env and step) calibrate the threshold; no
+        request before a tenth of it is filled.
     """
 
     def __init__(
@@ -175,8 +175,8 @@ class SACfD(SAC):
         self._check_env(self.env)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False):
-        # the human-effort figures are part of this algorithm's logs, as they are of RECAP's
-        # one counter for the model's lifetime, so that a continued learn() keeps counting (RECAP's come from its buffer)
+        # the human-effort figures belong in this algorithm's logs as in RECAP's; one counter for the model's lifetime,
+        # so that a continued learn() keeps counting, as RECAP's buffer-based figures do
         if getattr(self, "_human_effort", None) is None:
             self._human_effort = HumanEffortCallback(log=True)
         callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
