@@ -28,9 +28,10 @@ from typing import Any
 
 from sb3_recap.callbacks import LearningCurveCallback
 from sb3_recap.evaluation import success_rate
+from sb3_recap.files import atomic_path
+from sb3_recap.zoo import CONFIG_FOLDER
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-CONFIGS = ROOT / "zoo_configs"
+ROOT = CONFIG_FOLDER.parent
 ENV_ID = "RecapReach-v0"
 
 
@@ -181,12 +182,8 @@ class StudyCallback(LearningCurveCallback):
 
 def write_json_atomically(path: pathlib.Path, data: Any) -> None:
     """Write ``data`` as JSON to a temporary file beside ``path``, then rename: a reader never sees half a file."""
-    temporary = path.with_name(path.name + ".tmp")
-    with open(temporary, "w") as file:
+    with atomic_path(path) as temporary, open(temporary, "w") as file:
         json.dump(data, file, indent=1, default=float)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(temporary, path)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,7 +234,7 @@ def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]
         }
     }
     command = [sys.executable, str(ROOT / "train.py"), "--algo", method.algo, "--env", ENV_ID]
-    command += ["-conf", str(CONFIGS / method.config), "-n", str(budget), "--seed", str(run.seed)]
+    command += ["-conf", str(CONFIG_FOLDER / method.config), "-n", str(budget), "--seed", str(run.seed)]
     command += ["-f", str(folder / "zoo"), "--eval-freq", "-1", "--num-threads", "1", "--verbose", "0"]
     command += ["-params", *(f"{key}:{zoo_value(value)}" for key, value in overrides.items()), f"callback:{[callback]!r}"]
     return command

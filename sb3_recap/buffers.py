@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import pathlib
 import signal
-import tempfile
 import threading
 import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+
+from sb3_recap.files import atomic_path
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
 FORMAT_VERSION = 2  # 2 added the per-step "paused" flag; version 1 files read with paused all False
@@ -203,22 +203,12 @@ class EpisodeBuffer:
         path = pathlib.Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {name: getattr(self, name) for name in STEP_FIELDS + EPISODE_FIELDS}
         arrays["format"] = np.array(FORMAT_NAME)
         arrays["version"] = np.array(FORMAT_VERSION)
         arrays["dims"] = np.array([self.observation_dim, self.action_dim])
-        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(handle, "wb") as file:
-                np.savez(file, **arrays)
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(temporary, path)
-        except BaseException:
-            if os.path.exists(temporary):
-                os.unlink(temporary)
-            raise
+        with atomic_path(path) as temporary, open(temporary, "wb") as file:
+            np.savez(file, **arrays)  # to a file object: given a name, np.savez would append ".npz" to it
         return path
 
     @classmethod

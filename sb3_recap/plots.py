@@ -105,6 +105,18 @@ def plot_failure_points(
     return output
 
 
+def plot_saved_failure_points(
+    model_path: str | pathlib.Path, buffer_path: str | pathlib.Path, output: str | pathlib.Path, n_episodes: int = 4
+) -> pathlib.Path:
+    """:func:`plot_failure_points` for a saved RECAP model and its saved episodes, scored by that model's values."""
+    from sb3_recap.recap import RECAP  # the plotting helpers above need no torch
+
+    model = RECAP.load(model_path, device="cpu")
+    buffer = EpisodeBuffer.load(buffer_path)
+    _, _, member_values = model.values(buffer.observations)
+    return plot_failure_points(buffer, member_values, output, n_episodes, model.failure_point_smoothing)
+
+
 def _save(figure: plt.Figure, output: str | pathlib.Path) -> pathlib.Path:
     output = pathlib.Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
@@ -203,13 +215,8 @@ def main(argv: list[str] | None = None) -> None:
     failure.add_argument("--buffer", help="episode buffer, when PATH is a model")
     args = parser.parse_args(argv)
 
-    from sb3_recap.recap import RECAP  # the plotting helpers above need no torch
-
     model_path, buffer_path = _resolve(pathlib.Path(args.path), args.model, args.buffer)
-    model = RECAP.load(model_path)
-    buffer = EpisodeBuffer.load(buffer_path)
-    _, _, member_values = model.values(buffer.observations)
-    output = plot_failure_points(buffer, member_values, args.output, args.episodes, model.failure_point_smoothing)
+    output = plot_saved_failure_points(model_path, buffer_path, args.output, args.episodes)
     print(f"wrote {output}")
 
 

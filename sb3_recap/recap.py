@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import pathlib
 import signal
 import threading
@@ -28,6 +27,7 @@ from sb3_recap import calibration, metrics
 from sb3_recap import labeling as labeling_module
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
+from sb3_recap.files import atomic_path
 from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy
 from sb3_recap.wrappers import InterventionWrapper, expert_action, load_expert
 
@@ -437,16 +437,8 @@ class RECAP(BaseAlgorithm):
         final = pathlib.Path(path)
         if final.suffix == "":
             final = final.with_suffix(".zip")  # as SB3 does
-        final.parent.mkdir(parents=True, exist_ok=True)
-        temporary = final.with_name(f".{final.name}.{os.getpid()}.tmp")
-        try:
-            super().save(temporary, exclude, include)
-            with open(temporary, "rb+") as file:
-                os.fsync(file.fileno())
-            os.replace(temporary, final)
-        finally:
-            if temporary.exists():
-                temporary.unlink()
+        with atomic_path(final) as temporary:
+            super().save(temporary, exclude, include)  # the temporary's .tmp suffix keeps SB3 from adding .zip
 
     @classmethod
     def load(  # type: ignore[override]

@@ -6,6 +6,7 @@ The study's report, generated from its run records (``record.json`` under the st
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import platform
 from collections import defaultdict
@@ -161,8 +162,6 @@ def machine_description() -> str:
                 break
     except OSError:
         pass
-    import os
-
     packages = ("sb3_recap", "stable_baselines3", "sb3_contrib", "rl_zoo3", "gymnasium", "mujoco", "torch", "numpy")
     versions = []
     for package in packages:
@@ -214,19 +213,16 @@ def write_plots(folder: pathlib.Path, groups: dict[str, list[dict[str, Any]]], i
         written["timing"] = plots.plot_takeover_timing(timing, images / "study_request_timing.png").name
     fpd = groups.get("RECAP+FPD") or groups.get("RECAP+both")
     if fpd:
-        run_folder = folder / "main" / fpd[0]["name"].replace("+", "_") / f"seed_{fpd[0]['seed']}"
-        if (run_folder / "model.zip").exists():
-            from sb3_recap.buffers import EpisodeBuffer
-            from sb3_recap.recap import RECAP
+        from sb3_recap.benchmark import METHODS, Run
 
-            model = RECAP.load(run_folder / "model.zip", device="cpu")
-            buffer = EpisodeBuffer.load(run_folder / "episodes.npz")
-            _, _, member_values = model.values(buffer.observations)
+        first = fpd[0]
+        run_folder = folder / Run(first["name"], METHODS[first["name"]], first["seed"], "main").folder_name
+        if (run_folder / "model.zip").exists():  # committed records come without their model and episodes
             try:
-                path = plots.plot_failure_points(
-                    buffer, member_values, images / "study_failed_episodes.png", 3, model.failure_point_smoothing
+                output = plots.plot_saved_failure_points(
+                    run_folder / "model.zip", run_folder / "episodes.npz", images / "study_failed_episodes.png", 3
                 )
-                written["failed"] = path.name
+                written["failed"] = output.name
             except ValueError:  # no failed episode with oracle distances (a tiny --quick run)
                 pass
     return written

@@ -112,8 +112,8 @@ class SACfD(SAC):
     :param demonstration_fraction: share of every minibatch drawn from the human's transitions.
     :param intervention: ``"passive"`` or ``"requests"`` (must match the wrapper's trigger).
     :param target_request_rate: requests: share of the recent u values above the threshold, in (0, 1).
-    :param request_window: requests: how many recent u values (one per env and step) calibrate the threshold; no
-        request before a tenth of it is filled.
+    :param request_window: requests: how many recent u values (one per env and step) calibrate the threshold,
+        recalibrated each time a tenth of them is new; no request before that first tenth.
     """
 
     def __init__(
@@ -155,6 +155,7 @@ class SACfD(SAC):
     def _setup_model(self) -> None:
         super()._setup_model()
         self._recent_uncertainties: collections.deque[float] = collections.deque(maxlen=self.request_window)
+        self._since_calibration = 0
         if self.env is not None:  # here rather than in __init__: load() restores `intervention` before this runs
             self._check_env(self.env)
 
@@ -183,7 +184,7 @@ class SACfD(SAC):
         return super()._init_callback([self._human_effort, *callbacks], progress_bar)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_human_effort", "_recent_uncertainties"]
+        return [*super()._excluded_save_params(), "_human_effort", "_recent_uncertainties", "_since_calibration"]
 
     def collect_rollouts(
         self,
@@ -245,14 +246,17 @@ class SACfD(SAC):
 
     def _request_help(self, uncertainties: np.ndarray) -> None:
         assert self.env is not None
-        enough = len(self._recent_uncertainties) >= max(self.request_window // 10, 10)
-        if enough:
+        recalibrate_every = max(self.request_window // 10, 10)
+        self._recent_uncertainties.extend(float(uncertainty) for uncertainty in uncertainties)
+        self._since_calibration += len(uncertainties)
+        # theta follows the window in steps of a tenth of it: a sort of the window every env step would sit on the hot path
+        if self._since_calibration >= recalibrate_every and len(self._recent_uncertainties) >= recalibrate_every:
             self.uncertainty_threshold = threshold_for_request_rate(
                 np.asarray(self._recent_uncertainties), self.target_request_rate
             )
+            self._since_calibration = 0
         for index, uncertainty in enumerate(uncertainties):
-            self._recent_uncertainties.append(float(uncertainty))
-            if enough and uncertainty > self.uncertainty_threshold:
+            if uncertainty > self.uncertainty_threshold:
                 reason = f"critics disagree: u={uncertainty:.4g} > θ={self.uncertainty_threshold:.4g}"
                 self.env.env_method("request_help", reason, priority=float(uncertainty), indices=[index])
 

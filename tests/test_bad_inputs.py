@@ -7,7 +7,6 @@ import pytest
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.buffers import Episode, EpisodeBuffer
 from sb3_recap.calibration import threshold_for_request_rate
 from sb3_recap.critics import ValueEnsemble
 from sb3_recap.envs import ReachExpert
@@ -98,24 +97,8 @@ def test_train_on_an_empty_buffer():
         model.train()
 
 
-def test_zero_length_episode_is_refused():
-    buffer = EpisodeBuffer(24, 7)
-    empty = Episode(
-        observations=np.zeros((0, 24)),
-        actions=np.zeros((0, 7)),
-        rewards=np.zeros(0),
-        interventions=np.zeros(0, bool),
-        attention=np.zeros(0, bool),
-        help_requested=np.zeros(0, bool),
-        distances=np.zeros(0),
-        success=False,
-        truncated=False,
-        source=0,
-        iteration=0,
-    )
-    with pytest.raises(ValueError, match="no steps"):
-        buffer.add(empty)
-    assert buffer.n_episodes == 0
+# Zero-length episodes and NaN rewards/observations/actions offered to the buffer: tests/test_buffers.py
+# (test_add_rejects_zero_length_episode, test_add_rejects_non_finite).
 
 
 @pytest.mark.parametrize("shape", [(5, 23), (5, 25), (24, 5, 1), ()])
@@ -155,22 +138,3 @@ def test_target_rates_outside_the_open_interval(name, value):
 def test_calibration_rejects_degenerate_rates(rate):
     with pytest.raises(ValueError):
         threshold_for_request_rate(np.linspace(0, 1, 50), rate)
-
-
-def test_buffer_rejects_a_nan_reward_rather_than_storing_it():
-    buffer = EpisodeBuffer(2, 1)
-    episode = Episode(
-        observations=np.zeros((2, 2)),
-        actions=np.zeros((2, 1)),
-        rewards=np.array([0.0, np.nan]),
-        interventions=np.zeros(2, bool),
-        attention=np.zeros(2, bool),
-        help_requested=np.zeros(2, bool),
-        distances=np.zeros(2),
-        success=True,
-        truncated=False,
-        source=0,
-        iteration=0,
-    )
-    with pytest.raises(ValueError, match="'rewards' contains NaN"):
-        buffer.add(episode)

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
@@ -102,14 +102,14 @@ def test_keyboard_interrupt_in_learn_keeps_finished_episodes(monkeypatch):
 def test_sigterm_during_learn_raises_keyboard_interrupt():
     model = small_model()
 
-    class SendSigterm(CheckpointCallback):
+    class SendSigterm(BaseCallback):
         def _on_step(self) -> bool:
             if self.num_timesteps >= 250:
                 os.kill(os.getpid(), signal.SIGTERM)
             return True
 
     with pytest.raises(KeyboardInterrupt):
-        model.learn(5000, callback=SendSigterm(save_freq=10**9, save_path="/tmp/unused"))
+        model.learn(5000, callback=SendSigterm())
     assert model.episode_buffer.n_episodes > 0
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
 
