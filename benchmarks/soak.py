@@ -1,11 +1,12 @@
 """Soak: RECAP.learn for a long run; memory and time per iteration as the episode buffer grows.
 
 Records, per iteration: stored steps, the buffer's bytes, the process's peak resident memory, and the seconds
-spent collecting and training (fixed gradient-step counts, so any growth comes from the buffer-sized work:
-relabelling every stored step and drawing minibatches from it). Prints one JSON line per iteration and a summary
-with the bytes per stored step and the time per iteration at the start and the end.
+spent collecting and training. The gradient-step counts are fixed and RECAP relabels at most ``relabel_steps``
+stored steps an iteration, so the training time should stop growing once the buffer outgrows that cap. Prints one
+JSON line per iteration and a summary: bytes per stored step, the time per iteration at the start and the end,
+and the slope of the training time over the stored steps beyond the cap.
 
-    python benchmarks/soak.py --timesteps 200000 [--output soak.jsonl]
+    python benchmarks/soak.py --timesteps 200000 [--relabel-steps 50000] [--output soak.jsonl]
 """
 
 import argparse
@@ -68,26 +69,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timesteps", type=int, default=200_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--relabel-steps", type=int, default=50_000, help="RECAP's relabel_steps; 0 relabels everything")
     parser.add_argument("--output")
     args = parser.parse_args()
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=args.seed), seed=args.seed)
+    relabel_steps = args.relabel_steps or None
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=args.seed), seed=args.seed, relabel_steps=relabel_steps
+    )
     timer = IterationTimer(args.output)
     start = time.perf_counter()
     model.learn(args.timesteps, callback=timer)
     rows = timer.rows[1:]  # the first is the demonstrations and pre-training
     first, last = rows[: max(len(rows) // 10, 1)], rows[-max(len(rows) // 10, 1) :]
     slope = np.polyfit([row["stored_steps"] for row in rows], [row["peak_rss_bytes"] for row in rows], 1)[0]
+    capped = [row for row in rows if relabel_steps is not None and row["stored_steps"] > relabel_steps]
+    if len(capped) >= 2:
+        train_slope = np.polyfit([row["stored_steps"] for row in capped], [row["train_seconds"] for row in capped], 1)[0]
+    else:
+        train_slope = float("nan")
     summary = {
         "env_steps": model.num_timesteps,
         "stored_steps": model.episode_buffer.n_steps,
         "seconds": round(time.perf_counter() - start, 1),
         "buffer_bytes_per_stored_step": model.episode_buffer.nbytes() / model.episode_buffer.n_steps,
+        "relabel_steps": relabel_steps,
         "peak_rss_growth_per_stored_step": slope,
         "peak_rss_bytes": rows[-1]["peak_rss_bytes"],
         "train_seconds_first_tenth": float(np.mean([row["train_seconds"] for row in first])),
         "train_seconds_last_tenth": float(np.mean([row["train_seconds"] for row in last])),
         "collect_seconds_first_tenth": float(np.mean([row["collect_seconds"] for row in first])),
         "collect_seconds_last_tenth": float(np.mean([row["collect_seconds"] for row in last])),
+        "train_seconds_per_100k_stored_steps_beyond_cap": float(train_slope * 100_000),
     }
     print(json.dumps({"summary": summary}), flush=True)
 

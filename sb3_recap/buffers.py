@@ -155,6 +155,9 @@ class EpisodeBuffer:
             cache = self.__dict__["_cache"]
             if name not in cache:
                 cache[name] = self._concatenate(name)
+                if name in STEP_FIELDS and cache[name].size:
+                    # keep one copy, not the parts and their concatenation: memory stays at the stored steps' size
+                    self.__dict__["_steps"][name] = [cache[name]]
             return cache[name]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
@@ -181,6 +184,26 @@ class EpisodeBuffer:
             iteration=int(self.iterations[index]),
             initial_distance=float(self.initial_distances[index]),
         )
+
+    def subset(self, episodes: np.ndarray) -> EpisodeBuffer:
+        """
+        A new buffer holding copies of the given episodes, in the order given.
+
+        :param episodes: indices of stored episodes.
+        """
+        episodes = np.asarray(episodes, dtype=np.int64)
+        if episodes.ndim != 1 or np.any((episodes < 0) | (episodes >= self.n_episodes)):
+            raise IndexError(f"episode indices must be a flat array in [0, {self.n_episodes}), got {episodes!r}")
+        starts, lengths = self.episode_starts[episodes], self.episode_lengths[episodes]
+        # every step of the chosen episodes, episode after episode
+        steps = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+        subset = type(self)(self.observation_dim, self.action_dim)
+        if len(steps):
+            subset._steps = {name: [getattr(self, name)[steps]] for name in STEP_FIELDS}
+        subset._episodes = {name: list(getattr(self, name)[episodes]) for name in EPISODE_FIELDS}
+        subset._episodes["episode_starts"] = list(np.cumsum(lengths) - lengths)
+        subset._n_steps = int(lengths.sum())
+        return subset
 
     def episode_index(self) -> np.ndarray:
         """For every step, the index of its episode."""

@@ -78,6 +78,10 @@ class RECAP(BaseAlgorithm):
     :param batch_size: minibatch size of both fits.
     :param policy_gradient_steps: policy minibatch steps per iteration.
     :param critic_gradient_steps: value-ensemble minibatch steps per iteration.
+    :param relabel_steps: most stored steps labelled (and fitted on by the policy) per iteration, so an iteration
+        costs the same however large the buffer grows: above it, the newest iteration's episodes and a uniform random
+        sample of the older ones, whole episodes, up to this many steps. The value ensemble is always fitted on
+        every episode. None relabels every stored step every iteration.
     :param pretrain_gradient_steps: minibatch steps of each fit on the demonstrations before the first iteration.
     :param n_critics: ensemble size M.
     :param n_bins: value bins on [-1, 0].
@@ -142,6 +146,7 @@ class RECAP(BaseAlgorithm):
         batch_size: int = 256,
         policy_gradient_steps: int = 500,
         critic_gradient_steps: int = 300,
+        relabel_steps: int | None = 50_000,
         pretrain_gradient_steps: int = 2000,
         n_critics: int = 5,
         n_bins: int = 201,
@@ -183,6 +188,8 @@ class RECAP(BaseAlgorithm):
         _check_positive_int("policy_gradient_steps", policy_gradient_steps, allow_zero=True)
         _check_positive_int("critic_gradient_steps", critic_gradient_steps, allow_zero=True)
         _check_positive_int("pretrain_gradient_steps", pretrain_gradient_steps, allow_zero=True)
+        if relabel_steps is not None:
+            _check_positive_int("relabel_steps", relabel_steps)
         _check_positive_int("n_critics", n_critics)
         _check_positive_int("n_demo_episodes", n_demo_episodes, allow_zero=True)
         _check_fraction("positive_fraction", positive_fraction)
@@ -244,6 +251,7 @@ class RECAP(BaseAlgorithm):
         self.batch_size = batch_size
         self.policy_gradient_steps = policy_gradient_steps
         self.critic_gradient_steps = critic_gradient_steps
+        self.relabel_steps = relabel_steps
         self.pretrain_gradient_steps = pretrain_gradient_steps
         self.n_critics = n_critics
         self.n_bins = n_bins
@@ -276,9 +284,10 @@ class RECAP(BaseAlgorithm):
         self.critics: ValueEnsemble | None = None
         self._in_progress: list[dict[str, Any]] = []
         self._human_busy = np.zeros(0, dtype=bool)
-        # the labels and values of the last train(), for inspection and the study's metrics
+        # the last train()'s labels and values, for inspection: of the steps of episode_buffer.subset(last_relabelled)
         self.last_labels: np.ndarray | None = None
         self.last_values: np.ndarray | None = None
+        self.last_relabelled: np.ndarray | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -381,6 +390,7 @@ class RECAP(BaseAlgorithm):
             "_rng",
             "last_labels",
             "last_values",
+            "last_relabelled",
             "_human_busy",
         ]
 
@@ -588,24 +598,32 @@ class RECAP(BaseAlgorithm):
 
     # -- training -------------------------------------------------------------------------------------------------
 
-    def value_targets(self) -> np.ndarray:
-        """Normalised Monte Carlo step-count return of every stored step."""
-        buffer = self.episode_buffer
+    def value_targets(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
+        """Normalised Monte Carlo step-count return of every step of ``buffer`` (default: the episode buffer)."""
+        buffer = self.episode_buffer if buffer is None else buffer
         return labeling_module.step_count_targets(
             buffer.episode_starts, buffer.episode_lengths, buffer.successes, self.failure_cost, self.max_episode_steps
         )
 
-    def forced_positive_steps(self) -> np.ndarray:
+    def forced_positive_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
         """Steps labelled positive whatever their advantage: human corrections, and demonstrations if so configured."""
-        buffer = self.episode_buffer
+        buffer = self.episode_buffer if buffer is None else buffer
         forced = buffer.interventions.copy()
         if self.demonstration_labels == "advantage":
             forced &= buffer.sources[buffer.episode_index()] != SOURCE_DEMONSTRATION
         return forced
 
-    def compute_labels(self, values: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Advantages, labels and the threshold epsilon of all stored steps, from the critics' mean values."""
-        buffer = self.episode_buffer
+    def compute_labels(
+        self, values: np.ndarray, targets: np.ndarray, buffer: EpisodeBuffer | None = None
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """
+        Advantages, labels and the threshold epsilon of every step of ``buffer``, from the critics' mean values.
+
+        :param values: the critics' mean value of each step.
+        :param targets: each step's value target (:meth:`value_targets`).
+        :param buffer: the episodes labelled; default: the whole episode buffer.
+        """
+        buffer = self.episode_buffer if buffer is None else buffer
         if self.advantage_n_steps is None:
             advantages = labeling_module.monte_carlo_advantages(targets, values)
         else:
@@ -622,7 +640,7 @@ class RECAP(BaseAlgorithm):
                     )
                 ]
             )
-        forced_positive = self.forced_positive_steps()
+        forced_positive = self.forced_positive_steps(buffer)
         eligible = ~forced_positive & ~buffer.paused
         indicator, threshold = labeling_module.binarize_advantages(advantages, self.positive_fraction, eligible=eligible)
         labels = labeling_module.label_steps(
@@ -639,7 +657,9 @@ class RECAP(BaseAlgorithm):
         labels[buffer.paused] = labeling_module.DISCARDED  # nobody chose the hold action while waiting for the human
         return advantages, labels, threshold
 
-    def loss_weights(self, labels: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def loss_weights(
+        self, labels: np.ndarray, values: np.ndarray, buffer: EpisodeBuffer | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """
         Per-step policy-loss weights, and the labels they go with: all ones, except with failure point detection and
         ``failure_margin="soft"``, where failed episodes' negatives are weighted by how fast the value fell and the
@@ -648,7 +668,7 @@ class RECAP(BaseAlgorithm):
         weights = np.ones(len(labels))
         if self.labeling != "failure_point" or self.failure_margin == "hard":
             return weights, labels
-        buffer = self.episode_buffer
+        buffer = self.episode_buffer if buffer is None else buffer
         k = labeling_module.failure_points(values, buffer.episode_starts, buffer.episode_lengths, self.failure_point_smoothing)
         weights, in_margin = labeling_module.soft_negative_weights(
             values,
@@ -660,13 +680,12 @@ class RECAP(BaseAlgorithm):
             margin_decay=self.margin_decay,
         )
         labels = labels.copy()
-        forced = self.forced_positive_steps()
+        forced = self.forced_positive_steps(buffer)
         labels[in_margin & ~forced] = labeling_module.NEGATIVE
         weights[forced] = 1.0
         return weights, labels
 
-    def _fit_policy(self, labels: np.ndarray, weights: np.ndarray, gradient_steps: int) -> float:
-        buffer = self.episode_buffer
+    def _fit_policy(self, buffer: EpisodeBuffer, labels: np.ndarray, weights: np.ndarray, gradient_steps: int) -> float:
         usable = np.flatnonzero((labels != labeling_module.DISCARDED) & (weights > 0))
         if len(usable) == 0 or gradient_steps == 0:
             return float("nan")
@@ -690,8 +709,28 @@ class RECAP(BaseAlgorithm):
         self.policy.set_training_mode(False)
         return float(np.mean(losses))
 
+    def relabelled_episodes(self) -> np.ndarray:
+        """
+        The episodes this iteration labels and fits the policy on: all of them while the buffer holds at most
+        ``relabel_steps`` steps; above it the newest iteration's episodes and a uniform random sample of the older
+        ones, whole, up to ``relabel_steps`` steps in all.
+        """
+        buffer = self.episode_buffer
+        every = np.arange(buffer.n_episodes)
+        if self.relabel_steps is None or buffer.n_steps <= self.relabel_steps:
+            return every
+        lengths = buffer.episode_lengths
+        newest = buffer.iterations == buffer.iterations.max()
+        older = self._rng.permutation(every[~newest])
+        room = self.relabel_steps - int(lengths[newest].sum())
+        return np.sort(np.concatenate([every[newest], older[np.cumsum(lengths[older]) <= room]]))
+
     def train(self, policy_gradient_steps: int | None = None, critic_gradient_steps: int | None = None) -> dict[str, float]:
-        """Fit the value ensemble on all episodes, relabel every step, fit the policy. Returns the logged figures."""
+        """
+        Fit the value ensemble on all episodes, relabel the :meth:`relabelled_episodes` (every step unless the buffer
+        outgrew ``relabel_steps``), fit the policy on them. Returns the logged figures; the ``labels/`` and
+        ``human/uncertainty_auroc`` figures are of the relabelled episodes.
+        """
         buffer = self.episode_buffer
         if buffer is None or buffer.n_steps == 0:
             raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
@@ -704,19 +743,23 @@ class RECAP(BaseAlgorithm):
             self.uncertainty_threshold = self._calibrate_false_negative_rate()
         fit_on = self.value_training_steps()
         value_loss = self.critics.fit(buffer.observations[fit_on], targets[fit_on], critic_steps, self.batch_size, self._rng)
+        relabelled = self.relabelled_episodes()
+        if len(relabelled) < buffer.n_episodes:
+            buffer = buffer.subset(relabelled)
+            targets = self.value_targets(buffer)
         values, uncertainties, _ = self.critics.values(buffer.observations)
         if calibrating and (self.threshold_calibration == "request_rate" or self.iteration == 0):
             self.uncertainty_threshold = calibration.threshold_for_request_rate(
-                uncertainties[self._recent_robot_steps()], self.target_request_rate
+                uncertainties[self._recent_robot_steps(buffer)], self.target_request_rate
             )
-        advantages, labels, threshold = self.compute_labels(values, targets)
+        advantages, labels, threshold = self.compute_labels(values, targets, buffer)
         if self.iteration == 0:
             labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
-        weights, labels = self.loss_weights(labels, values)
-        policy_loss = self._fit_policy(labels, weights, policy_steps)
-        self.last_labels, self.last_values = labels, values
+        weights, labels = self.loss_weights(labels, values, buffer)
+        policy_loss = self._fit_policy(buffer, labels, weights, policy_steps)
+        self.last_labels, self.last_values, self.last_relabelled = labels, values, relabelled
         self._n_updates += policy_steps
-        robot = ~self.forced_positive_steps()
+        robot = ~self.forced_positive_steps(buffer)
         figures = {
             "train/value_loss": value_loss,
             "train/policy_loss": policy_loss,
@@ -726,11 +769,12 @@ class RECAP(BaseAlgorithm):
             else float("nan"),
             "recap/negative_fraction": float(np.mean(labels == labeling_module.NEGATIVE)),
             "recap/advantage_threshold": threshold,
-            "recap/buffer_episodes": buffer.n_episodes,
-            "recap/buffer_steps": buffer.n_steps,
+            "recap/buffer_episodes": self.episode_buffer.n_episodes,
+            "recap/buffer_steps": self.episode_buffer.n_steps,
+            "recap/relabelled_steps": buffer.n_steps,
         }
         if self.intervention == "requests":
-            recent = self._recent_robot_steps()
+            recent = self._recent_robot_steps(buffer)
             figures["human/threshold"] = self.uncertainty_threshold
             figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
             figures["human/false_negative_rate"] = calibration.false_negative_rate(
@@ -743,9 +787,9 @@ class RECAP(BaseAlgorithm):
             self.logger.record(key, value)
         return figures
 
-    def _recent_robot_steps(self) -> np.ndarray:
+    def _recent_robot_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
         """Robot-controlled steps of the newest iteration's episodes (the demonstrations' before any iteration)."""
-        buffer = self.episode_buffer
+        buffer = self.episode_buffer if buffer is None else buffer
         episode_of_step = buffer.episode_index()
         if self.iteration == 0:
             return buffer.sources[episode_of_step] == SOURCE_DEMONSTRATION

@@ -159,6 +159,51 @@ def test_nbytes_counts_steps():
     assert buffer.nbytes() == step_bytes + 8 * len(EPISODE_FIELDS) * 3
 
 
+@pytest.mark.parametrize("episodes", [[0, 1, 2], [2, 0], [1], []])
+def test_subset_copies_the_chosen_episodes(episodes):
+    buffer = filled_buffer()
+    subset = buffer.subset(np.array(episodes, dtype=np.int64))
+    assert subset.n_episodes == len(episodes)
+    assert subset.n_steps == int(sum(buffer.episode_lengths[i] for i in episodes))
+    for new_index, old_index in enumerate(episodes):
+        original, copied = buffer.episode(old_index), subset.episode(new_index)
+        for name in STEP_FIELDS:
+            np.testing.assert_array_equal(getattr(copied, name), getattr(original, name), err_msg=name)
+        assert (copied.success, copied.truncated, copied.source, copied.iteration) == (
+            original.success,
+            original.truncated,
+            original.source,
+            original.iteration,
+        )
+    subset.add(make_episodes(1)[0])  # a subset is a buffer like any other
+    assert subset.n_episodes == len(episodes) + 1
+    assert buffer.n_episodes == 3  # and the original is untouched
+
+
+@pytest.mark.parametrize("episodes", [[3], [-1], [[0, 1]]])
+def test_subset_rejects_bad_indices(episodes):
+    with pytest.raises(IndexError, match="episode indices"):
+        filled_buffer().subset(np.array(episodes))
+
+
+def test_reading_keeps_one_copy_of_the_steps():
+    """Reading buffer.observations must not leave the appended parts and their concatenation both in memory."""
+    import tracemalloc
+
+    rng = np.random.default_rng(0)
+    tracemalloc.start()
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    for _ in range(200):
+        buffer.add(make_episode(rng, 100))
+    for name in STEP_FIELDS:
+        getattr(buffer, name)
+    buffer.add(make_episode(rng, 100))
+    _ = buffer.observations  # a second concatenation after growth
+    held, _ = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert held < 1.25 * buffer.nbytes(), (held, buffer.nbytes())
+
+
 # -- refusing bad episodes ----------------------------------------------------------------------------------------
 
 

@@ -263,6 +263,7 @@ class DictObservations(gym.Env):
         ({"n_steps": 0}, "n_steps"),
         ({"failure_cost": -1.0}, "failure_cost"),
         ({"advantage_n_steps": 0}, "advantage_n_steps"),
+        ({"relabel_steps": 0}, "relabel_steps"),
         ({"demonstration_labels": "sometimes"}, "demonstration_labels"),
         ({"expert": object()}, "predict"),
     ],
@@ -312,6 +313,60 @@ def test_labelling_variants_run_and_log(variant, tmp_path):
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in ("labels/negative_precision", "labels/negative_recall", "labels/failure_point_error"):
         assert key in header
+
+
+def model_with_iterations(n_iterations=4, **kwargs):
+    """A model whose buffer holds n_iterations of (noisy expert) episodes, without training between them."""
+    model = fast_model(**kwargs)
+    model.set_logger(configure(None, []))
+    model.learn(model.n_steps)  # demonstrations and pre-training, then one iteration
+    env = model.env
+    for _ in range(n_iterations - 1):
+        model.iteration += 1
+        model.collect_rollouts(env, model._init_callback(None), model.n_steps)
+    return model
+
+
+@pytest.mark.parametrize("labeling", ["trajectory", "failure_point"])
+def test_relabel_steps_caps_the_labelled_steps(labeling, monkeypatch):
+    model = model_with_iterations(relabel_steps=300, labeling=labeling, intervention="requests")
+    buffer = model.episode_buffer
+    assert buffer.n_steps > 2 * model.relabel_steps
+    seen = []
+    values = model.critics.values
+    monkeypatch.setattr(model.critics, "values", lambda observations: seen.append(len(observations)) or values(observations))
+    figures = model.train()
+    chosen = model.last_relabelled
+    newest = np.flatnonzero(buffer.iterations == buffer.iterations.max())
+    assert set(newest) <= set(chosen)  # the newest iteration's episodes are always relabelled
+    relabelled_steps = int(buffer.episode_lengths[chosen].sum())
+    longest = int(buffer.episode_lengths.max())
+    assert model.relabel_steps - longest < relabelled_steps <= model.relabel_steps
+    assert seen == [relabelled_steps]  # the critics scored the relabelled steps only
+    assert model.last_labels.shape == model.last_values.shape == (relabelled_steps,)
+    assert figures["recap/relabelled_steps"] == relabelled_steps
+    assert figures["recap/buffer_steps"] == buffer.n_steps
+
+
+def test_relabelled_older_episodes_are_a_uniform_sample():
+    model = model_with_iterations(relabel_steps=300)
+    buffer = model.episode_buffer
+    older = np.flatnonzero(buffer.iterations != buffer.iterations.max())
+    draws = 400
+    counts = np.zeros(buffer.n_episodes)
+    for _ in range(draws):
+        counts[model.relabelled_episodes()] += 1
+    share = counts[older] / draws
+    # a long episode is as likely to be drawn as a short one: no share strays far from the mean
+    assert share.std() < 0.1 and 0 < share.min() and share.max() < 1, share
+
+
+def test_everything_is_relabelled_under_the_cap_or_without_one():
+    for relabel_steps in (None, 10**6):
+        model = model_with_iterations(n_iterations=2, relabel_steps=relabel_steps)
+        state = model._rng.bit_generator.state
+        np.testing.assert_array_equal(model.relabelled_episodes(), np.arange(model.episode_buffer.n_episodes))
+        assert model._rng.bit_generator.state == state  # no draw: runs under the cap are as before the cap existed
 
 
 def test_value_training_data_success_fits_on_successes_only():
