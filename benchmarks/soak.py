@@ -74,7 +74,11 @@ def main() -> None:
     args = parser.parse_args()
     relabel_steps = args.relabel_steps or None
     model = RECAP(
-        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=args.seed), seed=args.seed, relabel_steps=relabel_steps
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=ReachExpert(noise=1.0, seed=args.seed),
+        seed=args.seed,
+        relabel_steps=relabel_steps,
     )
     timer = IterationTimer(args.output)
     start = time.perf_counter()

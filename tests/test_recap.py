@@ -358,7 +358,7 @@ def test_relabelled_older_episodes_are_a_uniform_sample():
         counts[model.relabelled_episodes()] += 1
     share = counts[older] / draws
     # a long episode is as likely to be drawn as a short one: no share strays far from the mean
-    assert share.std() < 0.1 and 0 < share.min() and share.max() < 1, share
+    assert share.std() < 0.1 and share.min() > 0 and share.max() < 1, share
 
 
 def test_everything_is_relabelled_under_the_cap_or_without_one():
