@@ -51,6 +51,7 @@ METHODS = {
     "RECAP+FPD": Method("recap", "recap_fpd.yml"),
     "RECAP+AIR": Method("recap", "recap_air.yml"),
     "RECAP+both": Method("recap", "recap.yml"),
+    "RECAP+both (flow)": Method("recap", "recap_flow.yml", minutes=3),
     "SACfD": Method("sacfd", "sacfd.yml", minutes=11),
     "PPO": Method("ppo", "ppo.yml", minutes=1),
     "SAC": Method("sac", "sac.yml", minutes=11),
@@ -66,8 +67,9 @@ ABLATIONS = {
     "value_training_data=success": Method("recap", "recap.yml", (("value_training_data", "success"),)),
     "failure_margin=soft": Method("recap", "recap.yml", (("failure_margin", "soft"),)),
 }
-# Guidance acts at inference only: RECAP+both's trained models are evaluated again with these beta (no retraining).
+# Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
 GUIDANCE_VALUES = (1.5, 2.5)
+GUIDANCE_METHODS = ("RECAP+both", "RECAP+both (flow)")
 QUICK_ABLATIONS = ("n_critics=2", "failure_margin=soft")
 
 # --quick: every algorithm's iteration made tiny, so the whole pipeline runs in a couple of minutes.
@@ -197,7 +199,8 @@ class Run:
 
     @property
     def folder_name(self) -> str:
-        return f"{self.group}/{self.name.replace('+', '_').replace('=', '-')}/seed_{self.seed}"
+        name = self.name.replace("+", "_").replace("=", "-").replace(" (", "_").replace(")", "")
+        return f"{self.group}/{name}/seed_{self.seed}"
 
 
 def zoo_value(value: Any) -> str:
@@ -230,7 +233,7 @@ def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]
             "n_eval_episodes": settings.n_eval_episodes,
             "eval_seed": 10_000 + run.seed,
             "record": record,
-            "guidance_values": GUIDANCE_VALUES if run.name == "RECAP+both" else (),
+            "guidance_values": GUIDANCE_VALUES if run.name in GUIDANCE_METHODS else (),
         }
     }
     command = [sys.executable, str(ROOT / "train.py"), "--algo", method.algo, "--env", ENV_ID]

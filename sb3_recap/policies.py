@@ -1,4 +1,8 @@
-"""The advantage-conditioned actor: a Gaussian MLP whose input includes the improvement indicator."""
+"""
+The indicator-conditioned actors RECAP trains: a Gaussian MLP (``"MlpPolicy"``) and a conditional flow-matching
+MLP (``"FlowMlpPolicy"``). Both take the improvement indicator as an input, predict a chunk of ``action_chunk``
+future actions, and act conditioned on "positive" with classifier-free guidance.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +23,119 @@ INDICATOR_DROPPED = 2  # the unconditional model (indicator dropout, and the oth
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
-class AdvantageConditionedPolicy(BasePolicy):
+def _check_guidance(value: float) -> float:
+    if not (float(value) >= 1.0):
+        raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {value!r}")
+    return float(value)
+
+
+class IndicatorConditionedPolicy(BasePolicy):
+    """
+    What RECAP's actors share: the features extractor, the indicator embedding, the guidance weight, and a chunk of
+    ``action_chunk`` future actions per observation. ``predict`` and ``forward`` return the chunk's first action;
+    RECAP executes whole chunks (:mod:`sb3_recap.chunking`).
+
+    Subclasses implement :meth:`imitation_loss` (per-sample loss of labelled action chunks) and
+    :meth:`predict_chunk` (the guided "positive" chunk).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None,
+        activation_fn: type[nn.Module],
+        indicator_embedding_dim: int,
+        guidance: float,
+        action_chunk: int,
+        features_extractor_class: type[BaseFeaturesExtractor],
+        features_extractor_kwargs: dict[str, Any] | None,
+        normalize_images: bool,
+        optimizer_class: type[th.optim.Optimizer],
+        optimizer_kwargs: dict[str, Any] | None,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+            squash_output=False,
+        )
+        if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
+            raise ValueError(f"{type(self).__name__} needs a flat Box action space, got {action_space}")
+        if isinstance(action_chunk, bool) or not isinstance(action_chunk, int) or action_chunk < 1:
+            raise ValueError(f"action_chunk must be an integer >= 1, got {action_chunk!r}")
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.indicator_embedding_dim = indicator_embedding_dim
+        self.guidance = guidance
+        self.action_chunk = action_chunk
+        self.action_dim = int(action_space.shape[0])
+
+    @property
+    def guidance(self) -> float:
+        return self._guidance
+
+    @guidance.setter
+    def guidance(self, value: float) -> None:
+        self._guidance = _check_guidance(value)
+
+    @property
+    def chunk_dim(self) -> int:
+        """Size of a flattened action chunk."""
+        return self.action_chunk * self.action_dim
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            indicator_embedding_dim=self.indicator_embedding_dim,
+            guidance=self.guidance,
+            action_chunk=self.action_chunk,
+            lr_schedule=self._dummy_schedule,
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+        )
+        return data
+
+    def imitation_loss(
+        self, observations: PyTorchObs, action_chunks: th.Tensor, valid: th.Tensor, indicators: th.Tensor
+    ) -> th.Tensor:
+        """
+        Per-sample loss, shape (batch,), of labelled action chunks.
+
+        :param observations: the chunks' first observations.
+        :param action_chunks: shape (batch, action_chunk, action_dim).
+        :param valid: shape (batch, action_chunk): which chunk steps exist (the others are padding, not learned).
+        :param indicators: indicator tokens, shape (batch,).
+        """
+        raise NotImplementedError
+
+    def predict_chunk(self, observations: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """The guided "positive" action chunk, shape (batch, action_chunk, action_dim)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _mean_over_valid(per_step: th.Tensor, valid: th.Tensor) -> th.Tensor:
+        # a chunk's loss is the mean over its existing steps, so short chunks at an episode's end weigh like full ones
+        valid = valid.to(per_step.dtype)
+        return (per_step * valid).sum(dim=1) / valid.sum(dim=1).clamp(min=1.0)
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self.predict_chunk(observation, deterministic)[:, 0]
+
+
+class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
     """
     Gaussian actor ``pi(a | s, I)`` conditioned on the binary improvement indicator I (positive / negative /
     dropped), trained by maximum likelihood on labelled steps; it acts conditioned on "positive".
@@ -28,6 +144,7 @@ class AdvantageConditionedPolicy(BasePolicy):
     Gaussians is again Gaussian: precisions combine linearly and the mean is the precision-weighted mean. Beta = 1
     is plain conditioning. For beta > 1 the unconditional precision enters with a negative weight; where that would
     make a precision non-positive it is floored at ``min_guided_precision_ratio`` times the conditional one.
+    With ``action_chunk`` H > 1 the Gaussian is over the H future actions (diagonal).
 
     :param observation_space: Box observation space.
     :param action_space: Box action space.
@@ -36,6 +153,7 @@ class AdvantageConditionedPolicy(BasePolicy):
     :param activation_fn: activation between layers.
     :param indicator_embedding_dim: size of the learned indicator embedding.
     :param guidance: guidance weight beta >= 1 (1: plain conditioning).
+    :param action_chunk: future actions predicted per observation (RECAP's ``action_chunk``).
     :param min_guided_precision_ratio: floor of the guided precision, relative to the conditional precision.
     :param features_extractor_class: SB3 features extractor (flatten by default).
     :param features_extractor_kwargs: its keyword arguments.
@@ -53,6 +171,7 @@ class AdvantageConditionedPolicy(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         indicator_embedding_dim: int = 16,
         guidance: float = 1.0,
+        action_chunk: int = 1,
         min_guided_precision_ratio: float = 0.1,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
@@ -63,76 +182,60 @@ class AdvantageConditionedPolicy(BasePolicy):
         super().__init__(
             observation_space,
             action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            indicator_embedding_dim,
+            guidance,
+            action_chunk,
             features_extractor_class,
             features_extractor_kwargs,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-            normalize_images=normalize_images,
-            squash_output=False,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
         )
-        if not isinstance(action_space, spaces.Box):
-            raise ValueError(f"AdvantageConditionedPolicy needs a Box action space, got {action_space}")
-        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
-        self.activation_fn = activation_fn
-        self.indicator_embedding_dim = indicator_embedding_dim
-        self.guidance = guidance
         self.min_guided_precision_ratio = min_guided_precision_ratio
         self._build(lr_schedule)
 
-    @property
-    def guidance(self) -> float:
-        return self._guidance
-
-    @guidance.setter
-    def guidance(self, value: float) -> None:
-        if not (float(value) >= 1.0):
-            raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {value!r}")
-        self._guidance = float(value)
-
     def _build(self, lr_schedule: Schedule) -> None:
         self.features_extractor = self.make_features_extractor()
-        action_dim = int(self.action_space.shape[0])
         self.indicator_embedding = nn.Embedding(3, self.indicator_embedding_dim)
         input_dim = self.features_extractor.features_dim + self.indicator_embedding_dim
         self.trunk = nn.Sequential(*create_mlp(input_dim, -1, self.net_arch, self.activation_fn))
         last = self.net_arch[-1] if self.net_arch else input_dim
-        self.mean_head = nn.Linear(last, action_dim)
-        self.log_std_head = nn.Linear(last, action_dim)
+        self.mean_head = nn.Linear(last, self.chunk_dim)
+        self.log_std_head = nn.Linear(last, self.chunk_dim)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(
-            net_arch=self.net_arch,
-            activation_fn=self.activation_fn,
-            indicator_embedding_dim=self.indicator_embedding_dim,
-            guidance=self.guidance,
-            min_guided_precision_ratio=self.min_guided_precision_ratio,
-            lr_schedule=self._dummy_schedule,
-            features_extractor_class=self.features_extractor_class,
-            features_extractor_kwargs=self.features_extractor_kwargs,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
-        )
+        data.update(min_guided_precision_ratio=self.min_guided_precision_ratio)
         return data
 
     def gaussian(self, observations: PyTorchObs, indicators: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Mean and log standard deviation of ``pi(a | s, I)`` for indicator tokens of shape (batch,)."""
+        """Mean and log standard deviation of ``pi(a | s, I)``, each (batch, action_chunk * action_dim)."""
         features = self.extract_features(observations, self.features_extractor)
         latent = self.trunk(th.cat([features, self.indicator_embedding(indicators)], dim=1))
         log_std = self.log_std_head(latent).clamp(LOG_STD_MIN, LOG_STD_MAX)
         return self.mean_head(latent), log_std
 
     def log_prob(self, observations: PyTorchObs, actions: th.Tensor, indicators: th.Tensor) -> th.Tensor:
-        """Log-likelihood of actions under ``pi(a | s, I)``, shape (batch,)."""
+        """Log-likelihood of (flattened) action chunks under ``pi(a | s, I)``, shape (batch,)."""
         mean, log_std = self.gaussian(observations, indicators)
         return th.distributions.Normal(mean, log_std.exp()).log_prob(actions).sum(dim=-1)
 
+    def imitation_loss(
+        self, observations: PyTorchObs, action_chunks: th.Tensor, valid: th.Tensor, indicators: th.Tensor
+    ) -> th.Tensor:
+        """Negative log-likelihood of each chunk's existing steps (for ``action_chunk=1``: ``-log_prob``)."""
+        mean, log_std = self.gaussian(observations, indicators)
+        batch = len(action_chunks)
+        log_prob = th.distributions.Normal(mean, log_std.exp()).log_prob(action_chunks.reshape(batch, -1))
+        return -self._mean_over_valid(log_prob.reshape(batch, self.action_chunk, self.action_dim).sum(dim=-1), valid)
+
     def guided_gaussian(self, observations: PyTorchObs, guidance: float | None = None) -> tuple[th.Tensor, th.Tensor]:
         """Mean and standard deviation of the guided "positive" distribution (beta = ``guidance``)."""
-        beta = self.guidance if guidance is None else float(guidance)
-        if not beta >= 1.0:
-            raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {guidance!r}")
+        beta = self.guidance if guidance is None else _check_guidance(guidance)
         batch = len(observations)
         positive = th.full((batch,), INDICATOR_POSITIVE, dtype=th.long, device=self.device)
         mean_c, log_std_c = self.gaussian(observations, positive)
@@ -145,11 +248,183 @@ class AdvantageConditionedPolicy(BasePolicy):
         mean = ((1 - beta) * precision_u * mean_u + beta * precision_c * mean_c) / precision
         return mean, precision.rsqrt()
 
-    def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
+    def predict_chunk(self, observations: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        mean, std = self.guided_gaussian(observations)
+        chunk = mean if deterministic else mean + std * th.randn_like(mean)
+        return chunk.reshape(len(chunk), self.action_chunk, self.action_dim)
 
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        mean, std = self.guided_gaussian(observation)
-        if deterministic:
-            return mean
-        return mean + std * th.randn_like(mean)
+
+class FlowMatchingPolicy(IndicatorConditionedPolicy):
+    """
+    Conditional flow-matching actor (``"FlowMlpPolicy"``), the MLP-scale analogue of pi0's action expert: an MLP
+    velocity field ``v(x, tau | s, I)`` carries Gaussian noise (tau = 0) to an action chunk (tau = 1).
+
+    Training (:meth:`imitation_loss`): for a labelled chunk ``a``, noise ``eps`` and ``tau ~ U(0, 1)``, the point
+    ``x = (1 - tau) eps + tau a`` is regressed onto the straight path's velocity ``a - eps`` (rectified flow), with
+    the indicator dropped at RECAP's ``indicator_dropout`` rate so the same net is also the unconditional model.
+    Acting integrates ``n_integration_steps`` Euler steps from noise with classifier-free guidance on the velocity,
+    ``v = v_uncond + beta (v_cond - v_uncond)``; beta = 1 is plain conditioning (one net evaluation a step, not
+    two). Deterministic acting starts from one fixed noise vector (``noise_seed``), so the same observation always
+    gives the same action. Sampled chunks are not squashed; SB3's ``predict`` and RECAP clip to the action space.
+
+    :param observation_space: Box observation space.
+    :param action_space: Box action space.
+    :param lr_schedule: learning-rate schedule of the optimizer.
+    :param net_arch: hidden layer sizes of the velocity field.
+    :param activation_fn: activation between layers (smooth by default: the ODE integrates the field).
+    :param indicator_embedding_dim: size of the learned indicator embedding.
+    :param guidance: guidance weight beta >= 1 (1: plain conditioning).
+    :param action_chunk: future actions predicted per observation (RECAP's ``action_chunk``).
+    :param n_integration_steps: Euler steps from noise to action, >= 1.
+    :param time_embedding_dim: size of the sinusoidal embedding of the flow time tau (even).
+    :param noise_seed: seed of the fixed noise deterministic acting starts from.
+    :param features_extractor_class: SB3 features extractor (flatten by default).
+    :param features_extractor_kwargs: its keyword arguments.
+    :param normalize_images: SB3's image normalisation flag.
+    :param optimizer_class: optimizer class.
+    :param optimizer_kwargs: optimizer keyword arguments (without the learning rate).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.SiLU,
+        indicator_embedding_dim: int = 16,
+        guidance: float = 1.0,
+        action_chunk: int = 1,
+        n_integration_steps: int = 10,
+        time_embedding_dim: int = 16,
+        noise_seed: int = 0,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            indicator_embedding_dim,
+            guidance,
+            action_chunk,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+        )
+        if isinstance(n_integration_steps, bool) or not isinstance(n_integration_steps, int) or n_integration_steps < 1:
+            raise ValueError(f"n_integration_steps must be an integer >= 1, got {n_integration_steps!r}")
+        if isinstance(time_embedding_dim, bool) or not isinstance(time_embedding_dim, int) or time_embedding_dim < 2:
+            raise ValueError(f"time_embedding_dim must be an even integer >= 2, got {time_embedding_dim!r}")
+        if time_embedding_dim % 2:
+            raise ValueError(f"time_embedding_dim must be an even integer >= 2, got {time_embedding_dim!r}")
+        self.n_integration_steps = n_integration_steps
+        self.time_embedding_dim = time_embedding_dim
+        self.noise_seed = int(noise_seed)
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.features_extractor = self.make_features_extractor()
+        self.indicator_embedding = nn.Embedding(3, self.indicator_embedding_dim)
+        input_dim = self.features_extractor.features_dim + self.indicator_embedding_dim + self.chunk_dim
+        input_dim += self.time_embedding_dim
+        self.velocity_net = nn.Sequential(*create_mlp(input_dim, self.chunk_dim, self.net_arch, self.activation_fn))
+        half = self.time_embedding_dim // 2
+        # log-spaced frequencies, 1 to 100 rad per unit of tau: a buffer, so it moves with .to() and is saved
+        self.register_buffer("time_frequencies", th.logspace(0.0, 2.0, half), persistent=False)
+        fixed = th.Generator().manual_seed(self.noise_seed)
+        self.register_buffer("fixed_noise", th.randn(self.chunk_dim, generator=fixed), persistent=False)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            n_integration_steps=self.n_integration_steps,
+            time_embedding_dim=self.time_embedding_dim,
+            noise_seed=self.noise_seed,
+        )
+        return data
+
+    def _embed_time(self, tau: th.Tensor) -> th.Tensor:
+        angles = tau[:, None] * self.time_frequencies[None, :]
+        return th.cat([th.sin(angles), th.cos(angles)], dim=1)
+
+    def velocity(self, features: th.Tensor, indicators: th.Tensor, noisy_chunks: th.Tensor, tau: th.Tensor) -> th.Tensor:
+        """
+        The velocity field, shape (batch, action_chunk * action_dim).
+
+        :param features: extracted observation features.
+        :param indicators: indicator tokens, shape (batch,).
+        :param noisy_chunks: flattened chunks on their way from noise, shape (batch, action_chunk * action_dim).
+        :param tau: flow times in [0, 1], shape (batch,).
+        """
+        inputs = [features, self.indicator_embedding(indicators), noisy_chunks, self._embed_time(tau)]
+        return self.velocity_net(th.cat(inputs, dim=1))
+
+    def imitation_loss(
+        self, observations: PyTorchObs, action_chunks: th.Tensor, valid: th.Tensor, indicators: th.Tensor
+    ) -> th.Tensor:
+        """Flow-matching loss: squared error to the straight path's velocity, summed over the action dimensions."""
+        features = self.extract_features(observations, self.features_extractor)
+        batch = len(action_chunks)
+        target_chunks = action_chunks.reshape(batch, -1)
+        noise = th.randn_like(target_chunks)
+        tau = th.rand(batch, device=target_chunks.device)
+        noisy = (1 - tau[:, None]) * noise + tau[:, None] * target_chunks
+        error = (self.velocity(features, indicators, noisy, tau) - (target_chunks - noise)) ** 2
+        return self._mean_over_valid(error.reshape(batch, self.action_chunk, self.action_dim).sum(dim=-1), valid)
+
+    def sample(
+        self, observations: PyTorchObs, noise: th.Tensor, guidance: float | None = None, n_integration_steps: int | None = None
+    ) -> th.Tensor:
+        """
+        Integrate the guided "positive" velocity field from ``noise``; returns flattened chunks.
+
+        :param observations: a batch of observations.
+        :param noise: starting points, shape (batch, action_chunk * action_dim).
+        :param guidance: beta; default the policy's.
+        :param n_integration_steps: Euler steps; default the policy's.
+        """
+        beta = self.guidance if guidance is None else _check_guidance(guidance)
+        n_steps = self.n_integration_steps if n_integration_steps is None else n_integration_steps
+        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
+            raise ValueError(f"n_integration_steps must be an integer >= 1, got {n_integration_steps!r}")
+        guided = beta != 1.0
+        features = self.extract_features(observations, self.features_extractor)
+        positive = th.full((len(noise),), INDICATOR_POSITIVE, dtype=th.long, device=noise.device)
+        if guided:  # both halves of the guidance in one forward pass
+            features = th.cat([features, features])
+            indicators = th.cat([positive, th.full_like(positive, INDICATOR_DROPPED)])
+        else:
+            indicators = positive
+        # The first layer, split by its inputs: the observation, indicator and flow-time terms are the same at every
+        # Euler step of a sample, so they are computed once; each step multiplies only the moving chunk. This is
+        # velocity() rearranged, and about three times faster for one observation.
+        first, rest = self.velocity_net[0], self.velocity_net[1:]
+        context_dim = features.shape[1] + self.indicator_embedding_dim
+        weight_chunk = first.weight[:, context_dim : context_dim + self.chunk_dim].T
+        context = th.cat([features, self.indicator_embedding(indicators)], dim=1)
+        context_term = th.addmm(first.bias, context, first.weight[:, :context_dim].T)
+        taus = th.arange(n_steps, device=noise.device, dtype=noise.dtype) / n_steps
+        time_terms = self._embed_time(taus) @ first.weight[:, context_dim + self.chunk_dim :].T
+        chunks = noise
+        for step in range(n_steps):
+            hidden = th.addmm(context_term + time_terms[step], th.cat([chunks, chunks]) if guided else chunks, weight_chunk)
+            velocity = rest(hidden)
+            if guided:
+                conditional, unconditional = velocity.chunk(2)
+                velocity = unconditional + beta * (conditional - unconditional)
+            chunks = chunks + velocity / n_steps
+        return chunks
+
+    def predict_chunk(self, observations: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        batch = len(observations)
+        noise = self.fixed_noise.expand(batch, -1) if deterministic else th.randn(batch, self.chunk_dim, device=self.device)
+        return self.sample(observations, noise).reshape(batch, self.action_chunk, self.action_dim)

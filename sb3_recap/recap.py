@@ -23,12 +23,12 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_recap import calibration, metrics
+from sb3_recap import calibration, chunking, metrics
 from sb3_recap import labeling as labeling_module
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 from sb3_recap.files import atomic_path
-from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy
+from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy, FlowMatchingPolicy, IndicatorConditionedPolicy
 from sb3_recap.wrappers import InterventionWrapper, expert_action, load_expert
 
 SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
@@ -89,6 +89,14 @@ class RECAP(BaseAlgorithm):
     :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
     :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
+    :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
+        stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
+        past the end or a pause); the step's label and advantage apply to the chunk.
+    :param chunk_execution: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
+        ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
+        plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
+        ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
+    :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
     :param advantage_n_steps: None for Monte Carlo advantages ``G_t - V(s_t)``, or N for n-step advantages.
     :param failure_cost: C_fail of RECAP's step-count reward, >= 0.
     :param max_episode_steps: normaliser of returns; None takes the env's time limit.
@@ -133,12 +141,15 @@ class RECAP(BaseAlgorithm):
     :param _init_setup_model: build the networks at construction.
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": AdvantageConditionedPolicy}
-    policy: AdvantageConditionedPolicy
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": AdvantageConditionedPolicy,
+        "FlowMlpPolicy": FlowMatchingPolicy,
+    }
+    policy: IndicatorConditionedPolicy
 
     def __init__(
         self,
-        policy: str | type[AdvantageConditionedPolicy],
+        policy: str | type[IndicatorConditionedPolicy],
         env: GymEnv | str | None,
         learning_rate: float | Schedule = 3e-4,
         critic_learning_rate: float = 3e-4,
@@ -154,6 +165,9 @@ class RECAP(BaseAlgorithm):
         positive_fraction: float = 0.3,
         indicator_dropout: float = 0.3,
         guidance: float = 1.0,
+        action_chunk: int = 1,
+        chunk_execution: str = "open_loop",
+        temporal_ensemble_decay: float = 0.01,
         advantage_n_steps: int | None = None,
         failure_cost: float = 100.0,
         max_episode_steps: int | None = None,
@@ -200,6 +214,13 @@ class RECAP(BaseAlgorithm):
             raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
         if not (float(guidance) >= 1.0):
             raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {guidance!r}")
+        _check_positive_int("action_chunk", action_chunk)
+        _check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
+        if not (np.isfinite(temporal_ensemble_decay) and temporal_ensemble_decay >= 0):
+            raise ValueError(f"temporal_ensemble_decay must be finite and >= 0, got {temporal_ensemble_decay!r}")
+        for name in ("guidance", "action_chunk"):
+            if name in (policy_kwargs or {}):
+                raise ValueError(f"set {name} as RECAP's own argument, not in policy_kwargs (RECAP passes it to the policy)")
         _check_choice("labeling", labeling, labeling_module.LABELING_MODES)
         _check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
         _check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
@@ -259,6 +280,10 @@ class RECAP(BaseAlgorithm):
         self.positive_fraction = positive_fraction
         self.indicator_dropout = indicator_dropout
         self.guidance = float(guidance)
+        self.action_chunk = action_chunk
+        self.chunk_execution = chunk_execution
+        self.temporal_ensemble_decay = float(temporal_ensemble_decay)
+        self._chunk_state: chunking.ChunkState | None = None
         self.advantage_n_steps = advantage_n_steps
         self.failure_cost = float(failure_cost)
         self.max_episode_steps = max_episode_steps
@@ -342,7 +367,12 @@ class RECAP(BaseAlgorithm):
             self.expert = load_expert(self.expert_spec, self.expert_kwargs)
             self._seed_expert(self.seed)
         self.policy = self.policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, guidance=self.guidance, **self.policy_kwargs
+            self.observation_space,
+            self.action_space,
+            self.lr_schedule,
+            guidance=self.guidance,
+            action_chunk=self.action_chunk,
+            **self.policy_kwargs,
         ).to(self.device)
         self.critics = ValueEnsemble(
             int(np.prod(self.observation_space.shape)),
@@ -392,6 +422,7 @@ class RECAP(BaseAlgorithm):
             "last_values",
             "last_relabelled",
             "_human_busy",
+            "_chunk_state",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -483,8 +514,42 @@ class RECAP(BaseAlgorithm):
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """The policy's action conditioned on "positive" (with ``guidance``), as SB3's ``predict``."""
-        return self.policy.predict(observation, state, episode_start, deterministic)
+        """
+        The policy's action conditioned on "positive" (with ``guidance``), as SB3's ``predict``. With
+        ``action_chunk`` > 1 the returned ``state`` holds the envs' queued plans: pass it back with ``episode_start``
+        (as ``evaluate_policy`` does) to execute whole chunks; without it every call plans afresh.
+        """
+        if self.action_chunk == 1:
+            return self.policy.predict(observation, state, episode_start, deterministic)
+        self.policy.set_training_mode(False)
+        observation_tensor, vectorized = self.policy.obs_to_tensor(observation)
+        n_envs = len(observation_tensor)
+        fresh = chunking.empty_chunk_state(n_envs, self.action_chunk, self.policy.action_dim)
+        if state is None:
+            chunk_state = fresh
+        else:
+            chunk_state = (np.asarray(state[0]), np.asarray(state[1]))
+            if len(state) != 2 or chunk_state[0].shape != fresh[0].shape or chunk_state[1].shape != fresh[1].shape:
+                raise ValueError(
+                    f"state must be the (plans, weights) pair an earlier predict returned for {n_envs} observation(s), "
+                    f"shapes {fresh[0].shape} and {fresh[1].shape}"
+                )
+        if episode_start is not None:
+            chunk_state = chunking.reset_chunk_state(chunk_state, np.asarray(episode_start, dtype=bool).reshape(n_envs))
+        actions, chunk_state = self._chunked_actions(observation_tensor, chunk_state, deterministic)
+        actions = np.clip(actions, self.action_space.low, self.action_space.high).astype(self.action_space.dtype)
+        return (actions if vectorized else actions[0]), chunk_state
+
+    def _chunked_actions(
+        self, observations: th.Tensor, state: chunking.ChunkState, deterministic: bool
+    ) -> tuple[np.ndarray, chunking.ChunkState]:
+        """Ask the actor for new chunks where the plans need one, then take this step's actions from the plans."""
+        needed = chunking.needs_new_chunk(state, self.chunk_execution)
+        if needed.any():
+            with th.no_grad():
+                chunks = self.policy.predict_chunk(observations[th.as_tensor(needed)], deterministic).cpu().numpy()
+            state = chunking.add_chunks(state, chunks, needed, self.chunk_execution, self.temporal_ensemble_decay)
+        return chunking.pop_actions(state)
 
     def values(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Value ensemble ``(mean, variance, per_member)`` of observations (normalised returns in [-1, 0])."""
@@ -513,6 +578,8 @@ class RECAP(BaseAlgorithm):
         if len(self._human_busy) != env.num_envs:
             self._human_busy = np.zeros(env.num_envs, dtype=bool)
         self.policy.set_training_mode(False)
+        # the policy changed since the last rollout: the plans it queued then are dropped
+        self._chunk_state = chunking.empty_chunk_state(env.num_envs, self.action_chunk, int(self.action_space.shape[0]))
         callback.on_rollout_start()
         steps = finished = 0
         while (finished < self.n_demo_episodes) if demonstration else (steps < n_steps):
@@ -521,10 +588,16 @@ class RECAP(BaseAlgorithm):
                 raise ValueError(f"the env returned a non-finite observation: {observations}")
             if demonstration:
                 actions = np.stack([expert_action(self.expert, obs, self.action_space) for obs in observations])
-            else:
+            elif self.action_chunk == 1:
                 with th.no_grad():
                     # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
                     actions = self.policy(th.as_tensor(observations, dtype=th.float32, device=self.device)).cpu().numpy()
+                actions = np.clip(actions, self.action_space.low, self.action_space.high)
+                if requesting:  # u(s) of the same observations, all members in one batched (numpy) forward
+                    self._request_help(env, self.critics.variance_numpy(observations))
+            else:
+                observation_tensor = th.as_tensor(observations, dtype=th.float32, device=self.device)
+                actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
                 if requesting:  # u(s) of the same observations, all members in one batched (numpy) forward
                     self._request_help(env, self.critics.variance_numpy(observations))
@@ -556,6 +629,9 @@ class RECAP(BaseAlgorithm):
                 if dones[index]:
                     finished += 1
                     self._finish_episode(index, info, SOURCE_DEMONSTRATION if demonstration else SOURCE_ROLLOUT)
+            if self.action_chunk > 1:  # a new episode, or the human acted: the robot plans afresh
+                human_acted = np.array([bool(info.get("intervention") or info.get("paused")) for info in infos])
+                self._chunk_state = chunking.reset_chunk_state(self._chunk_state, dones | human_acted)
             self._last_obs = new_obs
             self._last_episode_starts = dones
         callback.update_locals(locals())
@@ -690,18 +766,21 @@ class RECAP(BaseAlgorithm):
         if len(usable) == 0 or gradient_steps == 0:
             return float("nan")
         observations = th.as_tensor(buffer.observations, device=self.device)
-        actions = th.as_tensor(buffer.actions, device=self.device)
+        episode_ends = np.repeat(buffer.episode_starts + buffer.episode_lengths, buffer.episode_lengths)
         tokens = th.as_tensor(labels.astype(np.int64), device=self.device)
         weights_t = th.as_tensor(weights, dtype=th.float32, device=self.device)
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []
         for _ in range(gradient_steps):
-            batch = th.as_tensor(self._rng.choice(usable, size=self.batch_size), device=self.device)
+            steps = self._rng.choice(usable, size=self.batch_size)
+            chunks, valid = chunking.chunk_targets(buffer.actions, steps, episode_ends, self.action_chunk, buffer.paused)
+            batch = th.as_tensor(steps, device=self.device)
             indicators = tokens[batch].clone()
             dropped = th.as_tensor(self._rng.random(self.batch_size) < self.indicator_dropout, device=self.device)
             indicators[dropped] = INDICATOR_DROPPED
-            loss = -(weights_t[batch] * self.policy.log_prob(observations[batch], actions[batch], indicators)).mean()
+            chunks_t, valid_t = th.as_tensor(chunks, device=self.device), th.as_tensor(valid, device=self.device)
+            loss = (weights_t[batch] * self.policy.imitation_loss(observations[batch], chunks_t, valid_t, indicators)).mean()
             self.policy.optimizer.zero_grad()
             loss.backward()
             self.policy.optimizer.step()
@@ -742,7 +821,11 @@ class RECAP(BaseAlgorithm):
             # held out: the newest episodes, scored by the critics before they are refitted on them
             self.uncertainty_threshold = self._calibrate_false_negative_rate()
         fit_on = self.value_training_steps()
-        value_loss = self.critics.fit(buffer.observations[fit_on], targets[fit_on], critic_steps, self.batch_size, self._rng)
+        # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
+        fit_observations, fit_targets = (
+            (buffer.observations, targets) if fit_on.all() else (buffer.observations[fit_on], targets[fit_on])
+        )
+        value_loss = self.critics.fit(fit_observations, fit_targets, critic_steps, self.batch_size, self._rng)
         relabelled = self.relabelled_episodes()
         if len(relabelled) < buffer.n_episodes:
             buffer = buffer.subset(relabelled)

@@ -53,7 +53,7 @@ HEADLINE_COLUMNS = (
     "Wall-clock [s]",
 )
 README_START, README_END = "<!-- study:start -->", "<!-- study:end -->"
-HUMAN_IN_THE_LOOP = ("RECAP", "RECAP+FPD", "RECAP+AIR", "RECAP+both", "SACfD", "BC")
+HUMAN_IN_THE_LOOP = ("RECAP", "RECAP+FPD", "RECAP+AIR", "RECAP+both", "RECAP+both (flow)", "SACfD", "BC")
 
 
 def load_records(folder: str | pathlib.Path) -> list[dict[str, Any]]:
@@ -304,7 +304,7 @@ def write_report(
     :param readme: also refresh this README's headline block (between the study markers).
     :return: the path of results.md.
     """
-    from sb3_recap.benchmark import ABLATIONS, METHODS
+    from sb3_recap.benchmark import ABLATIONS, GUIDANCE_METHODS, METHODS
 
     folder, docs = pathlib.Path(folder), pathlib.Path(docs)
     records = load_records(folder)
@@ -398,12 +398,14 @@ def write_report(
             ),
             "",
         ]
-    if any(record.get("guidance_success") for record in main.get("RECAP+both", [])):
+    guided = [name for name in GUIDANCE_METHODS if any(record.get("guidance_success") for record in main.get(name, []))]
+    if guided:
+        rows = [[name, *row] for name in guided for row in guidance_rows(main[name])]
         lines += [
-            "Guidance β acts at inference only, so RECAP+both's trained models (every seed) are evaluated again with",
-            "β > 1 on the same evaluation episodes:",
+            f"Guidance β acts at inference only, so the trained models of {', '.join(guided)} (every seed) are",
+            "evaluated again with β > 1 on the same evaluation episodes:",
             "",
-            markdown_table(("Guidance β", "Seeds", "Success"), guidance_rows(main["RECAP+both"])),
+            markdown_table(("Method", "Guidance β", "Seeds", "Success"), rows),
             "",
         ]
     reading = docs / "results_reading.md"

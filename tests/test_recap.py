@@ -13,6 +13,7 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP, calibration, metrics
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
 from sb3_recap.envs import ReachExpert
+from sb3_recap.policies import FlowMatchingPolicy
 from sb3_recap.wrappers import InterventionWrapper
 
 FAST = dict(
@@ -28,9 +29,9 @@ FAST = dict(
 )
 
 
-def fast_model(env="RecapReach-v0", **kwargs):
+def fast_model(env="RecapReach-v0", policy="MlpPolicy", **kwargs):
     arguments = {**FAST, "expert": ReachExpert(noise=0.5, seed=0), "seed": 0, **kwargs}
-    return RECAP("MlpPolicy", env, **arguments)
+    return RECAP(policy, env, **arguments)
 
 
 def train_fast_model(log_folder):
@@ -453,3 +454,114 @@ def test_false_negative_calibration_meets_its_target():
     above = np.sort(uncertainties[fails_soon & (uncertainties > theta)])
     if len(above):
         assert calibration.false_negative_rate(uncertainties, fails_soon, above[0]) > 0.3
+
+
+# -- the flow-matching actor and action chunks ------------------------------------------------------------------
+
+
+def test_flow_policy_learns_saves_and_loads_identical_samples(tmp_path):
+    model = fast_model(policy="FlowMlpPolicy", labeling="failure_point", intervention="requests")
+    model.learn(600)
+    assert isinstance(model.policy, FlowMatchingPolicy) and model.iteration >= 2
+    observations = np.stack([gym.make("RecapReach-v0").reset(seed=seed)[0] for seed in range(8)])
+    deterministic, _ = model.predict(observations, deterministic=True)
+    th.manual_seed(5)
+    stochastic, _ = model.predict(observations, deterministic=False)
+    model.save(tmp_path / "flow")
+    loaded = RECAP.load(tmp_path / "flow", expert=ReachExpert())
+    assert isinstance(loaded.policy, FlowMatchingPolicy)
+    np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], deterministic)
+    th.manual_seed(5)
+    np.testing.assert_array_equal(loaded.predict(observations, deterministic=False)[0], stochastic)
+    assert np.ptp(stochastic, axis=0).max() > 0
+
+
+@pytest.mark.parametrize("policy", ["MlpPolicy", "FlowMlpPolicy"])
+@pytest.mark.parametrize("execution, calls_per_step", [("open_loop", 1 / 3), ("temporal_ensemble", 1.0)])
+def test_chunks_are_executed_open_loop_or_ensembled(policy, execution, calls_per_step, monkeypatch):
+    model = fast_model(policy=policy, action_chunk=3, chunk_execution=execution, expert=None, n_demo_episodes=0)
+    model.set_logger(configure(None, []))
+    model._setup_learn(0)
+    queried = []
+    predict_chunk = model.policy.predict_chunk
+    monkeypatch.setattr(
+        model.policy,
+        "predict_chunk",
+        lambda obs, deterministic=False: queried.append(len(obs)) or predict_chunk(obs, deterministic),
+    )
+    model.collect_rollouts(model.env, model._init_callback(None), 300)
+    buffer = model.episode_buffer
+    finished_steps = buffer.n_steps + len(model._in_progress[0]["actions"])
+    # a new episode replans at once, so open-loop asks at most once per 3 steps plus once per episode
+    expected = finished_steps * calls_per_step
+    assert expected <= len(queried) <= expected + buffer.n_episodes + 1, (len(queried), finished_steps)
+
+
+def test_open_loop_chunk_actions_are_the_planned_ones():
+    model = fast_model(action_chunk=4, expert=None, n_demo_episodes=0)
+    obs = gym.make("RecapReach-v0").reset(seed=0)[0]
+    with th.no_grad():
+        plan = model.policy.predict_chunk(model.policy.obs_to_tensor(obs)[0], deterministic=True)[0].numpy()
+    state, actions = None, []
+    for step in range(5):
+        action, state = model.predict(obs, state=state, episode_start=np.array([step == 0]), deterministic=True)
+        actions.append(action)
+    # the same observation each call: open-loop runs through the first plan, then plans again from the start
+    np.testing.assert_allclose(np.stack(actions[:4]), np.clip(plan, -1, 1), atol=1e-6)
+    np.testing.assert_allclose(actions[4], actions[0], atol=1e-6)
+    restarted, _ = model.predict(obs, state=state, episode_start=np.array([True]), deterministic=True)
+    np.testing.assert_allclose(restarted, actions[0], atol=1e-6)
+    with pytest.raises(ValueError, match="state must be"):
+        model.predict(np.stack([obs, obs]), state=state, deterministic=True)
+
+
+@pytest.mark.parametrize("policy", ["MlpPolicy", "FlowMlpPolicy"])
+def test_chunked_model_learns_and_evaluates(policy, tmp_path):
+    model = fast_model(policy=policy, action_chunk=3, chunk_execution="temporal_ensemble", intervention="requests")
+    model.learn(600)
+    mean_reward, _ = evaluate_policy(model, model.env, n_eval_episodes=2, deterministic=True)
+    assert np.isfinite(mean_reward)
+    model.save(tmp_path / "chunked")
+    loaded = RECAP.load(tmp_path / "chunked")
+    assert loaded.action_chunk == 3 and loaded.policy.action_chunk == 3 and loaded.chunk_execution == "temporal_ensemble"
+    obs = np.stack([gym.make("RecapReach-v0").reset(seed=seed)[0] for seed in range(3)])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"action_chunk": 0}, "action_chunk"),
+        ({"action_chunk": 2.5}, "action_chunk"),
+        ({"chunk_execution": "sometimes"}, "chunk_execution"),
+        ({"temporal_ensemble_decay": -0.1}, "temporal_ensemble_decay"),
+        ({"policy_kwargs": {"action_chunk": 2}}, "RECAP's own argument"),
+        ({"policy": "FlowMlpPolicy", "policy_kwargs": {"n_integration_steps": 0}}, "n_integration_steps"),
+        ({"policy": "DiffusionPolicy"}, "DiffusionPolicy"),
+    ],
+)
+def test_bad_flow_and_chunk_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        fast_model(**kwargs)
+
+
+def test_a_human_takeover_starts_a_new_plan(monkeypatch):
+    model = fast_model(action_chunk=5, n_demo_episodes=0, intervention="passive")
+    model.set_logger(configure(None, []))
+    model._setup_learn(0)
+    asked_at = []
+    predict_chunk = model.policy.predict_chunk
+    monkeypatch.setattr(
+        model.policy,
+        "predict_chunk",
+        lambda obs, deterministic=False: asked_at.append(model.num_timesteps) or predict_chunk(obs, deterministic),
+    )
+    model.collect_rollouts(model.env, model._init_callback(None), 600)
+    buffer = model.episode_buffer  # one env and no demonstrations: stored step i is env step i
+    human = buffer.interventions | buffer.paused
+    first_of_episode = np.zeros(buffer.n_steps, dtype=bool)
+    first_of_episode[buffer.episode_starts] = True
+    after_human = np.flatnonzero(~human[1:] & human[:-1] & ~first_of_episode[1:]) + 1
+    assert len(after_human) > 0, "the passive human never handed back control; no takeover to test"
+    assert set(after_human) <= set(asked_at)  # the robot replanned when it got control back
+    assert set(np.flatnonzero(~human & first_of_episode)) <= set(asked_at)

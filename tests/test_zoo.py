@@ -22,7 +22,7 @@ def run_train(tmp_path, *arguments, check=True):
     return result
 
 
-@pytest.mark.parametrize("config", ["recap.yml", "recap_original.yml", "recap_fpd.yml", "recap_air.yml"])
+@pytest.mark.parametrize("config", ["recap.yml", "recap_original.yml", "recap_fpd.yml", "recap_air.yml", "recap_flow.yml"])
 def test_recap_variants_train_and_reload(tmp_path, config):
     run_train(
         tmp_path,
@@ -41,6 +41,7 @@ def test_recap_variants_train_and_reload(tmp_path, config):
     model = RECAP.load(folder / "RecapReach-v0.zip")
     variant = yaml.safe_load((ROOT / "zoo_configs" / config).read_text())["RecapReach-v0"]
     assert model.labeling == variant["labeling"] and model.intervention == variant["intervention"]
+    assert type(model.policy) is RECAP.policy_aliases[variant["policy"]]
     assert model.num_timesteps >= 700
     assert model.n_steps == 300 and model.expert_spec == "sb3_recap.envs:ReachExpert"  # -params override the file
     if config == "recap.yml":  # the zoo's enjoy and our evaluation entry point find the run

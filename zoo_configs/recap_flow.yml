@@ -1,0 +1,16 @@
+# RECAP with both improvements and the flow-matching actor (FlowMlpPolicy: 10 Euler steps, guidance on the velocity).
+# Run: python train.py --algo recap --env RecapReach-v0 -conf zoo_configs/recap_flow.yml
+# Action chunks: -params action_chunk:4 chunk_execution:"'temporal_ensemble'"
+RecapReach-v0:
+  n_timesteps: 20000
+  policy: FlowMlpPolicy
+  expert: sb3_recap.envs:ReachExpert
+  expert_kwargs: {noise: 1.0}
+  labeling: failure_point
+  intervention: requests
+  env_wrapper:
+    - sb3_recap.wrappers.InterventionWrapper:
+        expert: sb3_recap.envs:ReachExpert
+        expert_kwargs: {noise: 1.0}
+        trigger: requests
+  monitor_kwargs: dict(info_keywords=('is_success',))
