@@ -264,7 +264,8 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
     the indicator dropped at RECAP's ``indicator_dropout`` rate so the same net is also the unconditional model.
     Acting integrates ``n_integration_steps`` Euler steps from noise with classifier-free guidance on the velocity,
     ``v = v_uncond + beta (v_cond - v_uncond)``; beta = 1 is plain conditioning (one net evaluation a step, not
-    two). Deterministic acting starts from one fixed noise vector (``noise_seed``), so the same observation always
+    two). Deterministic acting starts from one fixed noise vector (zero, or a seeded draw with ``noise_seed``), so the
+    same observation always
     gives the same action. Sampled chunks are not squashed; SB3's ``predict`` and RECAP clip to the action space.
 
     :param observation_space: Box observation space.
@@ -277,7 +278,10 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
     :param action_chunk: future actions predicted per observation (RECAP's ``action_chunk``).
     :param n_integration_steps: Euler steps from noise to action, >= 1.
     :param time_embedding_dim: size of the sinusoidal embedding of the flow time tau (even).
-    :param noise_seed: seed of the fixed noise deterministic acting starts from.
+    :param noise_seed: where deterministic acting starts: None, the noise distribution's centre (zero); an int, a
+        standard-normal draw with that seed. One draw is a typical noise vector, so starting every step from it
+        biases every action the same way: on the study's seed-0 RECAP+both model, 50 evaluation episodes succeeded
+        0.10 from seed 0's draw, 0.60 from zero (and 0.84 with fresh noise every step).
     :param features_extractor_class: SB3 features extractor (flatten by default).
     :param features_extractor_kwargs: its keyword arguments.
     :param normalize_images: SB3's image normalisation flag.
@@ -297,7 +301,7 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
         action_chunk: int = 1,
         n_integration_steps: int = 10,
         time_embedding_dim: int = 16,
-        noise_seed: int = 0,
+        noise_seed: int | None = None,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
@@ -327,7 +331,9 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
             raise ValueError(f"time_embedding_dim must be an even integer >= 2, got {time_embedding_dim!r}")
         self.n_integration_steps = n_integration_steps
         self.time_embedding_dim = time_embedding_dim
-        self.noise_seed = int(noise_seed)
+        if noise_seed is not None and (isinstance(noise_seed, bool) or not isinstance(noise_seed, int)):
+            raise ValueError(f"noise_seed must be None (start from zero) or an integer seed, got {noise_seed!r}")
+        self.noise_seed = noise_seed
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -339,8 +345,11 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
         half = self.time_embedding_dim // 2
         # log-spaced frequencies, 1 to 100 rad per unit of tau: a buffer, so it moves with .to() and is saved
         self.register_buffer("time_frequencies", th.logspace(0.0, 2.0, half), persistent=False)
-        fixed = th.Generator().manual_seed(self.noise_seed)
-        self.register_buffer("fixed_noise", th.randn(self.chunk_dim, generator=fixed), persistent=False)
+        if self.noise_seed is None:
+            fixed_noise = th.zeros(self.chunk_dim)
+        else:
+            fixed_noise = th.randn(self.chunk_dim, generator=th.Generator().manual_seed(self.noise_seed))
+        self.register_buffer("fixed_noise", fixed_noise, persistent=False)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

@@ -457,6 +457,22 @@ def test_flow_deterministic_predict_is_repeatable():
     np.testing.assert_allclose(first, np.clip(chunk[:, 0].numpy(), -1.0, 1.0), atol=1e-6)
 
 
+def test_flow_deterministic_acting_starts_from_zero_by_default():
+    policy = make_flow(seed=8)
+    obs = observations(3)
+    assert th.equal(policy.fixed_noise, th.zeros(ACT_DIM))
+    with th.no_grad():
+        np.testing.assert_array_equal(
+            policy.predict_chunk(obs, deterministic=True)[:, 0].numpy(), policy.sample(obs, th.zeros(3, ACT_DIM)).numpy()
+        )
+
+
+@pytest.mark.parametrize("noise_seed", [1.5, "0", True])
+def test_flow_rejects_a_bad_noise_seed(noise_seed):
+    with pytest.raises(ValueError, match="noise_seed"):
+        make_flow(noise_seed=noise_seed)
+
+
 def test_flow_noise_seed_changes_the_deterministic_action():
     policy = make_flow(seed=8, noise_seed=0)
     other = make_flow(seed=8, noise_seed=1)
