@@ -20,6 +20,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
@@ -66,6 +67,9 @@ ABLATIONS = {
     "positive_fraction=0.5": Method("recap", "recap.yml", (("positive_fraction", 0.5),)),
     "value_training_data=success": Method("recap", "recap.yml", (("value_training_data", "success"),)),
     "failure_margin=soft": Method("recap", "recap.yml", (("failure_margin", "soft"),)),
+    "action_chunk=4, temporal ensemble": Method(
+        "recap", "recap.yml", (("action_chunk", 4), ("chunk_execution", "temporal_ensemble")), minutes=3
+    ),
 }
 # Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
 GUIDANCE_VALUES = (1.5, 2.5)
@@ -199,7 +203,7 @@ class Run:
 
     @property
     def folder_name(self) -> str:
-        name = self.name.replace("+", "_").replace("=", "-").replace(" (", "_").replace(")", "")
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name.replace("=", "-")).strip("_")
         return f"{self.group}/{name}/seed_{self.seed}"
 
 
@@ -305,8 +309,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--ablation-seeds", type=int, nargs="+", help="seeds of the ablation runs (default 0)")
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), help="only these methods")
     parser.add_argument("--no-ablations", action="store_true")
+    parser.add_argument("--ablations", nargs="+", choices=list(ABLATIONS), help="only these ablations")
     parser.add_argument("--report-only", action="store_true", help="only rewrite the report from finished runs")
     parser.add_argument("--readme", help="refresh this README's headline block (default: README.md, not with --quick)")
+    parser.add_argument("--no-readme", action="store_true", help="leave the README alone (a partial study elsewhere)")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
@@ -315,6 +321,8 @@ def main(argv: list[str] | None = None) -> None:
         settings = dataclasses.replace(settings, seeds=tuple(args.seeds))
     if args.ablation_seeds:
         settings = dataclasses.replace(settings, ablation_seeds=tuple(args.ablation_seeds))
+    if args.ablations:
+        settings = dataclasses.replace(settings, ablations=tuple(args.ablations))
     study_folder = pathlib.Path(args.folder)
     study_folder.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python -m sb3_recap.benchmark", *(argv if argv is not None else sys.argv[1:])])
@@ -326,7 +334,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"study: {seconds / 60:.1f} min")
     from sb3_recap.results import write_report
 
-    readme = args.readme or (None if args.quick else str(ROOT / "README.md"))
+    readme = None if args.no_readme else args.readme or (None if args.quick else str(ROOT / "README.md"))
     report = write_report(study_folder, pathlib.Path(args.docs), command, dataclasses.asdict(settings), readme)
     print(f"report: {report}")
 
