@@ -7,6 +7,7 @@ JSON line per iteration and a summary: bytes per stored step, the time per itera
 and the slope of the training time over the stored steps beyond the cap.
 
     python benchmarks/soak.py --timesteps 200000 [--relabel-steps 50000] [--output soak.jsonl]
+    python benchmarks/soak.py --summarize soak.jsonl [--relabel-steps 50000]   # the summary of written rows
 """
 
 import argparse
@@ -65,14 +66,50 @@ class IterationTimer(BaseCallback):
         return True
 
 
+def summarize(rows: list[dict], relabel_steps: int | None) -> dict:
+    """
+    Figures of the per-iteration rows (the demonstrations' row left out): peak memory and training time against
+    the stored steps, over the whole run and beyond the relabelling cap, and the first and last tenth's means.
+    """
+    tenth = max(len(rows) // 10, 1)
+    first, last = rows[:tenth], rows[-tenth:]
+
+    def slope(selected: list[dict], key: str) -> float:
+        if len(selected) < 2:
+            return float("nan")
+        return float(np.polyfit([row["stored_steps"] for row in selected], [row[key] for row in selected], 1)[0])
+
+    capped = [row for row in rows if relabel_steps is not None and row["stored_steps"] > relabel_steps]
+    return {
+        "relabel_steps": relabel_steps,
+        "stored_steps": rows[-1]["stored_steps"],
+        "buffer_bytes_per_stored_step": rows[-1]["buffer_bytes"] / rows[-1]["stored_steps"],
+        "peak_rss_bytes": rows[-1]["peak_rss_bytes"],
+        "peak_rss_growth_per_stored_step": slope(rows, "peak_rss_bytes"),
+        "peak_rss_growth_per_stored_step_beyond_cap": slope(capped, "peak_rss_bytes"),
+        "train_seconds_first_tenth": float(np.mean([row["train_seconds"] for row in first])),
+        "train_seconds_last_tenth": float(np.mean([row["train_seconds"] for row in last])),
+        "collect_seconds_first_tenth": float(np.mean([row["collect_seconds"] for row in first])),
+        "collect_seconds_last_tenth": float(np.mean([row["collect_seconds"] for row in last])),
+        "train_seconds_per_100k_stored_steps_beyond_cap": slope(capped, "train_seconds") * 100_000,
+        "collect_seconds_per_100k_stored_steps": slope(rows, "collect_seconds") * 100_000,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timesteps", type=int, default=200_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--relabel-steps", type=int, default=50_000, help="RECAP's relabel_steps; 0 relabels everything")
     parser.add_argument("--output")
+    parser.add_argument("--summarize", metavar="ROWS", help="only print the summary of a ROWS file an earlier run wrote")
     args = parser.parse_args()
     relabel_steps = args.relabel_steps or None
+    if args.summarize:
+        with open(args.summarize) as file:
+            rows = [json.loads(line) for line in file][1:]  # the first is the demonstrations and pre-training
+        print(json.dumps({"summary": summarize(rows, relabel_steps)}), flush=True)
+        return
     model = RECAP(
         "MlpPolicy",
         "RecapReach-v0",
@@ -83,27 +120,10 @@ def main() -> None:
     timer = IterationTimer(args.output)
     start = time.perf_counter()
     model.learn(args.timesteps, callback=timer)
-    rows = timer.rows[1:]  # the first is the demonstrations and pre-training
-    first, last = rows[: max(len(rows) // 10, 1)], rows[-max(len(rows) // 10, 1) :]
-    slope = np.polyfit([row["stored_steps"] for row in rows], [row["peak_rss_bytes"] for row in rows], 1)[0]
-    capped = [row for row in rows if relabel_steps is not None and row["stored_steps"] > relabel_steps]
-    if len(capped) >= 2:
-        train_slope = np.polyfit([row["stored_steps"] for row in capped], [row["train_seconds"] for row in capped], 1)[0]
-    else:
-        train_slope = float("nan")
     summary = {
         "env_steps": model.num_timesteps,
-        "stored_steps": model.episode_buffer.n_steps,
         "seconds": round(time.perf_counter() - start, 1),
-        "buffer_bytes_per_stored_step": model.episode_buffer.nbytes() / model.episode_buffer.n_steps,
-        "relabel_steps": relabel_steps,
-        "peak_rss_growth_per_stored_step": slope,
-        "peak_rss_bytes": rows[-1]["peak_rss_bytes"],
-        "train_seconds_first_tenth": float(np.mean([row["train_seconds"] for row in first])),
-        "train_seconds_last_tenth": float(np.mean([row["train_seconds"] for row in last])),
-        "collect_seconds_first_tenth": float(np.mean([row["collect_seconds"] for row in first])),
-        "collect_seconds_last_tenth": float(np.mean([row["collect_seconds"] for row in last])),
-        "train_seconds_per_100k_stored_steps_beyond_cap": float(train_slope * 100_000),
+        **summarize(timer.rows[1:], relabel_steps),
     }
     print(json.dumps({"summary": summary}), flush=True)
 
