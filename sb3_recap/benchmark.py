@@ -21,6 +21,7 @@ import json
 import os
 import pathlib
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -325,7 +326,7 @@ def main(argv: list[str] | None = None) -> None:
         settings = dataclasses.replace(settings, ablations=tuple(args.ablations))
     study_folder = pathlib.Path(args.folder)
     study_folder.mkdir(parents=True, exist_ok=True)
-    command = " ".join(["python -m sb3_recap.benchmark", *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python -m sb3_recap.benchmark", *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
     if not args.report_only:
         seconds = run_study(study_folder, settings, args.jobs, methods=args.methods, ablations=not args.no_ablations)
         history = study_folder / "study_runs.jsonl"
