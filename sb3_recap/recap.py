@@ -588,16 +588,14 @@ class RECAP(BaseAlgorithm):
                 raise ValueError(f"the env returned a non-finite observation: {observations}")
             if demonstration:
                 actions = np.stack([expert_action(self.expert, obs, self.action_space) for obs in observations])
-            elif self.action_chunk == 1:
-                with th.no_grad():
-                    # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
-                    actions = self.policy(th.as_tensor(observations, dtype=th.float32, device=self.device)).cpu().numpy()
-                actions = np.clip(actions, self.action_space.low, self.action_space.high)
-                if requesting:  # u(s) of the same observations, all members in one batched (numpy) forward
-                    self._request_help(env, self.critics.variance_numpy(observations))
             else:
+                # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
                 observation_tensor = th.as_tensor(observations, dtype=th.float32, device=self.device)
-                actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
+                if self.action_chunk == 1:
+                    with th.no_grad():
+                        actions = self.policy(observation_tensor).cpu().numpy()
+                else:
+                    actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
                 if requesting:  # u(s) of the same observations, all members in one batched (numpy) forward
                     self._request_help(env, self.critics.variance_numpy(observations))
