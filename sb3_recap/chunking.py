@@ -12,6 +12,11 @@ CHUNK_EXECUTIONS = ("open_loop", "temporal_ensemble")
 ChunkState = tuple[np.ndarray, np.ndarray]
 
 
+def _check_execution(execution: str) -> None:
+    if execution not in CHUNK_EXECUTIONS:
+        raise ValueError(f"chunk execution must be one of {CHUNK_EXECUTIONS}, got {execution!r}")
+
+
 def chunk_targets(
     actions: np.ndarray, steps: np.ndarray, episode_ends: np.ndarray, horizon: int, excluded: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -53,6 +58,7 @@ def reset_chunk_state(state: ChunkState, envs: np.ndarray) -> ChunkState:
 
 def needs_new_chunk(state: ChunkState, execution: str) -> np.ndarray:
     """Which envs query the actor this step: open-loop, those whose chunk is used up; temporally ensembled, all."""
+    _check_execution(execution)
     if execution == "temporal_ensemble":
         return np.ones(len(state[1]), dtype=bool)
     return state[1][:, 0] == 0
@@ -66,6 +72,7 @@ def add_chunks(state: ChunkState, chunks: np.ndarray, envs: np.ndarray, executio
     the action executed at a step is their weighted mean, a plan made k steps earlier weighing ``exp(-decay * (H - 1
     - k))`` (the oldest plan the most, as ACT's ``w_i = exp(-m i)`` with i = 0 the oldest).
     """
+    _check_execution(execution)
     sums, weights = state[0].copy(), state[1].copy()
     horizon = sums.shape[1]
     if execution == "open_loop":

@@ -290,3 +290,13 @@ def test_temporal_ensemble_envs_are_independent():
     state = add_chunks(state, np.concatenate([plan(2), plan(7)]), np.array([True, True]), "temporal_ensemble", decay)
     third, _ = pop_actions(state)
     assert third[:, 0] == pytest.approx([(3 * 1 + 12 * 0.5 + 21 * 0.25) / 1.75, 71.0])
+
+
+@pytest.mark.parametrize("call", ["needs_new_chunk", "add_chunks"])
+def test_unknown_execution_is_refused(call):
+    state = empty_chunk_state(1, 2, 1)
+    with pytest.raises(ValueError, match="chunk execution"):
+        if call == "needs_new_chunk":
+            needs_new_chunk(state, "closed_loop")
+        else:
+            add_chunks(state, np.zeros((1, 2, 1)), np.array([True]), "closed_loop", 0.0)
