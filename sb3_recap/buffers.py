@@ -9,6 +9,7 @@ import threading
 import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -61,16 +62,29 @@ class Episode:
 
 @contextlib.contextmanager
 def signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back (main thread, POSIX) while the block runs; they are delivered right after."""
-    can_block = hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread()
-    if not can_block:
+    """
+    Hold SIGINT and SIGTERM back (main thread) while the block runs; one that arrived is delivered right after.
+
+    Python handlers, not a signal mask: a process-directed signal may be delivered to any thread that does not block
+    it (torch's workers), so a mask on the main thread alone does not hold it back, and a mask left set by an
+    interrupt at the wrong moment would hold it back for good.
+    """
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    arrived: list[int] = []
+
+    def hold(number: int, _frame: Any) -> None:
+        arrived.append(number)
+
+    previous = {number: signal.signal(number, hold) for number in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        for number, handler in previous.items():
+            signal.signal(number, signal.SIG_DFL if handler is None else handler)  # None: a handler set outside Python
+        for number in dict.fromkeys(arrived):
+            signal.raise_signal(number)
 
 
 class EpisodeBuffer:

@@ -1,6 +1,7 @@
 """EpisodeBuffer (sb3_recap/buffers.py): filling, reading, and .npz files that survive crashes and refuse bad input."""
 
 import os
+import signal
 import zipfile
 
 import numpy as np
@@ -495,3 +496,33 @@ def test_version_1_file_without_paused_flags_loads(tmp_path):
     loaded = EpisodeBuffer.load(tmp_path / "old.npz")
     assert loaded.n_steps == buffer.n_steps and not loaded.paused.any()
     np.testing.assert_array_equal(loaded.observations, buffer.observations)
+
+
+# -- interrupts while an episode is appended ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_add_arrives_after_the_whole_episode_is_in(monkeypatch, number):
+    buffer = filled_buffer()
+    append = buffer._append
+
+    def append_with_a_signal_half_way(steps, episode, length):
+        signal.raise_signal(number)  # the handler runs now, in this thread, before the episode is appended
+        append(steps, episode, length)
+
+    monkeypatch.setattr(buffer, "_append", append_with_a_signal_half_way)
+    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt("term")))
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            buffer.add(make_episodes(1)[0])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert buffer.n_episodes == 4 and buffer.n_steps == 13  # stored whole, then interrupted
+    assert buffer.episode_lengths.sum() == len(buffer.actions)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are back
+
+
+def test_add_without_signals_leaves_the_handlers_alone():
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    filled_buffer()
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
