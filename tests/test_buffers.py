@@ -511,15 +511,21 @@ def test_a_signal_during_add_arrives_after_the_whole_episode_is_in(monkeypatch, 
         append(steps, episode, length)
 
     monkeypatch.setattr(buffer, "_append", append_with_a_signal_half_way)
-    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt("term")))
+
+    def interrupt(_number, _frame):
+        raise KeyboardInterrupt
+
+    # set both here: a test run started in the background may have been handed SIGINT ignored
+    previous = {name: signal.signal(name, interrupt) for name in (signal.SIGINT, signal.SIGTERM)}
     try:
         with pytest.raises(KeyboardInterrupt):
             buffer.add(make_episodes(1)[0])
+        assert signal.getsignal(number) is interrupt  # the handlers are back
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for name, handler in previous.items():
+            signal.signal(name, handler)
     assert buffer.n_episodes == 4 and buffer.n_steps == 13  # stored whole, then interrupted
     assert buffer.episode_lengths.sum() == len(buffer.actions)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are back
 
 
 def test_add_without_signals_leaves_the_handlers_alone():

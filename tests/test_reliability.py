@@ -50,7 +50,15 @@ def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop
     params = [f"{key}:{value}" for key, value in {**SMALL, "policy_gradient_steps": 200, "critic_gradient_steps": 200}.items()]
     command = [sys.executable, str(ROOT / "train.py"), "--algo", "recap", "--env", "RecapReach-v0", "-n", "1000000"]
     command += ["-f", str(tmp_path), "--seed", "0", "--eval-freq", "-1", "--save-replay-buffer", "-params", *params]
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # a shell that starts jobs in the background hands them SIGINT ignored, and Python then keeps it ignored:
+    # give the run the default disposition, as a terminal's Ctrl-C or a job scheduler would find it
+    process = subprocess.Popen(
+        command,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 120
     while monitor_episodes(tmp_path) < 12 and time.monotonic() < deadline and process.poll() is None:
         time.sleep(0.2)
