@@ -415,7 +415,7 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
             indicators = positive
         # The first layer, split by its inputs: the observation, indicator and flow-time terms are the same at every
         # Euler step of a sample, so they are computed once; each step multiplies only the moving chunk. This is
-        # velocity() rearranged, and about three times faster for one observation.
+        # velocity() rearranged, and 1.5x faster for one observation on this project's CPU.
         first, rest = self.velocity_net[0], self.velocity_net[1:]
         context_dim = features.shape[1] + self.indicator_embedding_dim
         weight_chunk = first.weight[:, context_dim : context_dim + self.chunk_dim].T
