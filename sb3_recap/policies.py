@@ -265,8 +265,8 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
     Acting integrates ``n_integration_steps`` Euler steps from noise with classifier-free guidance on the velocity,
     ``v = v_uncond + beta (v_cond - v_uncond)``; beta = 1 is plain conditioning (one net evaluation a step, not
     two). Deterministic acting starts from one fixed noise vector (zero, or a seeded draw with ``noise_seed``), so the
-    same observation always
-    gives the same action. Sampled chunks are not squashed; SB3's ``predict`` and RECAP clip to the action space.
+    same observation always gives the same action. Sampled chunks are not squashed; SB3's ``predict`` and RECAP clip
+    to the action space.
 
     :param observation_space: Box observation space.
     :param action_space: Box action space.
@@ -280,8 +280,8 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
     :param time_embedding_dim: size of the sinusoidal embedding of the flow time tau (even).
     :param noise_seed: where deterministic acting starts: None, the noise distribution's centre (zero); an int, a
         standard-normal draw with that seed. One draw is a typical noise vector, so starting every step from it
-        biases every action the same way: on the study's seed-0 RECAP+both model, 50 evaluation episodes succeeded
-        0.10 from seed 0's draw, 0.60 from zero (and 0.84 with fresh noise every step).
+        biases every action the same way: on a seed-0 RECAP+both flow model (a first study run, since redone), 50
+        evaluation episodes succeeded 0.10 from seed 0's draw, 0.60 from zero (and 0.84 with fresh noise every step).
     :param features_extractor_class: SB3 features extractor (flatten by default).
     :param features_extractor_kwargs: its keyword arguments.
     :param normalize_images: SB3's image normalisation flag.
