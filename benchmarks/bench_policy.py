@@ -19,6 +19,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch as th
+from bench_recap import collection_fps
 from reporting import report
 
 import sb3_recap  # noqa: F401
@@ -46,16 +47,6 @@ def predict_seconds(model: RECAP, observation: np.ndarray, calls: int) -> float:
     for _ in range(calls):
         _, state = model.predict(observation, state=state, deterministic=True)
     return (time.perf_counter() - start) / calls
-
-
-def collection_fps(model: RECAP, n_steps: int) -> float:
-    """Env steps per second of collect_rollouts alone, after a warm-up."""
-    model._setup_learn(n_steps, None)
-    callback = model._init_callback(None)
-    model.collect_rollouts(model.env, callback, 200)
-    start = time.perf_counter()
-    model.collect_rollouts(model.env, callback, n_steps)
-    return n_steps / (time.perf_counter() - start)
 
 
 def main() -> None:

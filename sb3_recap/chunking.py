@@ -7,14 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_recap.checks import check_choice
+
 CHUNK_EXECUTIONS = ("open_loop", "temporal_ensemble")
 
 ChunkState = tuple[np.ndarray, np.ndarray]
-
-
-def _check_execution(execution: str) -> None:
-    if execution not in CHUNK_EXECUTIONS:
-        raise ValueError(f"chunk execution must be one of {CHUNK_EXECUTIONS}, got {execution!r}")
 
 
 def chunk_targets(
@@ -58,7 +55,7 @@ def reset_chunk_state(state: ChunkState, envs: np.ndarray) -> ChunkState:
 
 def needs_new_chunk(state: ChunkState, execution: str) -> np.ndarray:
     """Which envs query the actor this step: open-loop, those whose chunk is used up; temporally ensembled, all."""
-    _check_execution(execution)
+    check_choice("chunk execution", execution, CHUNK_EXECUTIONS)
     if execution == "temporal_ensemble":
         return np.ones(len(state[1]), dtype=bool)
     return state[1][:, 0] == 0
@@ -72,7 +69,7 @@ def add_chunks(state: ChunkState, chunks: np.ndarray, envs: np.ndarray, executio
     the action executed at a step is their weighted mean, a plan made k steps earlier weighing ``exp(-decay * (H - 1
     - k))`` (the oldest plan the most, as ACT's ``w_i = exp(-m i)`` with i = 0 the oldest).
     """
-    _check_execution(execution)
+    check_choice("chunk execution", execution, CHUNK_EXECUTIONS)
     sums, weights = state[0].copy(), state[1].copy()
     horizon = sums.shape[1]
     if execution == "open_loop":

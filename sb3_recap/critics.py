@@ -9,6 +9,8 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_recap.checks import check_int
+
 DEFAULT_CRITIC_NET_ARCH = (128, 128)
 
 
@@ -38,10 +40,8 @@ class ValueEnsemble(nn.Module):
         learning_rate: float = 3e-4,
     ):
         super().__init__()
-        if not isinstance(n_critics, (int, np.integer)) or n_critics < 1:
-            raise ValueError(f"n_critics must be an integer >= 1, got {n_critics!r}")
-        if not isinstance(n_bins, (int, np.integer)) or n_bins < 2:
-            raise ValueError(f"n_bins must be an integer >= 2, got {n_bins!r}")
+        check_int("n_critics", n_critics)
+        check_int("n_bins", n_bins, minimum=2)
         self.observation_dim = int(observation_dim)
         self.n_critics = int(n_critics)
         self.n_bins = int(n_bins)

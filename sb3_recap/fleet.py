@@ -5,10 +5,10 @@ from __future__ import annotations
 import heapq
 from typing import Any
 
-import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
+from sb3_recap.checks import check_int
 from sb3_recap.wrappers import InterventionWrapper
 
 
@@ -30,8 +30,7 @@ class Fleet(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, n_humans: int):
         super().__init__(venv)
-        if not isinstance(n_humans, (int, np.integer)) or n_humans < 1:
-            raise ValueError(f"n_humans must be an integer >= 1, got {n_humans!r}")
+        check_int("n_humans", n_humans)
         if not all(venv.env_is_wrapped(InterventionWrapper)):
             raise ValueError("every robot of a Fleet must be wrapped in InterventionWrapper(trigger='requests')")
         if any(trigger != "requests" for trigger in venv.get_attr("trigger")):

@@ -10,17 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_recap.checks import check_choice, check_fraction
+
 POSITIVE = 1
 NEGATIVE = 0
 DISCARDED = -1
 
 LABELING_MODES = ("trajectory", "failure_point")
 SUCCESS_LABELS = ("advantage", "all_positive")
-
-
-def _check_fraction(name: str, value: float) -> None:
-    if not (np.isfinite(value) and 0.0 < value < 1.0):
-        raise ValueError(f"{name} must lie strictly between 0 and 1, got {value!r}")
 
 
 def step_count_rewards(length: int, success: bool, failure_cost: float) -> np.ndarray:
@@ -150,7 +147,7 @@ def binarize_advantages(
     :param eligible: boolean mask of the steps that take part (others come back False); all by default.
     :return: the indicator (bool, shape (N,)) and epsilon, the largest advantage left negative (-inf if none).
     """
-    _check_fraction("positive_fraction", positive_fraction)
+    check_fraction("positive_fraction", positive_fraction)
     advantages = np.asarray(advantages, dtype=np.float64)
     if not np.all(np.isfinite(advantages)):
         raise ValueError("advantages contain NaN or inf: the values or returns are broken")
@@ -270,10 +267,8 @@ def label_steps(
     :param failure_point_smoothing: moving-average window applied to the values before taking K (None: off).
     :return: int8 labels of shape (N,).
     """
-    if labeling not in LABELING_MODES:
-        raise ValueError(f"labeling must be one of {LABELING_MODES}, got {labeling!r}")
-    if success_labels not in SUCCESS_LABELS:
-        raise ValueError(f"success_labels must be one of {SUCCESS_LABELS}, got {success_labels!r}")
+    check_choice("labeling", labeling, LABELING_MODES)
+    check_choice("success_labels", success_labels, SUCCESS_LABELS)
     labels = np.where(np.asarray(indicator, dtype=bool), POSITIVE, NEGATIVE).astype(np.int8)
     if labeling == "failure_point":
         episode_of_step, position, _ = episode_layout(episode_starts, episode_lengths)

@@ -15,18 +15,14 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_recap.checks import check_guidance, check_int
+
 # Indicator tokens fed to the actor's embedding.
 INDICATOR_NEGATIVE = 0
 INDICATOR_POSITIVE = 1
 INDICATOR_DROPPED = 2  # the unconditional model (indicator dropout, and the other half of guidance)
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-
-
-def _check_guidance(value: float) -> float:
-    if not (float(value) >= 1.0):
-        raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {value!r}")
-    return float(value)
 
 
 class IndicatorConditionedPolicy(BasePolicy):
@@ -67,14 +63,15 @@ class IndicatorConditionedPolicy(BasePolicy):
         )
         if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
             raise ValueError(f"{type(self).__name__} needs a flat Box action space, got {action_space}")
-        if isinstance(action_chunk, bool) or not isinstance(action_chunk, int) or action_chunk < 1:
-            raise ValueError(f"action_chunk must be an integer >= 1, got {action_chunk!r}")
+        check_int("action_chunk", action_chunk)
         self.net_arch = [256, 256] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.indicator_embedding_dim = indicator_embedding_dim
         self.guidance = guidance
         self.action_chunk = action_chunk
         self.action_dim = int(action_space.shape[0])
+        self.features_extractor = self.make_features_extractor()
+        self.indicator_embedding = nn.Embedding(3, self.indicator_embedding_dim)
 
     @property
     def guidance(self) -> float:
@@ -82,7 +79,7 @@ class IndicatorConditionedPolicy(BasePolicy):
 
     @guidance.setter
     def guidance(self, value: float) -> None:
-        self._guidance = _check_guidance(value)
+        self._guidance = check_guidance(value)
 
     @property
     def chunk_dim(self) -> int:
@@ -198,8 +195,6 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
-        self.features_extractor = self.make_features_extractor()
-        self.indicator_embedding = nn.Embedding(3, self.indicator_embedding_dim)
         input_dim = self.features_extractor.features_dim + self.indicator_embedding_dim
         self.trunk = nn.Sequential(*create_mlp(input_dim, -1, self.net_arch, self.activation_fn))
         last = self.net_arch[-1] if self.net_arch else input_dim
@@ -235,7 +230,7 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
 
     def guided_gaussian(self, observations: PyTorchObs, guidance: float | None = None) -> tuple[th.Tensor, th.Tensor]:
         """Mean and standard deviation of the guided "positive" distribution (beta = ``guidance``)."""
-        beta = self.guidance if guidance is None else _check_guidance(guidance)
+        beta = self.guidance if guidance is None else check_guidance(guidance)
         batch = len(observations)
         positive = th.full((batch,), INDICATOR_POSITIVE, dtype=th.long, device=self.device)
         mean_c, log_std_c = self.gaussian(observations, positive)
@@ -323,10 +318,8 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
             optimizer_class,
             optimizer_kwargs,
         )
-        if isinstance(n_integration_steps, bool) or not isinstance(n_integration_steps, int) or n_integration_steps < 1:
-            raise ValueError(f"n_integration_steps must be an integer >= 1, got {n_integration_steps!r}")
-        if isinstance(time_embedding_dim, bool) or not isinstance(time_embedding_dim, int) or time_embedding_dim < 2:
-            raise ValueError(f"time_embedding_dim must be an even integer >= 2, got {time_embedding_dim!r}")
+        check_int("n_integration_steps", n_integration_steps)
+        check_int("time_embedding_dim", time_embedding_dim, minimum=2)
         if time_embedding_dim % 2:
             raise ValueError(f"time_embedding_dim must be an even integer >= 2, got {time_embedding_dim!r}")
         self.n_integration_steps = n_integration_steps
@@ -337,13 +330,12 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
-        self.features_extractor = self.make_features_extractor()
-        self.indicator_embedding = nn.Embedding(3, self.indicator_embedding_dim)
         input_dim = self.features_extractor.features_dim + self.indicator_embedding_dim + self.chunk_dim
         input_dim += self.time_embedding_dim
         self.velocity_net = nn.Sequential(*create_mlp(input_dim, self.chunk_dim, self.net_arch, self.activation_fn))
         half = self.time_embedding_dim // 2
-        # log-spaced frequencies, 1 to 100 rad per unit of tau: a buffer, so it moves with .to() and is saved
+        # log-spaced frequencies, 1 to 100 rad per unit of tau: a buffer, so it moves with .to(); like fixed_noise it is
+        # not in the state dict, being rebuilt from the constructor parameters
         self.register_buffer("time_frequencies", th.logspace(0.0, 2.0, half), persistent=False)
         if self.noise_seed is None:
             fixed_noise = th.zeros(self.chunk_dim)
@@ -401,10 +393,9 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
         :param guidance: beta; default the policy's.
         :param n_integration_steps: Euler steps; default the policy's.
         """
-        beta = self.guidance if guidance is None else _check_guidance(guidance)
+        beta = self.guidance if guidance is None else check_guidance(guidance)
         n_steps = self.n_integration_steps if n_integration_steps is None else n_integration_steps
-        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
-            raise ValueError(f"n_integration_steps must be an integer >= 1, got {n_integration_steps!r}")
+        check_int("n_integration_steps", n_steps)
         guided = beta != 1.0
         features = self.extract_features(observations, self.features_extractor)
         positive = th.full((len(noise),), INDICATOR_POSITIVE, dtype=th.long, device=noise.device)

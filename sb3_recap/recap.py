@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_recap import calibration, chunking, metrics
 from sb3_recap import labeling as labeling_module
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
+from sb3_recap.checks import check_choice, check_fraction, check_guidance, check_int
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 from sb3_recap.files import atomic_path
 from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy, FlowMatchingPolicy, IndicatorConditionedPolicy
@@ -37,24 +38,6 @@ INTERVENTION_MODES = ("none", "passive", "requests")
 THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
 FAILURE_MARGINS = ("hard", "soft")
 VALUE_TRAINING_DATA = ("all", "success")
-
-
-def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-
-
-def _check_fraction(name: str, value: float, low_open: bool = True, high_open: bool = True) -> None:
-    low_ok = value > 0 if low_open else value >= 0
-    high_ok = value < 1 if high_open else value <= 1
-    if not (np.isfinite(value) and low_ok and high_ok):
-        interval = ("(" if low_open else "[") + "0, 1" + (")" if high_open else "]")
-        raise ValueError(f"{name} must lie in {interval}, got {value!r}")
-
-
-def _check_positive_int(name: str, value: Any, allow_zero: bool = False) -> None:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < (0 if allow_zero else 1):
-        raise ValueError(f"{name} must be an integer >= {0 if allow_zero else 1}, got {value!r}")
 
 
 class RECAP(BaseAlgorithm):
@@ -197,38 +180,37 @@ class RECAP(BaseAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        _check_positive_int("n_steps", n_steps)
-        _check_positive_int("batch_size", batch_size)
-        _check_positive_int("policy_gradient_steps", policy_gradient_steps, allow_zero=True)
-        _check_positive_int("critic_gradient_steps", critic_gradient_steps, allow_zero=True)
-        _check_positive_int("pretrain_gradient_steps", pretrain_gradient_steps, allow_zero=True)
+        check_int("n_steps", n_steps)
+        check_int("batch_size", batch_size)
+        check_int("policy_gradient_steps", policy_gradient_steps, minimum=0)
+        check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
+        check_int("pretrain_gradient_steps", pretrain_gradient_steps, minimum=0)
         if relabel_steps is not None:
-            _check_positive_int("relabel_steps", relabel_steps)
-        _check_positive_int("n_critics", n_critics)
-        _check_positive_int("n_demo_episodes", n_demo_episodes, allow_zero=True)
-        _check_fraction("positive_fraction", positive_fraction)
-        _check_fraction("indicator_dropout", indicator_dropout, low_open=False)
+            check_int("relabel_steps", relabel_steps)
+        check_int("n_critics", n_critics)
+        check_int("n_demo_episodes", n_demo_episodes, minimum=0)
+        check_fraction("positive_fraction", positive_fraction)
+        check_fraction("indicator_dropout", indicator_dropout, low_open=False)
         if advantage_n_steps is not None:
-            _check_positive_int("advantage_n_steps", advantage_n_steps)
+            check_int("advantage_n_steps", advantage_n_steps)
         if not (np.isfinite(failure_cost) and failure_cost >= 0):
             raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
-        if not (float(guidance) >= 1.0):
-            raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {guidance!r}")
-        _check_positive_int("action_chunk", action_chunk)
-        _check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
+        check_guidance(guidance)
+        check_int("action_chunk", action_chunk)
+        check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
         if not (np.isfinite(temporal_ensemble_decay) and temporal_ensemble_decay >= 0):
             raise ValueError(f"temporal_ensemble_decay must be finite and >= 0, got {temporal_ensemble_decay!r}")
         for name in ("guidance", "action_chunk"):
             if name in (policy_kwargs or {}):
                 raise ValueError(f"set {name} as RECAP's own argument, not in policy_kwargs (RECAP passes it to the policy)")
-        _check_choice("labeling", labeling, labeling_module.LABELING_MODES)
-        _check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
-        _check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
-        _check_choice("value_training_data", value_training_data, VALUE_TRAINING_DATA)
+        check_choice("labeling", labeling, labeling_module.LABELING_MODES)
+        check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
+        check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
+        check_choice("value_training_data", value_training_data, VALUE_TRAINING_DATA)
         if failure_point_smoothing is not None:
-            _check_positive_int("failure_point_smoothing", failure_point_smoothing)
-        _check_positive_int("margin_steps", margin_steps, allow_zero=True)
-        _check_fraction("margin_decay", margin_decay)
+            check_int("failure_point_smoothing", failure_point_smoothing)
+        check_int("margin_steps", margin_steps, minimum=0)
+        check_fraction("margin_decay", margin_decay)
         if intervention not in INTERVENTION_MODES:
             raise ValueError(f"intervention must be one of {INTERVENTION_MODES}, got {intervention!r}")
         if intervention == "requests" and expert is None:
@@ -237,12 +219,12 @@ class RECAP(BaseAlgorithm):
             isinstance(threshold, (int, float)) and not isinstance(threshold, bool) and threshold >= 0
         ):
             raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
-        _check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
-        _check_fraction("target_request_rate", target_request_rate)
-        _check_fraction("target_false_negative_rate", target_false_negative_rate)
-        _check_positive_int("failure_horizon", failure_horizon)
+        check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
+        check_fraction("target_request_rate", target_request_rate)
+        check_fraction("target_false_negative_rate", target_false_negative_rate)
+        check_int("failure_horizon", failure_horizon)
         if max_episode_steps is not None:
-            _check_positive_int("max_episode_steps", max_episode_steps)
+            check_int("max_episode_steps", max_episode_steps)
         if demonstration_labels not in ("advantage", "positive"):
             raise ValueError(f"demonstration_labels must be 'advantage' or 'positive', got {demonstration_labels!r}")
 

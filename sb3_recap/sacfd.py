@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_recap.calibration import threshold_for_request_rate
 from sb3_recap.callbacks import HumanEffortCallback
+from sb3_recap.checks import check_fraction, check_int
 from sb3_recap.wrappers import InterventionWrapper
 
 
@@ -129,18 +130,15 @@ class SACfD(SAC):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ):
-        if not isinstance(n_demo_episodes, (int, np.integer)) or n_demo_episodes < 0:
-            raise ValueError(f"n_demo_episodes must be an integer >= 0, got {n_demo_episodes!r}")
+        check_int("n_demo_episodes", n_demo_episodes, minimum=0)
         replay_buffer_class = replay_buffer_class or MixedReplayBuffer
         if not issubclass(replay_buffer_class, MixedReplayBuffer):
             raise ValueError(f"SACfD needs a MixedReplayBuffer (sub)class, got {replay_buffer_class.__name__}")
         replay_buffer_kwargs = {"demonstration_fraction": demonstration_fraction, **(replay_buffer_kwargs or {})}
         if intervention not in ("passive", "requests"):
             raise ValueError(f"intervention must be 'passive' or 'requests', got {intervention!r}")
-        if not (np.isfinite(target_request_rate) and 0.0 < target_request_rate < 1.0):
-            raise ValueError(f"target_request_rate must lie strictly between 0 and 1, got {target_request_rate!r}")
-        if not isinstance(request_window, (int, np.integer)) or request_window < 10:
-            raise ValueError(f"request_window must be an integer >= 10, got {request_window!r}")
+        check_fraction("target_request_rate", target_request_rate)
+        check_int("request_window", request_window, minimum=10)
         self.intervention = intervention
         self.target_request_rate = float(target_request_rate)
         self.request_window = int(request_window)

@@ -52,6 +52,14 @@ def filled_buffer(seed=0):
     return buffer
 
 
+def assert_episodes_equal(stored, original):
+    """Same steps and the same per-episode facts."""
+    for name in STEP_FIELDS:
+        np.testing.assert_array_equal(getattr(stored, name), getattr(original, name), err_msg=name)
+    facts = ("success", "truncated", "source", "iteration")
+    assert [getattr(stored, fact) for fact in facts] == [getattr(original, fact) for fact in facts]
+
+
 def assert_buffers_equal(a, b):
     assert (a.observation_dim, a.action_dim) == (b.observation_dim, b.action_dim)
     assert (a.n_episodes, a.n_steps) == (b.n_episodes, b.n_steps)
@@ -126,14 +134,7 @@ def test_episode_round_trip(index):
     original, stored = episodes[index], buffer.episode(index)
     assert isinstance(stored, Episode)
     assert len(stored) == len(original)
-    for name in STEP_FIELDS:
-        np.testing.assert_array_equal(getattr(stored, name), getattr(original, name), err_msg=name)
-    assert (stored.success, stored.truncated, stored.source, stored.iteration) == (
-        original.success,
-        original.truncated,
-        original.source,
-        original.iteration,
-    )
+    assert_episodes_equal(stored, original)
 
 
 def test_add_casts_dtypes():
@@ -167,15 +168,7 @@ def test_subset_copies_the_chosen_episodes(episodes):
     assert subset.n_episodes == len(episodes)
     assert subset.n_steps == int(sum(buffer.episode_lengths[i] for i in episodes))
     for new_index, old_index in enumerate(episodes):
-        original, copied = buffer.episode(old_index), subset.episode(new_index)
-        for name in STEP_FIELDS:
-            np.testing.assert_array_equal(getattr(copied, name), getattr(original, name), err_msg=name)
-        assert (copied.success, copied.truncated, copied.source, copied.iteration) == (
-            original.success,
-            original.truncated,
-            original.source,
-            original.iteration,
-        )
+        assert_episodes_equal(subset.episode(new_index), buffer.episode(old_index))
     subset.add(make_episodes(1)[0])  # a subset is a buffer like any other
     assert subset.n_episodes == len(episodes) + 1
     assert buffer.n_episodes == 3  # and the original is untouched

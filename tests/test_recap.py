@@ -476,20 +476,27 @@ def test_flow_policy_learns_saves_and_loads_identical_samples(tmp_path):
     assert np.ptp(stochastic, axis=0).max() > 0
 
 
+def collect_recording_queries(model, monkeypatch, n_steps):
+    """Collect n_steps env steps; return the env-step count at each time the actor was asked for chunks."""
+    model.set_logger(configure(None, []))
+    model._setup_learn(0)
+    asked_at = []
+    predict_chunk = model.policy.predict_chunk
+
+    def recorded(observations, deterministic=False):
+        asked_at.append(model.num_timesteps)
+        return predict_chunk(observations, deterministic)
+
+    monkeypatch.setattr(model.policy, "predict_chunk", recorded)
+    model.collect_rollouts(model.env, model._init_callback(None), n_steps)
+    return asked_at
+
+
 @pytest.mark.parametrize("policy", ["MlpPolicy", "FlowMlpPolicy"])
 @pytest.mark.parametrize("execution, calls_per_step", [("open_loop", 1 / 3), ("temporal_ensemble", 1.0)])
 def test_chunks_are_executed_open_loop_or_ensembled(policy, execution, calls_per_step, monkeypatch):
     model = fast_model(policy=policy, action_chunk=3, chunk_execution=execution, expert=None, n_demo_episodes=0)
-    model.set_logger(configure(None, []))
-    model._setup_learn(0)
-    queried = []
-    predict_chunk = model.policy.predict_chunk
-    monkeypatch.setattr(
-        model.policy,
-        "predict_chunk",
-        lambda obs, deterministic=False: queried.append(len(obs)) or predict_chunk(obs, deterministic),
-    )
-    model.collect_rollouts(model.env, model._init_callback(None), 300)
+    queried = collect_recording_queries(model, monkeypatch, 300)
     buffer = model.episode_buffer
     finished_steps = buffer.n_steps + len(model._in_progress[0]["actions"])
     # a new episode replans at once, so open-loop asks at most once per 3 steps plus once per episode
@@ -547,16 +554,7 @@ def test_bad_flow_and_chunk_arguments(kwargs, message):
 
 def test_a_human_takeover_starts_a_new_plan(monkeypatch):
     model = fast_model(action_chunk=5, n_demo_episodes=0, intervention="passive")
-    model.set_logger(configure(None, []))
-    model._setup_learn(0)
-    asked_at = []
-    predict_chunk = model.policy.predict_chunk
-    monkeypatch.setattr(
-        model.policy,
-        "predict_chunk",
-        lambda obs, deterministic=False: asked_at.append(model.num_timesteps) or predict_chunk(obs, deterministic),
-    )
-    model.collect_rollouts(model.env, model._init_callback(None), 600)
+    asked_at = collect_recording_queries(model, monkeypatch, 600)
     buffer = model.episode_buffer  # one env and no demonstrations: stored step i is env step i
     human = buffer.interventions | buffer.paused
     first_of_episode = np.zeros(buffer.n_steps, dtype=bool)

@@ -1,0 +1,45 @@
+"""Argument checks shared by the algorithms, policies and wrappers: one clear ValueError naming what was allowed."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def check_int(name: str, value: Any, minimum: int = 1) -> None:
+    """
+    :raises ValueError: unless ``value`` is an integer (not a bool) >= ``minimum``.
+    """
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    """
+    :raises ValueError: unless ``value`` is one of ``allowed``.
+    """
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+def check_fraction(name: str, value: float, low_open: bool = True, high_open: bool = True) -> None:
+    """
+    :raises ValueError: unless ``value`` is finite and lies in the interval between 0 and 1 (open or closed ends).
+    """
+    low_ok = value > 0 if low_open else value >= 0
+    high_ok = value < 1 if high_open else value <= 1
+    if not (np.isfinite(value) and low_ok and high_ok):
+        interval = ("(" if low_open else "[") + "0, 1" + (")" if high_open else "]")
+        raise ValueError(f"{name} must lie in {interval}, got {value!r}")
+
+
+def check_guidance(value: Any) -> float:
+    """
+    The classifier-free guidance weight as a float.
+
+    :raises ValueError: unless ``value`` >= 1 (1 is plain conditioning).
+    """
+    if not (float(value) >= 1.0):
+        raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {value!r}")
+    return float(value)
