@@ -143,6 +143,11 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
     make a precision non-positive it is floored at ``min_guided_precision_ratio`` times the conditional one.
     With ``action_chunk`` H > 1 the Gaussian is over the H future actions (diagonal).
 
+    With ``censored_likelihood`` (the default) an action component stored at a bound of the action space counts as
+    censored: its likelihood is the Gaussian's mass beyond the bound, not its density at it (a Tobit model). The env
+    clips every action, so a stored 1.0 means "1.0 or more"; the plain density would read it as exactly 1.0 and pull
+    the mean of noisy, often-clipped actions (a human's, or the robot's own samples) towards zero: a slow policy.
+
     :param observation_space: Box observation space.
     :param action_space: Box action space.
     :param lr_schedule: learning-rate schedule of the optimizer.
@@ -152,6 +157,7 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
     :param guidance: guidance weight beta >= 1 (1: plain conditioning).
     :param action_chunk: future actions predicted per observation (RECAP's ``action_chunk``).
     :param min_guided_precision_ratio: floor of the guided precision, relative to the conditional precision.
+    :param censored_likelihood: treat action components at the action space's bounds as censored (clipped), see above.
     :param features_extractor_class: SB3 features extractor (flatten by default).
     :param features_extractor_kwargs: its keyword arguments.
     :param normalize_images: SB3's image normalisation flag.
@@ -170,6 +176,7 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
         guidance: float = 1.0,
         action_chunk: int = 1,
         min_guided_precision_ratio: float = 0.1,
+        censored_likelihood: bool = True,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
@@ -192,6 +199,7 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
             optimizer_kwargs,
         )
         self.min_guided_precision_ratio = min_guided_precision_ratio
+        self.censored_likelihood = bool(censored_likelihood)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -204,7 +212,7 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(min_guided_precision_ratio=self.min_guided_precision_ratio)
+        data.update(min_guided_precision_ratio=self.min_guided_precision_ratio, censored_likelihood=self.censored_likelihood)
         return data
 
     def gaussian(self, observations: PyTorchObs, indicators: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -214,10 +222,31 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
         log_std = self.log_std_head(latent).clamp(LOG_STD_MIN, LOG_STD_MAX)
         return self.mean_head(latent), log_std
 
+    def component_log_likelihood(self, mean: th.Tensor, log_std: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        Per-component log-likelihood of flattened action chunks, shape (batch, chunk_dim): the Gaussian density, or
+        with ``censored_likelihood`` the Gaussian's log mass beyond the bound for components stored at a bound.
+        """
+        log_density = th.distributions.Normal(mean, log_std.exp()).log_prob(actions)
+        if not self.censored_likelihood:
+            return log_density
+        low, high = self._bounds(actions)
+        # log P(a <= low) = log Phi((low - mean) / std) and log P(a >= high) = log Phi((mean - high) / std)
+        inverse_std = th.exp(-log_std)
+        log_below = th.special.log_ndtr((low - mean) * inverse_std)
+        log_above = th.special.log_ndtr((mean - high) * inverse_std)
+        return th.where(actions <= low, log_below, th.where(actions >= high, log_above, log_density))
+
+    def _bounds(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        # the action space's bounds repeated over the chunk; infinite bounds never censor
+        low = th.as_tensor(self.action_space.low, dtype=actions.dtype, device=actions.device).repeat(self.action_chunk)
+        high = th.as_tensor(self.action_space.high, dtype=actions.dtype, device=actions.device).repeat(self.action_chunk)
+        return low, high
+
     def log_prob(self, observations: PyTorchObs, actions: th.Tensor, indicators: th.Tensor) -> th.Tensor:
         """Log-likelihood of (flattened) action chunks under ``pi(a | s, I)``, shape (batch,)."""
         mean, log_std = self.gaussian(observations, indicators)
-        return th.distributions.Normal(mean, log_std.exp()).log_prob(actions).sum(dim=-1)
+        return self.component_log_likelihood(mean, log_std, actions).sum(dim=-1)
 
     def imitation_loss(
         self, observations: PyTorchObs, action_chunks: th.Tensor, valid: th.Tensor, indicators: th.Tensor
@@ -225,7 +254,7 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
         """Negative log-likelihood of each chunk's existing steps (for ``action_chunk=1``: ``-log_prob``)."""
         mean, log_std = self.gaussian(observations, indicators)
         batch = len(action_chunks)
-        log_prob = th.distributions.Normal(mean, log_std.exp()).log_prob(action_chunks.reshape(batch, -1))
+        log_prob = self.component_log_likelihood(mean, log_std, action_chunks.reshape(batch, -1))
         return -self._mean_over_valid(log_prob.reshape(batch, self.action_chunk, self.action_dim).sum(dim=-1), valid)
 
     def guided_gaussian(self, observations: PyTorchObs, guidance: float | None = None) -> tuple[th.Tensor, th.Tensor]:

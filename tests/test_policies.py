@@ -212,7 +212,7 @@ def test_stochastic_predict_samples_the_guided_gaussian():
 
 
 def test_log_prob_is_the_diagonal_gaussian_log_density():
-    policy = make_policy()
+    policy = make_policy(censored_likelihood=False)
     obs = observations(5)
     indicators = th.tensor([0, 1, 2, 1, 0])
     actions = th.randn(5, ACT_DIM)
@@ -222,6 +222,55 @@ def test_log_prob_is_the_diagonal_gaussian_log_density():
         got = policy.log_prob(obs, actions, indicators)
     assert got.shape == (5,)
     assert th.allclose(got, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("action_space", [ACTION_SPACE, BOUNDED])
+def test_censored_log_prob_uses_the_mass_beyond_a_bound(action_space):
+    policy = make_policy(action_space=action_space)
+    assert policy.censored_likelihood  # the default
+    low, high = th.as_tensor(action_space.low), th.as_tensor(action_space.high)
+    obs = observations(6, seed=1)
+    indicators = th.tensor([0, 1, 2, 1, 0, 2])
+    inside = low + (high - low) * th.rand(6, ACT_DIM)
+    at_bound = th.rand(6, ACT_DIM) < 0.5
+    actions = th.where(at_bound, th.where(th.rand(6, ACT_DIM) < 0.5, low, high), inside)
+    with th.no_grad():
+        mean, log_std = policy.gaussian(obs, indicators)
+        normal = th.distributions.Normal(mean.double(), log_std.exp().double())
+        density = normal.log_prob(actions.double())
+        below = th.log(normal.cdf(low.double()))  # P(a <= low)
+        above = th.log(1 - normal.cdf(high.double()))  # P(a >= high)
+        expected = th.where(actions == low, below, th.where(actions == high, above, density)).sum(-1)
+        got = policy.log_prob(obs, actions, indicators)
+    assert at_bound.any() and (~at_bound).any()
+    assert th.allclose(got.double(), expected, atol=1e-4)
+
+
+@pytest.mark.parametrize("censored_likelihood", [True, False])
+def test_fit_on_clipped_noisy_actions(censored_likelihood):
+    """
+    An expert's action 0.6 plus N(0, 1) noise, clipped to [-1, 1] as the env does: about a third of the
+    components sit at a bound. The censored fit recovers the expert's 0.6; the plain density fits the clipped
+    actions' own mean, which clipping pulls towards zero (a slow policy).
+    """
+    policy = make_policy(seed=0, learning_rate=1e-2, censored_likelihood=censored_likelihood)
+    rng = np.random.default_rng(0)
+    n, expert_action = 4096, 0.6
+    clipped = np.clip(expert_action + rng.normal(size=(n, ACT_DIM)), -1.0, 1.0).astype(np.float32)
+    obs, actions, indicators = th.zeros(n, OBS_DIM), th.as_tensor(clipped), tokens(INDICATOR_POSITIVE, n)
+    for _ in range(400):
+        loss = -policy.log_prob(obs, actions, indicators).mean()
+        policy.optimizer.zero_grad()
+        loss.backward()
+        policy.optimizer.step()
+    with th.no_grad():
+        mean, log_std = policy.gaussian(obs[:1], indicators[:1])
+    if censored_likelihood:
+        np.testing.assert_allclose(mean.numpy(), expert_action, atol=0.1)
+        np.testing.assert_allclose(log_std.exp().numpy(), 1.0, atol=0.15)
+    else:
+        np.testing.assert_allclose(mean.numpy()[0], clipped.mean(axis=0), atol=0.05)
+        assert clipped.mean() < expert_action - 0.15  # the bias the censored fit removes
 
 
 @pytest.mark.parametrize(("bias", "expected"), [(10.0, LOG_STD_MAX), (-10.0, LOG_STD_MIN)])
@@ -307,6 +356,7 @@ def test_save_load_round_trip(tmp_path):
         indicator_embedding_dim=8,
         guidance=2.5,
         min_guided_precision_ratio=0.3,
+        censored_likelihood=False,
     )
     with th.no_grad():  # weights that differ from any fresh initialisation
         for parameter in policy.parameters():
@@ -321,6 +371,7 @@ def test_save_load_round_trip(tmp_path):
     assert loaded.indicator_embedding_dim == 8
     assert loaded.guidance == 2.5
     assert loaded.min_guided_precision_ratio == 0.3
+    assert loaded.censored_likelihood is False
     assert linear_shapes(loaded.trunk) == linear_shapes(policy.trunk) == [(OBS_DIM + 8, 32), (32, 16)]
     assert [type(layer) for layer in loaded.trunk] == [type(layer) for layer in policy.trunk]
     batch = np.random.default_rng(5).normal(size=(6, OBS_DIM)).astype(np.float32)
