@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_recap.checks import check_bool, check_int
 from sb3_recap.files import atomic_path
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
@@ -32,6 +33,28 @@ EPISODE_FIELDS = (
 # Where an episode came from: collected by the robot (with any corrections) or a full demonstration.
 SOURCE_ROLLOUT = 0
 SOURCE_DEMONSTRATION = 1
+SOURCES = (SOURCE_ROLLOUT, SOURCE_DEMONSTRATION)
+
+# The dtype kind of every field as save writes it ("f" floating point, "iu" integer, "b" bool). Flags must be bool
+# arrays: a float or string flag read with bool() would turn 0.1 or "False" into True.
+FIELD_KINDS = {
+    "observations": "f",
+    "actions": "f",
+    "rewards": "f",
+    "interventions": "b",
+    "attention": "b",
+    "help_requested": "b",
+    "paused": "b",
+    "distances": "f",
+    "episode_starts": "iu",
+    "episode_lengths": "iu",
+    "successes": "b",
+    "truncations": "b",
+    "sources": "iu",
+    "iterations": "iu",
+    "initial_distances": "f",
+}
+KIND_NAMES = {"f": "floating point", "iu": "integer", "b": "bool"}
 
 
 @dataclass
@@ -119,6 +142,12 @@ class EpisodeBuffer:
         length = len(episode)
         if length == 0:
             raise ValueError("cannot store an episode with no steps")
+        check_bool("episode success", episode.success)
+        check_bool("episode truncated", episode.truncated)
+        source = episode.source
+        if not isinstance(source, (int, np.integer)) or isinstance(source, bool) or source not in SOURCES:
+            raise ValueError(f"episode source must be SOURCE_ROLLOUT or SOURCE_DEMONSTRATION {SOURCES}, got {source!r}")
+        check_int("episode iteration", episode.iteration, minimum=0)
         expected = {
             "observations": (length, self.observation_dim),
             "actions": (length, self.action_dim),
@@ -251,9 +280,12 @@ class EpisodeBuffer:
     @classmethod
     def load(cls, path: str | pathlib.Path) -> EpisodeBuffer:
         """
-        Read a buffer written by :meth:`save` (``allow_pickle=False``).
+        Read a buffer written by :meth:`save` (``allow_pickle=False``), checking every field before anything is
+        stored: the dtype and shape of each, finite observations, actions and rewards, episode lengths >= 1 that sum
+        to the steps held, starts where the episode before ends, bool flags, known sources, iterations >= 0.
 
-        :raises ValueError: naming the file, when it is not a readable sb3_recap episode buffer of this version.
+        :raises ValueError: naming the file (and the field, with what was expected and found), when it is not a
+            readable, consistent sb3_recap episode buffer of a version this sb3_recap reads.
         """
         path = pathlib.Path(path)
         if not path.exists() and path.with_name(path.name + ".npz").exists():
@@ -271,25 +303,10 @@ class EpisodeBuffer:
                 contents = {name: archive[name] for name in archive.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
             raise ValueError(f"{path} is not a readable .npz episode buffer ({error})") from error
-        if str(contents.get("format", "")) != FORMAT_NAME:
-            raise ValueError(f"{path} is not an sb3_recap episode buffer (expected format {FORMAT_NAME!r})")
-        if "version" not in contents:
-            raise ValueError(f"{path} lacks the fields ['version'] of an episode buffer")
-        version = int(contents["version"])
-        if version not in READABLE_VERSIONS:
-            raise ValueError(f"{path} has episode-buffer version {version}; this sb3_recap reads versions {READABLE_VERSIONS}")
-        if version == 1 and "actions" in contents:
-            contents["paused"] = np.zeros(len(contents["actions"]), dtype=bool)
-        missing = [name for name in STEP_FIELDS + EPISODE_FIELDS + ("dims",) if name not in contents]
-        if missing:
-            raise ValueError(f"{path} lacks the fields {missing} of an episode buffer")
-        buffer = cls(*(int(x) for x in contents["dims"]))
-        lengths = contents["episode_lengths"]
-        if lengths.sum() != len(contents["actions"]) or np.any(lengths < 1):
-            n_steps = len(contents["actions"])
-            raise ValueError(f"{path} is inconsistent: episode lengths sum to {lengths.sum()}, but it holds {n_steps} steps")
+        observation_dim, action_dim = _check_contents(path, contents)
+        buffer = cls(observation_dim, action_dim)
         for start, length, success, truncated, source, iteration, initial_distance in zip(
-            contents["episode_starts"], lengths, *(contents[name] for name in EPISODE_FIELDS[2:]), strict=True
+            *(contents[name] for name in EPISODE_FIELDS), strict=True
         ):
             steps = {name: contents[name][start : start + length] for name in STEP_FIELDS}
             buffer.add(
@@ -303,3 +320,99 @@ class EpisodeBuffer:
                 )
             )
         return buffer
+
+
+def _describe(value: np.ndarray) -> str:
+    shown = f", {value.tolist()!r}" if value.size <= 4 else ""
+    return f"dtype {value.dtype}, shape {value.shape}{shown}"
+
+
+def _invalid(path: pathlib.Path, name: str, problem: str) -> ValueError:
+    return ValueError(f"{path} is not a valid episode buffer: field {name!r} {problem}")
+
+
+def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tuple[int, int]:
+    """
+    Check the arrays of an episode-buffer file (a version 1 file gets its all-False ``paused`` flags here).
+
+    :return: the observation and action sizes.
+    :raises ValueError: naming the file and the first field that is not as :meth:`EpisodeBuffer.save` writes it.
+    """
+    format_name = contents.get("format")
+    if format_name is None or format_name.shape != () or format_name.dtype.kind != "U" or str(format_name) != FORMAT_NAME:
+        found = "none" if format_name is None else _describe(format_name)
+        raise ValueError(f"{path} is not an sb3_recap episode buffer (expected format {FORMAT_NAME!r}, found {found})")
+    if "version" not in contents:
+        raise ValueError(f"{path} lacks the fields ['version'] of an episode buffer")
+    version = contents["version"]
+    if version.shape != () or version.dtype.kind not in "iu":
+        raise _invalid(path, "version", f"must be an integer scalar, found {_describe(version)}")
+    if int(version) not in READABLE_VERSIONS:
+        readable = READABLE_VERSIONS
+        raise ValueError(f"{path} has episode-buffer version {int(version)}; this sb3_recap reads versions {readable}")
+    expected_names = [name for name in STEP_FIELDS + EPISODE_FIELDS if not (name == "paused" and version == 1)]
+    missing = [name for name in [*expected_names, "dims"] if name not in contents]
+    if missing:
+        raise ValueError(f"{path} lacks the fields {missing} of an episode buffer")
+    extra = sorted(set(contents) - {*expected_names, "dims", "format", "version"})
+    if extra:
+        raise ValueError(f"{path} holds fields {extra} that a version {int(version)} episode buffer does not have")
+    dims = contents["dims"]
+    if dims.shape != (2,) or dims.dtype.kind not in "iu" or np.any(dims < 1):
+        raise _invalid(path, "dims", f"must be 2 integers >= 1 (observation and action sizes), found {_describe(dims)}")
+    for name in expected_names:
+        kinds = FIELD_KINDS[name]
+        if contents[name].dtype.kind not in kinds:
+            raise _invalid(path, name, f"has dtype {contents[name].dtype}, expected {KIND_NAMES[kinds]}")
+
+    observation_dim, action_dim = (int(size) for size in dims)
+    actions, lengths = contents["actions"], contents["episode_lengths"]
+    n_steps = actions.shape[0] if actions.ndim else 0
+    n_episodes = lengths.shape[0] if lengths.ndim else 0
+    if version == 1:
+        contents["paused"] = np.zeros(n_steps, dtype=bool)
+    other_episode_fields = [name for name in EPISODE_FIELDS if name != "episode_lengths"]
+    shapes = {
+        "actions": ((n_steps, action_dim), "one row per step of the action size in 'dims'"),
+        "observations": ((n_steps, observation_dim), "one row per step of 'actions', of the observation size in 'dims'"),
+        **dict.fromkeys(STEP_FIELDS[2:], ((n_steps,), "one per step of 'actions'")),
+        "episode_lengths": ((n_episodes,), "a flat array, one per episode"),
+        **dict.fromkeys(other_episode_fields, ((n_episodes,), "one per episode of 'episode_lengths'")),
+    }
+    for name, (shape, meaning) in shapes.items():
+        if contents[name].shape != shape:
+            raise _invalid(path, name, f"has shape {contents[name].shape}, expected {shape} ({meaning})")
+
+    for name in ("observations", "actions", "rewards"):
+        finite = np.isfinite(contents[name])
+        if not finite.all():
+            step = int(np.argwhere(~finite)[0][0])
+            raise _invalid(path, name, f"holds NaN or inf at step {step}, expected finite values")
+    if n_episodes and lengths.min() < 1:
+        episode = int(np.argmax(lengths < 1))
+        raise _invalid(path, "episode_lengths", f"gives episode {episode} {lengths[episode]} steps, expected lengths >= 1")
+    total = sum(lengths.tolist())  # Python integers: a sum in int64 can wrap around to the right total
+    if total != n_steps:
+        raise _invalid(path, "episode_lengths", f"sums to {total} steps, expected the {n_steps} steps the file holds")
+    lengths = lengths.astype(np.int64)  # every length now lies in [1, n_steps]
+    expected_starts = np.cumsum(lengths) - lengths
+    starts = contents["episode_starts"]
+    if not np.array_equal(starts, expected_starts):
+        episode = int(np.argmax(starts != expected_starts))
+        raise _invalid(
+            path,
+            "episode_starts",
+            f"starts episode {episode} at step {starts[episode]}, expected {expected_starts[episode]} "
+            "(each episode starts where the one before it ends)",
+        )
+    sources = contents["sources"]
+    if not np.isin(sources, SOURCES).all():
+        episode = int(np.argmin(np.isin(sources, SOURCES)))
+        raise _invalid(path, "sources", f"holds {sources[episode]} at episode {episode}, expected one of {SOURCES}")
+    iterations = contents["iterations"]
+    if n_episodes and iterations.min() < 0:
+        episode = int(np.argmax(iterations < 0))
+        raise _invalid(path, "iterations", f"holds {iterations[episode]} at episode {episode}, expected integers >= 0")
+    # the same values as int64: uint64 starts plus int64 lengths would give float slice bounds
+    contents["episode_starts"], contents["episode_lengths"] = expected_starts, lengths
+    return observation_dim, action_dim

@@ -15,6 +15,15 @@ def check_int(name: str, value: Any, minimum: int = 1) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
+def check_bool(name: str, value: Any) -> None:
+    """
+    :raises ValueError: unless ``value`` is a bool or a numpy bool: ``bool("False")`` and ``bool(0.1)`` are True, so
+        anything else would be read as a flag silently.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a bool (True/False or a numpy bool), got {type(value).__name__} {value!r}")
+
+
 def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     """
     :raises ValueError: unless ``value`` is one of ``allowed``.

@@ -1,14 +1,22 @@
 """EpisodeBuffer (sb3_recap/buffers.py): filling, reading, and .npz files that survive crashes and refuse bad input."""
 
+import functools
 import os
+import pathlib
 import signal
+import tempfile
+import warnings
 import zipfile
 
 import numpy as np
 import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
 from sb3_recap.buffers import (
     EPISODE_FIELDS,
+    FIELD_KINDS,
+    FORMAT_NAME,
     FORMAT_VERSION,
     SOURCE_DEMONSTRATION,
     SOURCE_ROLLOUT,
@@ -248,6 +256,37 @@ def test_add_rejects_non_finite(field, bad):
     assert len(buffer) == 0 and buffer.n_steps == 0
 
 
+@pytest.mark.parametrize(
+    ("fact", "value", "message"),
+    [
+        ("success", "False", "episode success must be a bool"),
+        ("success", 0.1, "episode success must be a bool"),
+        ("success", 1, "episode success must be a bool"),
+        ("truncated", "True", "episode truncated must be a bool"),
+        ("source", 7, "episode source"),
+        ("source", -3, "episode source"),
+        ("source", 1.0, "episode source"),
+        ("iteration", -1, "episode iteration"),
+        ("iteration", 2.0, "episode iteration"),
+    ],
+)
+def test_add_rejects_bad_episode_facts(fact, value, message):
+    episode = make_episode(np.random.default_rng(3), 4)
+    setattr(episode, fact, value)
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    with pytest.raises(ValueError, match=message):
+        buffer.add(episode)
+    assert len(buffer) == 0
+
+
+def test_add_accepts_numpy_bools():
+    episode = make_episode(np.random.default_rng(3), 4)
+    episode.success, episode.truncated = np.bool_(True), np.bool_(False)
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    buffer.add(episode)
+    assert buffer.successes.tolist() == [True] and buffer.truncations.tolist() == [False]
+
+
 def test_add_accepts_nan_distances():
     buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
     buffer.add(make_episode(np.random.default_rng(5), 3, nan_distances=True))
@@ -465,6 +504,259 @@ def test_load_rejects_bad_files(tmp_path, writer):
     with pytest.raises(ValueError) as info:
         EpisodeBuffer.load(path)
     assert str(path) in str(info.value)
+
+
+# -- a manipulated file never loads --------------------------------------------------------------------------------
+# The buffer of filled_buffer(): 3 episodes of 3, 5 and 2 steps (starts 0, 3, 8), 10 steps.
+
+WRAPS_TO_10 = [6148914691236517210, 6148914691236517210, 6148914691236517206]  # sum 2**64 + 10: int64 wraps to 10
+
+
+@functools.cache
+def valid_contents():
+    with tempfile.TemporaryDirectory() as folder:
+        path = filled_buffer().save(pathlib.Path(folder) / "good.npz")
+        with np.load(path, allow_pickle=False) as archive:
+            return {name: archive[name] for name in archive.files}
+
+
+def replaced(name, value):
+    def corrupt(contents):
+        contents[name] = np.asarray(value)
+
+    return corrupt
+
+
+def retyped(name, dtype):
+    def corrupt(contents):
+        contents[name] = contents[name].astype(dtype)
+
+    return corrupt
+
+
+def with_entry(name, index, value):
+    def corrupt(contents):
+        contents[name] = contents[name].copy()
+        contents[name][index] = value
+
+    return corrupt
+
+
+def removed(name):
+    def corrupt(contents):
+        del contents[name]
+
+    return corrupt
+
+
+def version_1_with_paused(contents):
+    contents["version"] = np.array(1)
+
+
+# (corruption, the field the error must name)
+CORRUPTIONS = {
+    "starts all 0": (replaced("episode_starts", [0, 0, 0]), "episode_starts"),
+    "starts reversed": (replaced("episode_starts", [8, 3, 0]), "episode_starts"),
+    "starts shifted": (replaced("episode_starts", [0, 4, 8]), "episode_starts"),
+    "starts as floats": (retyped("episode_starts", np.float64), "episode_starts"),
+    "starts one short": (replaced("episode_starts", [0, 3]), "episode_starts"),
+    "lengths overflow int64 to the right sum": (replaced("episode_lengths", WRAPS_TO_10), "episode_lengths"),
+    "negative length, right sum": (replaced("episode_lengths", [3, -1, 8]), "episode_lengths"),
+    "zero length": (replaced("episode_lengths", [3, 0, 7]), "episode_lengths"),
+    "lengths as floats": (retyped("episode_lengths", np.float64), "episode_lengths"),
+    "lengths swapped": (replaced("episode_lengths", [5, 3, 2]), "episode_starts"),
+    "lengths 2-d": (replaced("episode_lengths", [[3], [5], [2]]), "episode_lengths"),
+    "lengths too long": (replaced("episode_lengths", [3, 5, 3]), "episode_lengths"),
+    "successes as strings": (replaced("successes", ["False", "True", "False"]), "successes"),
+    "successes as 0.1": (replaced("successes", [0.1, 0.0, 1.0]), "successes"),
+    "successes as 0/1": (retyped("successes", np.int64), "successes"),
+    "successes short": (replaced("successes", [True, False]), "successes"),
+    "truncations as uint8": (retyped("truncations", np.uint8), "truncations"),
+    "interventions as ints": (retyped("interventions", np.int64), "interventions"),
+    "attention as floats": (retyped("attention", np.float64), "attention"),
+    "help_requested as strings": (retyped("help_requested", "<U5"), "help_requested"),
+    "paused as ints": (retyped("paused", np.int8), "paused"),
+    "source 7": (with_entry("sources", 1, 7), "sources"),
+    "source -3": (with_entry("sources", 0, -3), "sources"),
+    "sources as floats": (retyped("sources", np.float64), "sources"),
+    "iterations as floats": (retyped("iterations", np.float64), "iterations"),
+    "negative iteration": (with_entry("iterations", 2, -1), "iterations"),
+    "observations as strings": (retyped("observations", "<U8"), "observations"),
+    "observations NaN": (with_entry("observations", (4, 1), np.nan), "observations"),
+    "observations inf": (with_entry("observations", (9, 2), np.inf), "observations"),
+    "observations too wide": (replaced("observations", np.zeros((10, OBS_DIM + 1), np.float32)), "observations"),
+    "observations one row more": (replaced("observations", np.zeros((11, OBS_DIM), np.float32)), "observations"),
+    "actions NaN": (with_entry("actions", (0, 0), np.nan), "actions"),
+    "actions flat": (replaced("actions", np.zeros(10 * ACT_DIM, np.float32)), "actions"),
+    "rewards NaN": (with_entry("rewards", 3, np.nan), "rewards"),
+    "rewards -inf": (with_entry("rewards", 7, -np.inf), "rewards"),
+    "rewards as bools": (retyped("rewards", bool), "rewards"),
+    "rewards short": (replaced("rewards", np.zeros(9)), "rewards"),
+    "distances as strings": (retyped("distances", "<U4"), "distances"),
+    "initial distances as ints": (replaced("initial_distances", [1, 2, 3]), "initial_distances"),
+    "initial distances short": (replaced("initial_distances", [0.5, 0.5]), "initial_distances"),
+    "version as an array": (replaced("version", [FORMAT_VERSION]), "version"),
+    "version as a float": (replaced("version", float(FORMAT_VERSION)), "version"),
+    "version as a string": (replaced("version", str(FORMAT_VERSION)), "version"),
+    "version 0": (replaced("version", 0), "version"),
+    "version 1 with paused flags": (version_1_with_paused, "paused"),
+    "dims wrong": (replaced("dims", [OBS_DIM + 1, ACT_DIM]), "dims"),
+    "dims three": (replaced("dims", [OBS_DIM, ACT_DIM, 1]), "dims"),
+    "dims floats": (replaced("dims", [float(OBS_DIM), float(ACT_DIM)]), "dims"),
+    "dims zero": (replaced("dims", [0, ACT_DIM]), "dims"),
+    "another format": (replaced("format", "other.Buffer"), "format"),
+    "format as an array": (replaced("format", [FORMAT_NAME]), "format"),
+    "no starts": (removed("episode_starts"), "episode_starts"),
+    "no successes": (removed("successes"), "successes"),
+    "no dims": (removed("dims"), "dims"),
+    "an extra field": (replaced("labels", np.zeros(10)), "labels"),
+}
+
+
+def load_corrupted(folder, contents):
+    """Write ``contents`` as an episode-buffer file in ``folder``; the ValueError its load gives."""
+    path = pathlib.Path(folder) / "corrupted.npz"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # writing object arrays, casting NaN: the corruption is the point
+        np.savez(path, **contents)
+    with pytest.raises(ValueError) as error:
+        EpisodeBuffer.load(path)  # never loads: pytest.raises fails the test if it does
+    message = str(error.value)
+    assert str(path) in message, message
+    return message
+
+
+@pytest.mark.parametrize("name", list(CORRUPTIONS))
+def test_load_rejects_a_manipulated_file_naming_it_and_the_field(tmp_path, name):
+    corrupt, field = CORRUPTIONS[name]
+    contents = dict(valid_contents())
+    corrupt(contents)
+    message = load_corrupted(tmp_path, contents)
+    assert repr(field) in message or field in message, message
+
+
+def test_the_corruptions_start_from_a_file_that_loads(tmp_path):
+    path = tmp_path / "good.npz"
+    np.savez(path, **valid_contents())
+    assert_buffers_equal(EpisodeBuffer.load(path), filled_buffer())
+
+
+def test_a_negative_length_message_does_not_contradict_itself(tmp_path):
+    contents = dict(valid_contents())
+    contents["episode_lengths"] = np.array([3, -1, 8])
+    message = load_corrupted(tmp_path, contents)
+    assert "episode 1 -1 steps" in message and "sums to" not in message
+
+
+def test_load_accepts_unsigned_integers(tmp_path):
+    """Any integer dtype holds starts, lengths, sources and iterations: the values are what is checked."""
+    contents = dict(valid_contents())
+    for name in ("episode_starts", "episode_lengths", "sources", "iterations", "dims"):
+        contents[name] = contents[name].astype(np.uint64)
+    np.savez(tmp_path / "unsigned.npz", **contents)
+    assert_buffers_equal(EpisodeBuffer.load(tmp_path / "unsigned.npz"), filled_buffer())
+
+
+INT64 = st.integers(-(2**63), 2**63 - 1)
+NONZERO_INT64 = st.integers(-(2**63), -1) | st.integers(1, 2**63 - 1)
+DTYPES = [np.float64, np.float32, np.int64, np.int8, np.uint8, np.bool_, np.complex128, np.dtype("<U6"), np.dtype("S6")]
+KINDS = {**FIELD_KINDS, "format": "U", "version": "iu", "dims": "iu"}
+
+
+def wrap_int64(value):
+    return (value + 2**63) % 2**64 - 2**63
+
+
+def draw_corruption(data, contents, field):
+    """
+    Corrupt ``field`` of ``contents`` in place, in a way no valid file has; return the fields an error may name.
+    """
+    value = contents[field]
+    operators = ["retype", "resize", "add an axis", "remove"]
+    operators += {
+        "observations": ["non-finite"],
+        "actions": ["non-finite"],
+        "rewards": ["non-finite"],
+        "episode_lengths": ["change one", "move steps between two"],
+        "episode_starts": ["shift one"],
+        "sources": ["unknown source"],
+        "iterations": ["negative iteration"],
+        "version": ["unknown version"],
+        "dims": ["change one"],
+        "format": ["another name"],
+    }.get(field, [])
+    operator = data.draw(st.sampled_from(operators), label="operator")
+    event(f"{field}: {operator}")
+    names = {field}
+    if operator == "retype":
+        dtype = data.draw(st.sampled_from([dtype for dtype in DTYPES if np.dtype(dtype).kind not in KINDS[field]]))
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            try:
+                contents[field] = value.astype(dtype)
+            except ValueError:  # a string that is no number
+                contents[field] = np.zeros(value.shape, dtype)
+    elif operator == "resize":
+        if value.ndim == 0:
+            contents[field] = np.repeat(value, data.draw(st.sampled_from([0, 1, 2])))
+        else:
+            change = data.draw(st.integers(-len(value), -1) | st.integers(1, 3), label="rows added")
+            contents[field] = (
+                value[: len(value) + change] if change < 0 else np.concatenate([value, value[:1].repeat(change, 0)])
+            )
+        # a step or episode count read from this field makes the other fields of its kind the wrong length
+        names |= {"actions", "observations", "episode_lengths"}
+    elif operator == "add an axis":
+        contents[field] = value[..., np.newaxis]
+        names |= {"observations", "episode_lengths"}
+    elif operator == "remove":
+        del contents[field]
+    elif operator == "non-finite":
+        index = tuple(data.draw(st.integers(0, size - 1)) for size in value.shape)
+        contents[field] = value.copy()
+        contents[field][index] = data.draw(st.sampled_from([np.nan, np.inf, -np.inf]))
+    elif operator in ("change one", "shift one", "unknown source", "negative iteration"):
+        index = data.draw(st.integers(0, len(value) - 1), label="index")
+        new = {
+            "change one": INT64.filter(lambda x: x != value[index]),
+            "shift one": NONZERO_INT64.map(lambda shift: wrap_int64(int(value[index]) + shift)),
+            "unknown source": INT64.filter(lambda x: x not in (SOURCE_ROLLOUT, SOURCE_DEMONSTRATION)),
+            "negative iteration": st.integers(-(2**63), -1),
+        }[operator]
+        contents[field] = value.astype(np.int64)
+        contents[field][index] = data.draw(new, label="value")
+        names |= {"observations", "actions"} if field == "dims" else set()
+    elif operator == "move steps between two":
+        # the int64 sum stays the same (wrapping around where it must): only the lengths and starts say it is wrong
+        first, second = data.draw(st.lists(st.integers(0, len(value) - 1), min_size=2, max_size=2, unique=True))
+        moved = data.draw(NONZERO_INT64, label="steps moved")
+        contents[field] = value.copy()
+        contents[field][first] = wrap_int64(int(value[first]) + moved)
+        contents[field][second] = wrap_int64(int(value[second]) - moved)
+        names.add("episode_starts")
+    elif operator == "unknown version":
+        contents[field] = np.array(data.draw(INT64.filter(lambda x: x not in (1, 2))))
+    elif operator == "another name":
+        contents[field] = np.array(data.draw(st.text(max_size=30).filter(lambda name: name != FORMAT_NAME)))
+    return names
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.data())
+def test_load_rejects_every_corruption_of_a_field(data):
+    contents = dict(valid_contents())
+    fields = sorted(contents) + ["an extra field"]
+    field = data.draw(st.sampled_from(fields), label="field")
+    if field == "an extra field":
+        name = data.draw(st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12).filter(lambda x: x not in contents))
+        event("an extra field")
+        contents[name] = np.zeros(3)
+        names = {name}
+    else:
+        names = draw_corruption(data, contents, field)
+    with tempfile.TemporaryDirectory() as folder:
+        message = load_corrupted(folder, contents)
+    assert any(name in message for name in names), (names, message)
 
 
 def test_load_wrong_version_says_which(tmp_path):
