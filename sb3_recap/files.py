@@ -3,10 +3,43 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import pathlib
-import tempfile
+import secrets
 from collections.abc import Iterator
+
+TEMPORARY_INFIX = ".tmp-"  # a temporary of "model.zip" is ".model.zip.tmp-<pid>-<random>", beside it
+
+
+def temporary_name(path: pathlib.Path) -> pathlib.Path:
+    """A fresh temporary path for ``path``: hidden, in its folder, naming the target and the writing process."""
+    return path.with_name(f".{path.name}{TEMPORARY_INFIX}{os.getpid()}-{secrets.token_hex(4)}")
+
+
+def stale_temporaries(path: pathlib.Path) -> list[pathlib.Path]:
+    """
+    Temporaries of ``path`` that no running process is writing: left by a process killed while saving (SIGKILL, a
+    power cut), which ran no clean-up.
+    """
+    stale = []
+    for candidate in path.parent.glob(glob.escape(f".{path.name}{TEMPORARY_INFIX}") + "*"):
+        pid = candidate.name[len(f".{path.name}{TEMPORARY_INFIX}") :].split("-")[0]
+        if pid.isdigit() and not _running(int(pid)):
+            stale.append(candidate)
+    return stale
+
+
+def _running(pid: int) -> bool:
+    if os.name != "posix":
+        return True  # no signal-0 probe elsewhere (on Windows os.kill would end the process): keep the file
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True
 
 
 @contextlib.contextmanager
@@ -14,15 +47,24 @@ def atomic_path(path: str | pathlib.Path) -> Iterator[pathlib.Path]:
     """
     A temporary path in the same folder as ``path`` to write the file to. When the block ends normally the file is
     flushed to disk and renamed over ``path``; if it raises (KeyboardInterrupt included) the temporary is removed
-    and ``path`` keeps what it held.
+    and ``path`` keeps what it held. Temporaries of ``path`` left by killed processes are removed first. The file
+    gets the permissions ``open()`` would give a new file (0o666 less the umask).
 
     :param path: the file to write; its folder is created if missing.
     """
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(handle)
-    temporary = pathlib.Path(name)
+    for stale in stale_temporaries(path):
+        with contextlib.suppress(FileNotFoundError):  # another save to the same path removed it first
+            stale.unlink()
+    while True:
+        temporary = temporary_name(path)
+        try:
+            # created as open() creates a file, mode 0o666 less the umask (mkstemp would make it 0o600)
+            os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            break
+        except FileExistsError:
+            continue
     try:
         yield temporary
         with open(temporary, "rb+") as file:

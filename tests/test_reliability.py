@@ -3,6 +3,7 @@
 import os
 import pathlib
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -166,6 +167,21 @@ def test_failed_model_save_keeps_the_good_file(tmp_path, monkeypatch, fail_at):
 def test_save_adds_zip_suffix_like_sb3(tmp_path):
     small_model().save(tmp_path / "model")
     assert (tmp_path / "model.zip").exists()
+
+
+def test_saved_files_get_the_umasks_permissions(tmp_path):
+    """As SB3's own save (open()) would give them, not mkstemp's 0o600."""
+    model = small_model()
+    model.learn(150)
+    previous = os.umask(0o022)
+    try:
+        model.save(tmp_path / "model.zip")
+        model.save_episode_buffer(tmp_path / "episodes.npz")
+    finally:
+        os.umask(previous)
+    assert sorted(os.listdir(tmp_path)) == ["episodes.npz", "model.zip"]
+    for name in ("model.zip", "episodes.npz"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
 
 
 def run_twice(vec_env: bool):
