@@ -34,11 +34,16 @@ def main() -> None:
     for seed in args.seeds:
         start = time.perf_counter()
         model = RECAP(
-            "MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=args.expert_noise, seed=seed), seed=seed, **params
+            "MlpPolicy",
+            "RecapReach-v0",
+            expert=ReachExpert(noise=args.expert_noise, seed=seed),
+            seed=seed,
+            **{**params, "n_iterations": 0},
         )
-        model.learn(1)  # collects the demonstrations and pre-trains on them, no RECAP iteration yet
+        model.learn(args.timesteps)  # collects the demonstrations and pre-trains on them, no RECAP iteration yet
         demo_steps = model.num_timesteps
         pretrained = evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed)
+        model.n_iterations = params.get("n_iterations")
         model.learn(args.timesteps - demo_steps, reset_num_timesteps=False)
         final = evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed)
         buffer = model.episode_buffer

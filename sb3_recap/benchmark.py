@@ -45,7 +45,6 @@ class Method:
     algo: str
     config: str
     overrides: tuple[tuple[str, Any], ...] = ()
-    demonstrations_only: bool = False  # BC: stop once the demonstrations are collected and fitted
     minutes: float = 2.5  # rough cost at the full budget, to start the longest runs first
 
 
@@ -56,7 +55,7 @@ METHODS = {
     "RECAP+both": Method("recap", "recap.yml"),
     "RECAP+both (flow)": Method("recap", "recap_flow.yml", minutes=3),
     "HG-DAgger": Method("hg_dagger", "hg_dagger.yml", minutes=1.5),
-    "BC": Method("recap", "recap_original.yml", demonstrations_only=True, minutes=0.3),
+    "BC": Method("recap", "recap_original.yml", (("n_iterations", 0),), minutes=0.3),  # demonstrations and their fit
     # the same information as RECAP: its step-count reward
     "SACfD (step-count reward)": Method("sacfd", "sacfd_step_count.yml", minutes=11),
     "SAC (step-count reward)": Method("sac", "sac_step_count.yml", minutes=11),
@@ -270,7 +269,6 @@ def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]
     overrides = dict(method.overrides)
     if settings.quick:
         overrides = {**QUICK_OVERRIDES.get(method.algo, {}), **overrides}
-    budget = 1 if method.demonstrations_only else settings.budget
     record = {
         "name": run.name,
         "group": run.group,
@@ -293,7 +291,7 @@ def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]
         }
     }
     command = [sys.executable, str(ROOT / "train.py"), "--algo", method.algo, "--env", ENV_ID]
-    command += ["-conf", str(CONFIG_FOLDER / method.config), "-n", str(budget), "--seed", str(run.seed)]
+    command += ["-conf", str(CONFIG_FOLDER / method.config), "-n", str(settings.budget), "--seed", str(run.seed)]
     command += ["-f", str(folder / "zoo"), "--eval-freq", "-1", "--num-threads", "1", "--verbose", "0"]
     command += ["-params", *(f"{key}:{zoo_value(value)}" for key, value in overrides.items()), f"callback:{[callback]!r}"]
     return command

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,18 @@ def check_bool(name: str, value: Any) -> None:
     """
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"{name} must be a bool (True/False or a numpy bool), got {type(value).__name__} {value!r}")
+
+
+def check_episode_successes(infos: Sequence[dict[str, Any]], dones: np.ndarray | None) -> None:
+    """
+    :raises ValueError: unless ``info["is_success"]`` is a bool wherever an episode ended and the env gives one: where
+        SB3's ``_update_info_buffer`` would keep it for ``rollout/success_rate`` (None counts as not given, as there).
+    """
+    if dones is None:
+        return
+    for index, info in enumerate(infos):
+        if dones[index] and info.get("is_success") is not None:
+            check_bool("info['is_success']", info["is_success"])
 
 
 def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:

@@ -9,6 +9,8 @@ import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
+from sb3_recap.checks import check_bool
+
 
 def evaluate_success_rate(
     model: Any,
@@ -84,7 +86,9 @@ def episode_outcomes(model: Any, env: gym.Env | VecEnv, n_episodes: int) -> tupl
 
     def record(local_vars: dict, _globals: dict) -> None:
         if local_vars["done"]:
-            successes.append(bool(local_vars["info"].get("is_success", False)))
+            success = local_vars["info"].get("is_success", False)
+            check_bool("info['is_success']", success)  # bool("False") would count as a success
+            successes.append(bool(success))
 
     _, lengths = evaluate_policy(
         model, env, n_eval_episodes=n_episodes, deterministic=True, callback=record, warn=False, return_episode_rewards=True

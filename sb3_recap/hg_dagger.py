@@ -56,6 +56,8 @@ class HGDAgger(RECAP):
     :param expert: the (scripted) human: anything with SB3's ``predict``, or an import string.
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     :param n_demo_episodes: demonstrations collected before the first iteration.
+    :param n_iterations: iterations after which ``learn`` stops though budget is left; 0: behaviour cloning of the
+        demonstrations alone; None: until the budget is spent.
     :param max_episode_steps: the env's time limit (None: from the env).
     :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` put around an env it makes.
     :param stats_window_size: episodes averaged in the rollout logs.
@@ -86,6 +88,7 @@ class HGDAgger(RECAP):
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
+        n_iterations: int | None = None,
         max_episode_steps: int | None = None,
         intervention_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -125,6 +128,7 @@ class HGDAgger(RECAP):
             expert=expert,
             expert_kwargs=expert_kwargs,
             n_demo_episodes=n_demo_episodes,
+            n_iterations=n_iterations,
             intervention_kwargs=intervention_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

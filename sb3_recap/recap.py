@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing.connection
 import pathlib
 import signal
 import threading
@@ -21,12 +22,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean, update_learning_rate
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_recap import calibration, chunking, metrics
 from sb3_recap import labeling as labeling_module
 from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
-from sb3_recap.checks import check_choice, check_fraction, check_guidance, check_int
+from sb3_recap.checks import check_bool, check_choice, check_episode_successes, check_fraction, check_guidance, check_int
 from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 from sb3_recap.files import atomic_path
 from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy, FlowMatchingPolicy, IndicatorConditionedPolicy
@@ -125,6 +126,9 @@ class RECAP(BaseAlgorithm):
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     :param n_demo_episodes: demonstrations collected with the expert before the first iteration; the policy is
         pre-trained on them, all positive (the SFT stage).
+    :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as
+        ``iteration`` is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning);
+        None: until the budget is spent.
     :param demonstration_labels: how demonstrations are labelled in the RECAP iterations after pre-training:
         ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
         ``"positive"`` always, like corrections.
@@ -188,6 +192,7 @@ class RECAP(BaseAlgorithm):
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
+        n_iterations: int | None = None,
         demonstration_labels: str = "advantage",
         correction_labels: str = "positive",
         intervention_kwargs: dict[str, Any] | None = None,
@@ -215,6 +220,8 @@ class RECAP(BaseAlgorithm):
             check_int("relabel_steps", relabel_steps)
         check_int("n_critics", n_critics)
         check_int("n_demo_episodes", n_demo_episodes, minimum=0)
+        if n_iterations is not None:
+            check_int("n_iterations", n_iterations, minimum=0)
         check_fraction("positive_fraction", positive_fraction)
         check_fraction("indicator_dropout", indicator_dropout, low_open=False)
         if advantage_n_steps is not None:
@@ -306,6 +313,7 @@ class RECAP(BaseAlgorithm):
         self.margin_decay = margin_decay
         self.value_training_data = value_training_data
         self.n_demo_episodes = n_demo_episodes
+        self.n_iterations = n_iterations
         self.threshold = threshold
         self.threshold_calibration = threshold_calibration
         self.target_request_rate = target_request_rate
@@ -500,7 +508,7 @@ class RECAP(BaseAlgorithm):
         if final.suffix == "":
             final = final.with_suffix(".zip")  # as SB3 does
         with atomic_path(final) as temporary:
-            super().save(temporary, exclude, include)  # the temporary's .tmp suffix keeps SB3 from adding .zip
+            super().save(temporary, exclude, include)  # the temporary's ".tmp-..." suffix keeps SB3 from adding .zip
 
     @classmethod
     def load(  # type: ignore[override]
@@ -582,13 +590,15 @@ class RECAP(BaseAlgorithm):
     def _new_episode_record(self) -> dict[str, list]:
         fields = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
         record: dict[str, Any] = {name: [] for name in fields}
-        record["initial_distance"] = np.nan
+        record["initial_distance"] = None  # read from the reset info at the episode's first step
         return record
 
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, n_steps: int, demonstration: bool = False) -> bool:
         """
-        Step the envs ``n_steps`` times in total (or, for demonstrations, until ``n_demo_episodes`` episodes end),
-        storing every finished episode in the buffer. Episodes still running carry over to the next call.
+        Step the envs ``n_steps`` times in total, summed over envs (for demonstrations: until ``n_demo_episodes``
+        episodes end, or sooner at ``n_steps``), storing every finished episode in the buffer. An episode that reaches
+        ``max_episode_steps`` without ending is truncated there, as gymnasium's TimeLimit would truncate it. Episodes
+        still running carry over to the next call.
 
         :return: False when a callback asked to stop training.
         """
@@ -603,7 +613,7 @@ class RECAP(BaseAlgorithm):
         self._chunk_state = chunking.empty_chunk_state(env.num_envs, self.action_chunk, int(self.action_space.shape[0]))
         callback.on_rollout_start()
         steps = finished = 0
-        while (finished < self.n_demo_episodes) if demonstration else (steps < n_steps):
+        while steps < n_steps and (finished < self.n_demo_episodes or not demonstration):
             observations = self._last_obs
             if not np.all(np.isfinite(observations)):
                 raise ValueError(f"the env returned a non-finite observation: {observations}")
@@ -623,9 +633,10 @@ class RECAP(BaseAlgorithm):
             # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)
             reset_infos = getattr(env.unwrapped, "reset_infos", None) or [{}] * env.num_envs
             for index, record in enumerate(self._in_progress):
-                if not record["actions"]:  # an episode starts: the oracle distance at its reset, for the metrics
+                if record["initial_distance"] is None:  # an episode starts: the oracle distance at its reset, for the metrics
                     record["initial_distance"] = reset_infos[index].get("distance", np.nan)
             new_obs, rewards, dones, infos = env.step(actions)
+            truncation_resets = self._truncate_long_episodes(env, new_obs, dones, infos)
             self.num_timesteps += env.num_envs
             steps += env.num_envs
             callback.update_locals(locals())
@@ -648,6 +659,8 @@ class RECAP(BaseAlgorithm):
                 if dones[index]:
                     finished += 1
                     self._finish_episode(index, info, SOURCE_DEMONSTRATION if demonstration else SOURCE_ROLLOUT)
+                if index in truncation_resets:
+                    self._in_progress[index]["initial_distance"] = truncation_resets[index].get("distance", np.nan)
             if self.action_chunk > 1:  # a new episode, or the human acted: the robot plans afresh
                 human_acted = np.array([bool(info.get("intervention") or info.get("paused")) for info in infos])
                 self._chunk_state = chunking.reset_chunk_state(self._chunk_state, dones | human_acted)
@@ -656,6 +669,37 @@ class RECAP(BaseAlgorithm):
         callback.update_locals(locals())
         callback.on_rollout_end()
         return True
+
+    def _truncate_long_episodes(
+        self, env: VecEnv, new_obs: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]
+    ) -> dict[int, dict[str, Any]]:
+        """
+        End every episode that reached ``max_episode_steps`` with this step without ending, as gymnasium's TimeLimit
+        would: ``dones`` True, ``info["TimeLimit.truncated"]`` True, the final observation in
+        ``info["terminal_observation"]`` and the env reset, its first observation in ``new_obs`` (all in place).
+        Without it an env with no time limit of its own would run one episode, never stored, for ever.
+
+        :return: the reset infos of the envs reset here, by env index.
+        """
+        if self.max_episode_steps is None:
+            return {}
+        lengths = np.array([len(record["actions"]) + 1 for record in self._in_progress])  # this step included
+        resets = {}
+        for index in np.flatnonzero((lengths >= self.max_episode_steps) & ~np.asarray(dones, dtype=bool)):
+            if isinstance(env, VecEnvWrapper):  # a reset through env_method would bypass the wrapper (VecNormalize...)
+                limit = self.max_episode_steps
+                raise ValueError(
+                    f"env {index}'s episode reached max_episode_steps={limit} without ending, and RECAP cannot reset one "
+                    f"env of a {type(env).__name__} without bypassing the wrapper: wrap each env in gymnasium's "
+                    f"TimeLimit(max_episode_steps={limit}) (make_vec_env(..., wrapper_class=...)) below the VecEnv"
+                )
+            observation, reset_info = env.env_method("reset", indices=[int(index)])[0]
+            infos[index]["terminal_observation"] = np.array(new_obs[index])
+            infos[index]["TimeLimit.truncated"] = True
+            new_obs[index] = observation
+            dones[index] = True
+            resets[int(index)] = reset_info
+        return resets
 
     def _request_help(self, env: VecEnv, uncertainties: np.ndarray) -> None:
         """Ask for the human on every robot-controlled env whose ensemble disagreement exceeds the threshold."""
@@ -671,6 +715,9 @@ class RECAP(BaseAlgorithm):
                 "RECAP needs info['is_success'] at the end of every episode (its value is steps-to-success); "
                 "this env does not provide it"
             )
+        check_bool("info['is_success']", info["is_success"])
+        truncated = info.get("TimeLimit.truncated", False)
+        check_bool("info['TimeLimit.truncated'] (from the env's truncated)", truncated)
         record = self._in_progress[index]
         self.episode_buffer.add(
             Episode(
@@ -683,7 +730,7 @@ class RECAP(BaseAlgorithm):
                 paused=np.asarray(record["paused"], dtype=bool),
                 distances=np.asarray(record["distances"], dtype=np.float64),
                 success=bool(info["is_success"]),
-                truncated=bool(info.get("TimeLimit.truncated", False)),
+                truncated=bool(truncated),
                 source=source,
                 iteration=self.iteration,
                 initial_distance=float(record["initial_distance"]),
@@ -1007,11 +1054,15 @@ class RECAP(BaseAlgorithm):
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(step=self.num_timesteps)
 
-    def _collect_demonstrations(self, callback: BaseCallback) -> bool:
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        check_episode_successes(infos, dones)  # SB3 keeps them for rollout/success_rate: a string fails only at the log dump
+        super()._update_info_buffer(infos, dones)
+
+    def _collect_demonstrations(self, callback: BaseCallback, n_steps: int) -> bool:
         if self.corrections_enabled:
             self.env.env_method("set_enabled", False)
         try:
-            return self.collect_rollouts(self.env, callback, 0, demonstration=True)
+            return self.collect_rollouts(self.env, callback, n_steps, demonstration=True)
         finally:
             if self.corrections_enabled:
                 self.env.env_method("set_enabled", True)
@@ -1026,7 +1077,8 @@ class RECAP(BaseAlgorithm):
         progress_bar: bool = False,
     ) -> SelfRECAP:
         """
-        Run RECAP iterations until ``total_timesteps`` env steps (human steps and demonstrations included).
+        Run RECAP iterations until ``total_timesteps`` env steps (human steps and demonstrations included): the
+        demonstrations and the last iteration stop there (rounded up to a step of every env).
 
         Ctrl-C (and SIGTERM, turned into KeyboardInterrupt while learning) stops it with every finished episode in
         :attr:`episode_buffer`; an episode is never half-stored. Save it with :meth:`save_episode_buffer`, or let
@@ -1039,16 +1091,25 @@ class RECAP(BaseAlgorithm):
         :param tb_log_name: tensorboard run name.
         :param reset_num_timesteps: restart the step counter (and the envs); False continues.
         :param progress_bar: show a tqdm/rich progress bar.
+        :raises RuntimeError: when a SubprocVecEnv worker dies, naming its env; the finished episodes stay in
+            :attr:`episode_buffer`.
         """
         if not isinstance(total_timesteps, (int, np.integer)) or total_timesteps < 0:
             raise ValueError(f"total_timesteps must be an integer >= 0, got {total_timesteps!r}")
         if self.env is None:
             raise ValueError("RECAP.learn needs an env: pass one to the constructor, load() or set_env()")
-        self._prepare_env(self.env)  # a VecEnv set since construction is checked again (wrapper, trigger)
-        if reset_num_timesteps:
-            self._in_progress = []
-        with _sigterm_as_keyboard_interrupt():
-            return self._learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        try:
+            self._prepare_env(self.env)  # a VecEnv set since construction is checked again (wrapper, trigger)
+            if reset_num_timesteps:
+                self._in_progress = []
+            with _sigterm_as_keyboard_interrupt():
+                return self._learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        except (EOFError, BrokenPipeError, ConnectionResetError) as error:
+            # what SB3's SubprocVecEnv raises when a worker has died: say which, and that the episodes are safe
+            dead_worker = _dead_worker_error(self.env, error, self.episode_buffer)
+            if dead_worker is None:
+                raise
+            raise dead_worker from error
 
     def _learn(
         self: SelfRECAP,
@@ -1068,20 +1129,22 @@ class RECAP(BaseAlgorithm):
 
         wants_demonstrations = self.uses_expert and self.n_demo_episodes > 0 and not self.demonstrations_collected
         if wants_demonstrations and self.num_timesteps < total_timesteps:
-            if not self._collect_demonstrations(callback):
+            if not self._collect_demonstrations(callback, total_timesteps - self.num_timesteps):
                 callback.on_training_end()
                 return self
             self.demonstrations_collected = True
             # Episodes the demonstrations left running on other envs are dropped rather than finished by the robot.
             self._last_obs = self.env.reset()
             self._in_progress = []
-            self.train(self.pretrain_gradient_steps, self.pretrain_gradient_steps)
+            if self.episode_buffer.n_steps > 0:  # the budget can end before the first demonstration does
+                self.train(self.pretrain_gradient_steps, self.pretrain_gradient_steps)
             self.logger.record("recap/demonstration_steps", int(self.episode_buffer.n_steps))
             self.dump_logs()
 
-        while self.num_timesteps < total_timesteps:
+        while self.num_timesteps < total_timesteps and (self.n_iterations is None or self.iteration < self.n_iterations):
             self.iteration += 1
-            if not self.collect_rollouts(self.env, callback, self.n_steps):
+            # the last iteration collects what is left of the budget, not a whole n_steps
+            if not self.collect_rollouts(self.env, callback, min(self.n_steps, total_timesteps - self.num_timesteps)):
                 break
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             self._log_collection()
@@ -1114,6 +1177,34 @@ def _check_saved_recap_model(path: pathlib.Path) -> None:
             f"{path} is not a RECAP model: it has no {sorted({'policy.pth', 'critics.pth'} - names)} "
             f"(its policy comes from {saved_by}); load it with its own algorithm"
         )
+
+
+def _dead_worker_error(env: VecEnv, error: Exception, buffer: EpisodeBuffer | None) -> RuntimeError | None:
+    """
+    The error to raise for a pipe ``error`` from a SubprocVecEnv: which envs' workers have exited, or that any of
+    them may be the one; None when ``env`` has no worker processes (the error is the env's own).
+    """
+    processes = getattr(env.unwrapped, "processes", None)
+    if not processes:
+        return None
+    sentinels = {process.sentinel: index for index, process in enumerate(processes)}
+    # a killed worker's pipe closes a moment before its process is seen to end: give it that moment
+    dead = sorted(sentinels[sentinel] for sentinel in multiprocessing.connection.wait(list(sentinels), timeout=1.0))
+    if dead:
+        ends = []
+        for index in dead:
+            code = processes[index].exitcode
+            how = "ended" if code is None else f"killed by signal {-code}" if code < 0 else f"exited with code {code}"
+            ends.append(f"env {index} ({how})")
+        which = f"The SubprocVecEnv worker of {ends[0]} has died" if len(ends) == 1 else f"SubprocVecEnv workers died: {ends}"
+    else:
+        which = f"A SubprocVecEnv worker stopped answering (none has exited yet: any of envs 0-{len(processes) - 1})"
+    n_episodes = 0 if buffer is None else buffer.n_episodes
+    return RuntimeError(
+        f"{which} ({type(error).__name__}: {error}). The {n_episodes} finished episodes are kept in model.episode_buffer: "
+        "save them with model.save_episode_buffer(path); the episodes still running are lost. To go on, give the model "
+        "a new env with model.set_env(env) and call model.learn(..., reset_num_timesteps=False)."
+    )
 
 
 def _npz_path(path: str | pathlib.Path) -> pathlib.Path:

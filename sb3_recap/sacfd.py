@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_recap.calibration import threshold_for_request_rate
 from sb3_recap.callbacks import HumanEffortCallback
-from sb3_recap.checks import check_fraction, check_int
+from sb3_recap.checks import check_episode_successes, check_fraction, check_int
 from sb3_recap.wrappers import InterventionWrapper
 
 
@@ -199,6 +199,8 @@ class SACfD(SAC):
         if wants_demonstrations and not self._collect_demonstrations(env, callback, replay_buffer):
             return RolloutReturn(0, 0, continue_training=False)
         self.demonstrations_collected = True
+        if self.num_timesteps >= self._total_timesteps:  # the demonstrations took the whole budget
+            return RolloutReturn(0, 0, continue_training=True)
         return super().collect_rollouts(env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval)
 
     def _collect_demonstrations(self, env: VecEnv, callback: BaseCallback, replay_buffer: ReplayBuffer) -> bool:
@@ -208,7 +210,8 @@ class SACfD(SAC):
         replay_buffer.collecting_demonstrations = True
         try:
             finished = 0
-            while finished < self.n_demo_episodes:
+            # the budget ends the demonstrations too: an env whose episodes never end would hold them for ever
+            while finished < self.n_demo_episodes and self.num_timesteps < self._total_timesteps:
                 actions = np.zeros((env.num_envs, *self.action_space.shape), dtype=np.float32)  # the expert replaces them
                 new_obs, rewards, dones, infos = env.step(actions)
                 self.num_timesteps += env.num_envs
@@ -224,6 +227,10 @@ class SACfD(SAC):
             callback.update_locals({"demonstration": False})  # callbacks keep the locals they were given last
         self.demonstrations_collected = True
         return True
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        check_episode_successes(infos, dones)  # SB3 keeps them for rollout/success_rate: a string fails only at the log dump
+        super()._update_info_buffer(infos, dones)
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1

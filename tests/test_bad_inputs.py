@@ -45,6 +45,32 @@ class NoSuccessKey(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+class SuccessAs(gym.Wrapper):
+    """Reports ``info["is_success"]`` as ``value`` (an env that says "False" or 0.1 where it means a bool)."""
+
+    def __init__(self, env, value):
+        super().__init__(env)
+        self.value = value
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["is_success"] = self.value
+        return obs, reward, terminated, truncated, info
+
+
+class EndsAtStep5WithTruncatedZero(gym.Wrapper):
+    """Terminates at step 5 with ``truncated=0``: SB3's VecEnv then passes the 0 on as ``TimeLimit.truncated``."""
+
+    def reset(self, **kwargs):
+        self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        return obs, reward, self.steps >= 5, 0, info
+
+
 class BadExpert:
     def __init__(self, mode):
         self.mode = mode
@@ -72,6 +98,30 @@ def test_env_without_is_success():
     model = RECAP("MlpPolicy", NoSuccessKey(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
     with pytest.raises(ValueError, match=r"info\['is_success'\]"):
         model.learn(300)
+
+
+@pytest.mark.parametrize("value", ["False", "True", 0.1, 1, 0, None, np.float64(1.0), np.array(True)])
+def test_a_success_that_is_not_a_bool_is_refused(value):
+    model = RECAP("MlpPolicy", SuccessAs(gym.make("RecapReach-v0"), value), expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match=rf"info\['is_success'\] must be a bool .*got {type(value).__name__}"):
+        model.learn(300)
+    assert model.episode_buffer.n_episodes == 0  # refused at the first episode end: nothing stored as a success
+    assert not model.ep_success_buffer  # nor kept for rollout/success_rate
+
+
+@pytest.mark.parametrize("value", [True, False, np.bool_(True), np.bool_(False)])
+def test_bool_and_numpy_bool_successes_are_stored(value):
+    model = RECAP("MlpPolicy", SuccessAs(gym.make("RecapReach-v0"), value), expert=None, seed=0, **SMALL)
+    model.learn(200)
+    assert model.episode_buffer.n_episodes >= 1 and model.episode_buffer.successes.all() == bool(value)
+    assert model.episode_buffer.successes.any() == bool(value)
+
+
+def test_a_truncated_flag_that_is_not_a_bool_is_refused():
+    model = RECAP("MlpPolicy", EndsAtStep5WithTruncatedZero(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match=r"info\['TimeLimit.truncated'\].* must be a bool .*got int 0"):
+        model.learn(100)
+    assert model.episode_buffer.n_episodes == 0
 
 
 @pytest.mark.parametrize(

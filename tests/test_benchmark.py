@@ -36,7 +36,10 @@ def test_every_planned_run_left_a_record(quick_study):
     planned = {(run.name, run.seed) for run in benchmark.plan(settings)}
     assert {(record["name"], record["seed"]) for record in records} == planned
     for record in records:
-        assert record["env_steps"] >= (1 if record["name"] == "BC" else settings.budget)
+        if record["name"] == "BC":  # n_iterations=0: the demonstrations and their fit, then it stops
+            assert 0 < record["env_steps"] < settings.budget
+        else:
+            assert record["env_steps"] >= settings.budget
         assert record["command"][1].endswith("train.py")  # every run went through the zoo
         assert 0.0 <= record["success"] <= 1.0
         steps = [point[0] for point in record["curve"]]

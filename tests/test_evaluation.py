@@ -90,3 +90,17 @@ def test_recap_takes_the_time_limit_from_a_timelimit_wrapper_without_a_spec():
     assert model.max_episode_steps == 37
     with pytest.raises(ValueError, match="no spec and no gymnasium TimeLimit"):
         RECAP("MlpPolicy", Line(), intervention="none", n_demo_episodes=0)
+
+
+class SuccessAsString(gym.Wrapper):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["is_success"] = str(info["is_success"])
+        return obs, reward, terminated, truncated, info
+
+
+def test_a_success_that_is_not_a_bool_is_refused():
+    """bool("False") is True: a string success would count every episode as a success."""
+    env = DummyVecEnv([lambda: SuccessAsString(gym.make("RecapReach-v0"))])
+    with pytest.raises(ValueError, match=r"info\['is_success'\] must be a bool .*got str"):
+        episode_outcomes(ExpertModel(), env, n_episodes=2)

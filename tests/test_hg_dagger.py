@@ -83,9 +83,10 @@ def test_save_load_round_trip(trained, tmp_path):
 
 
 def test_policy_epochs_and_reset_reach_the_fit():
-    model = fast_peer(policy_epochs=1.0, policy_reset=True)
-    model.learn(1)
+    model = fast_peer(policy_epochs=1.0, policy_reset=True, n_iterations=0)
+    model.learn(10_000)  # demonstrations and pre-training only
     pretrained = model.policy
+    model.n_iterations = None
     model.learn(300, reset_num_timesteps=False)
     assert model.policy is not pretrained
     human = int(model.episode_buffer.interventions.sum())
@@ -95,10 +96,16 @@ def test_policy_epochs_and_reset_reach_the_fit():
 def test_imitation_of_a_clean_expert_learns():
     """Fitted on a clean expert's steps, the peer must succeed far more often than its short pre-training."""
     model = fast_peer(
-        expert=ReachExpert(noise=0.0, seed=0), n_demo_episodes=3, pretrain_gradient_steps=20, n_steps=1000, policy_epochs=20
+        expert=ReachExpert(noise=0.0, seed=0),
+        n_demo_episodes=3,
+        pretrain_gradient_steps=20,
+        n_steps=1000,
+        policy_epochs=20,
+        n_iterations=0,
     )
-    model.learn(1)
+    model.learn(10_000)  # demonstrations and pre-training only
     before = evaluate_success_rate(model, n_episodes=30, seed=5)
+    model.n_iterations = None
     model.learn(5000, reset_num_timesteps=False)
     after = evaluate_success_rate(model, n_episodes=30, seed=5)
     assert after >= before + 0.4, (before, after)

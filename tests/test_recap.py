@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -184,14 +185,16 @@ def test_policy_epochs_grow_the_fit_with_the_data(tmp_path):
 
 
 def test_policy_reset_refits_from_fresh_weights(monkeypatch):
-    model = fast_model(policy_reset=True)
-    model.learn(1)  # demonstrations and pre-training only
+    model = fast_model(policy_reset=True, n_iterations=0)
+    model.learn(10_000)  # demonstrations and pre-training only
     pretrained = model.policy
+    model.n_iterations = None
     model.learn(400, reset_num_timesteps=False)
     assert model.policy is not pretrained
-    kept = fast_model(policy_reset=False)
-    kept.learn(1)
+    kept = fast_model(policy_reset=False, n_iterations=0)
+    kept.learn(10_000)
     first = kept.policy
+    kept.n_iterations = None
     kept.learn(400, reset_num_timesteps=False)
     assert kept.policy is first
 
@@ -224,9 +227,11 @@ def test_recap_with_corrections_learns_where_pretraining_fails(fit):
         n_critics=2,
         critic_net_arch=[64, 64],
         policy_kwargs=dict(net_arch=[64, 64]),
+        n_iterations=0,
     )
-    model.learn(1)  # demonstrations and pre-training only
+    model.learn(10_000)  # demonstrations and pre-training only
     before = evaluate_success_rate(model, n_episodes=50, seed=123)
+    model.n_iterations = None
     model.learn(8000, reset_num_timesteps=False)  # 8,000 more env steps
     after = evaluate_success_rate(model, n_episodes=50, seed=123)
     if fit:
@@ -377,6 +382,101 @@ def test_total_timesteps_zero_does_nothing():
     assert model.num_timesteps == 0 and model.episode_buffer.n_episodes == 0
 
 
+def test_the_last_iteration_collects_only_what_is_left_of_the_budget():
+    model = fast_model(expert=None)  # n_steps=200
+    model.learn(250)
+    assert model.num_timesteps == 250 and model.iteration == 2
+
+
+@pytest.mark.parametrize("n_iterations", [0, 2])
+def test_n_iterations_stops_learn_with_budget_left(n_iterations):
+    model = fast_model(n_iterations=n_iterations)
+    model.learn(5000)
+    assert model.iteration == n_iterations and model.num_timesteps < 5000 and model.demonstrations_collected
+    assert model.episode_buffer.iterations.max() == n_iterations  # 0: the demonstrations alone (behaviour cloning)
+
+
+class NeverEnds(gym.Env):
+    """Never terminates nor truncates, with no spec and no TimeLimit: only max_episode_steps can end an episode."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def __init__(self):
+        self.resets = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.resets += 1
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {"distance": float(self.resets)}
+
+    def step(self, action):
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), -1.0, False, False, {"is_success": False}
+
+
+class StillExpert:
+    def predict(self, observation, deterministic=True):
+        return np.zeros(2, dtype=np.float32), None
+
+
+class StopAt(BaseCallback):
+    """Stops learn at ``limit`` env steps: a collection loop that ignores the budget fails the test, not hangs it."""
+
+    def __init__(self, limit):
+        super().__init__()
+        self.limit = limit
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.limit
+
+
+NEVER_ENDS = dict(  # n_steps and n_demo_episodes stay at their defaults, 2000 and 20: the budget must stop both
+    batch_size=32,
+    policy_gradient_steps=5,
+    policy_epochs=None,
+    critic_gradient_steps=5,
+    pretrain_gradient_steps=5,
+    n_critics=2,
+    intervention="none",
+    max_episode_steps=100,
+    seed=0,
+)
+
+
+@pytest.mark.parametrize("expert", [StillExpert(), None], ids=["demonstrations", "autonomous"])
+def test_episodes_that_never_end_are_truncated_at_max_episode_steps(expert):
+    model = RECAP("MlpPolicy", NeverEnds(), expert=expert, **NEVER_ENDS)
+    model.learn(300, callback=StopAt(3000))  # the demonstrations never ended here before
+    buffer = model.episode_buffer
+    assert model.num_timesteps == 300
+    np.testing.assert_array_equal(buffer.episode_lengths, [100, 100, 100])
+    assert buffer.truncations.all() and not buffer.successes.any()
+    np.testing.assert_array_equal(buffer.initial_distances, [1, 2, 3])  # each episode's from its own reset
+    assert (buffer.sources == (SOURCE_ROLLOUT if expert is None else SOURCE_DEMONSTRATION)).all()
+
+
+def test_each_env_is_truncated_on_its_own():
+    model = RECAP("MlpPolicy", make_vec_env(NeverEnds, n_envs=2, seed=0), expert=None, **NEVER_ENDS)
+    model.learn(300, callback=StopAt(3000))
+    assert model.num_timesteps == 300
+    np.testing.assert_array_equal(model.episode_buffer.episode_lengths, [100, 100])
+    assert [len(record["actions"]) for record in model._in_progress] == [50, 50]  # the next episodes, half-way
+
+
+def test_a_budget_shorter_than_one_demonstration():
+    model = RECAP("MlpPolicy", NeverEnds(), expert=StillExpert(), **NEVER_ENDS)
+    model.learn(50, callback=StopAt(3000))
+    assert model.num_timesteps == 50 and model.episode_buffer.n_episodes == 0
+
+
+def test_an_episode_past_max_episode_steps_under_a_vec_env_wrapper_is_refused():
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    model = RECAP("MlpPolicy", VecMonitor(DummyVecEnv([NeverEnds])), expert=None, **{**NEVER_ENDS, "max_episode_steps": 10})
+    with pytest.raises(ValueError, match=r"env 0's episode reached max_episode_steps=10 without ending.*VecMonitor"):
+        model.learn(100)
+
+
 class DiscreteActions(gym.Env):
     observation_space = gym.spaces.Box(-1, 1, (3,))
     action_space = gym.spaces.Discrete(3)
@@ -410,6 +510,8 @@ class DictObservations(gym.Env):
         ({"policy_epochs": float("inf")}, "policy_epochs"),
         ({"policy_epochs": "10"}, "policy_epochs"),
         ({"policy_reset": "yes"}, "policy_reset"),
+        ({"n_iterations": -1}, "n_iterations"),
+        ({"n_iterations": 1.5}, "n_iterations"),
         ({"expert": object()}, "predict"),
     ],
 )
@@ -464,7 +566,7 @@ def model_with_iterations(n_iterations=4, **kwargs):
     """A model whose buffer holds n_iterations of (noisy expert) episodes, without training between them."""
     model = fast_model(**kwargs)
     model.set_logger(configure(None, []))
-    model.learn(model.n_steps)  # demonstrations and pre-training, then one iteration
+    model.learn(model.n_steps)  # demonstrations and pre-training, then one iteration of what is left of n_steps
     env = model.env
     for _ in range(n_iterations - 1):
         model.iteration += 1
@@ -494,7 +596,8 @@ def test_relabel_steps_caps_the_labelled_steps(labeling, monkeypatch):
 
 
 def test_relabelled_older_episodes_are_a_uniform_sample():
-    model = model_with_iterations(relabel_steps=300)
+    # room beside the newest iteration's ~200 steps for the longest (100-step) older episode: each one can be drawn
+    model = model_with_iterations(relabel_steps=400)
     buffer = model.episode_buffer
     older = np.flatnonzero(buffer.iterations != buffer.iterations.max())
     draws = 400

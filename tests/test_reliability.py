@@ -1,5 +1,7 @@
 """Interrupted runs lose nothing, checkpoints keep the episodes, saves are atomic, and runs are deterministic."""
 
+import contextlib
+import multiprocessing
 import os
 import pathlib
 import signal
@@ -7,17 +9,21 @@ import stat
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.buffers import EpisodeBuffer
 from sb3_recap.envs import ReachExpert
+from sb3_recap.recap import _dead_worker_error
 from sb3_recap.wrappers import InterventionWrapper
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -122,6 +128,78 @@ def test_sigterm_during_learn_raises_keyboard_interrupt():
         model.learn(5000, callback=SendSigterm())
     assert model.episode_buffer.n_episodes > 0
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+class KillWorker(BaseCallback):
+    """SIGKILLs env ``index``'s SubprocVecEnv worker once ``at`` env steps have passed and an episode is stored."""
+
+    def __init__(self, index, at):
+        super().__init__()
+        self.index, self.at, self.killed = index, at, False
+
+    def _on_step(self) -> bool:
+        if not self.killed and self.num_timesteps >= self.at and self.model.episode_buffer.n_episodes > 0:
+            worker = self.training_env.unwrapped.processes[self.index]
+            os.kill(worker.pid, signal.SIGKILL)
+            worker.join()
+            self.killed = True
+        return True
+
+
+def end_workers(env) -> None:
+    """Close a SubprocVecEnv with a dead worker: close() itself fails on the broken pipe, so end the others too."""
+    with contextlib.suppress(EOFError, BrokenPipeError, ConnectionResetError):
+        env.close()
+    for worker in env.processes:
+        if worker.is_alive():
+            worker.terminate()
+        worker.join()
+
+
+def test_a_dead_subprocvecenv_worker_is_named_and_the_episodes_are_kept(tmp_path):
+    # "module:id": each worker imports sb3_recap, which registers the env there
+    env = make_vec_env("sb3_recap:RecapReach-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    model = RECAP("MlpPolicy", env, expert=None, seed=0, **SMALL)
+    try:
+        with pytest.raises(RuntimeError) as error:
+            model.learn(5000, callback=KillWorker(index=1, at=300))
+    finally:
+        end_workers(env)
+    message = str(error.value)
+    n_episodes = model.episode_buffer.n_episodes
+    assert n_episodes > 0
+    assert f"The SubprocVecEnv worker of env 1 (killed by signal {int(signal.SIGKILL)}) has died" in message, message
+    assert f"The {n_episodes} finished episodes are kept in model.episode_buffer" in message
+    assert "save them with model.save_episode_buffer(path)" in message
+    assert isinstance(error.value.__cause__, (EOFError, BrokenPipeError, ConnectionResetError))
+    # as the message says
+    assert EpisodeBuffer.load(model.save_episode_buffer(tmp_path / "episodes")).n_episodes == n_episodes
+
+
+def test_a_pipe_error_with_every_worker_alive_says_which_envs_it_could_be():
+    context = multiprocessing.get_context("fork")
+    workers = [context.Process(target=time.sleep, args=(60,), daemon=True) for _ in range(3)]
+    for worker in workers:
+        worker.start()
+    try:
+        error = _dead_worker_error(SimpleNamespace(unwrapped=SimpleNamespace(processes=workers)), EOFError(), None)
+    finally:
+        for worker in workers:
+            worker.terminate()
+            worker.join()
+    assert "none has exited yet: any of envs 0-2" in str(error) and "The 0 finished episodes" in str(error)
+
+
+def test_a_pipe_error_of_the_env_itself_passes_through():
+    """In a DummyVecEnv an EOFError is the env's own: nothing to say about workers."""
+
+    class BrokenEnv(gym.Wrapper):
+        def step(self, action):
+            raise EOFError("the env's own end of file")
+
+    model = RECAP("MlpPolicy", BrokenEnv(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
+    with pytest.raises(EOFError, match="the env's own end of file"):
+        model.learn(100)
 
 
 def test_checkpoints_include_the_episode_buffer(tmp_path):
@@ -278,9 +356,15 @@ def test_seeded_zoo_style_expert_repeats_its_noise():
     runs = []
     for _ in range(2):
         model = RECAP(
-            "MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", expert_kwargs={"noise": 1.0}, seed=5, **SMALL
+            "MlpPolicy",
+            "RecapReach-v0",
+            expert="sb3_recap.envs:ReachExpert",
+            expert_kwargs={"noise": 1.0},
+            seed=5,
+            n_iterations=0,
+            **SMALL,
         )
-        model.learn(1)  # the demonstrations only
+        model.learn(10_000)  # the demonstrations only
         runs.append(model.episode_buffer.actions)
     np.testing.assert_array_equal(*runs)
 

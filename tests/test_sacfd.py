@@ -5,6 +5,7 @@ import pathlib
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -409,3 +410,62 @@ def test_requests_ask_at_about_the_target_rate_and_save_attention(tmp_path):
     model.save(tmp_path / "model")
     loaded = SACfD.load(tmp_path / "model", env=human_env("requests"))
     assert loaded.intervention == "requests" and loaded._recent_uncertainties.maxlen == 200
+
+
+# -- budgets and flags ----------------------------------------------------------------------------------------------
+
+
+class NeverEnds(gym.Env):
+    """Never terminates nor truncates (no TimeLimit): the demonstrations would never end."""
+
+    observation_space = OBSERVATION_SPACE
+    action_space = ACTION_SPACE
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(3, dtype=np.float32), {"distance": 1.0}
+
+    def step(self, action):
+        return np.zeros(3, dtype=np.float32), -1.0, False, False, {"is_success": False, "distance": 1.0, "disturbed": False}
+
+
+class StillExpert:
+    def predict(self, observation, deterministic=True):
+        return np.zeros(2, dtype=np.float32), None
+
+
+class StopAt(BaseCallback):
+    """Stops learn at ``limit`` env steps: a loop that ignores the budget fails the test, not hangs it."""
+
+    def __init__(self, limit):
+        super().__init__()
+        self.limit = limit
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.limit
+
+
+def test_demonstrations_stop_at_the_budget():
+    env = make_vec_env(NeverEnds, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": StillExpert()})
+    model = SACfD("MlpPolicy", env, **FAST)
+    model.learn(100, callback=StopAt(1000))
+    assert model.num_timesteps == 100 and model.replay_buffer.demonstrations.size() == 100
+
+
+class SuccessAsString(gym.Wrapper):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["is_success"] = str(info["is_success"])
+        return obs, reward, terminated, truncated, info
+
+
+def test_a_success_that_is_not_a_bool_is_refused():
+    env = make_vec_env(
+        "RecapReach-v0",
+        seed=0,
+        wrapper_class=lambda env: InterventionWrapper(SuccessAsString(env), ReachExpert(noise=1.0, seed=0)),
+    )
+    model = SACfD("MlpPolicy", env, **FAST)
+    with pytest.raises(ValueError, match=r"info\['is_success'\] must be a bool .*got str"):
+        model.learn(TIMESTEPS)
+    assert not model.ep_success_buffer
