@@ -62,6 +62,13 @@ EPISODE_2 = [
 ]
 
 
+@pytest.mark.parametrize("value", ["False", 0.1, 1, np.float64(1.0)])
+def test_human_effort_refuses_a_success_that_is_not_a_bool(value):
+    callback = attached(HumanEffortCallback())
+    with pytest.raises(ValueError, match=rf"info\['is_success'\] must be a bool .*got {type(value).__name__}"):
+        feed(callback, [ROBOT, step(done=True, is_success=value)])
+
+
 def test_human_effort_counts_exactly():
     callback = attached(HumanEffortCallback(log=False))
     feed(callback, DEMONSTRATION, demonstration=True)

@@ -1,5 +1,6 @@
 """Fleet (sb3_recap/fleet.py): robots sharing few humans, requests queued by priority."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
@@ -52,6 +53,28 @@ def test_one_human_serves_the_most_uncertain_robot_first(vec_env_cls):
         assert statistics["robots_per_human"] == 3 and statistics["requests"] == 3 and statistics["waiting_steps"] > 0
     finally:
         fleet.close()
+
+
+class SuccessAsString(gym.Wrapper):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["is_success"] = "False"
+        return obs, reward, True, truncated, info  # every step ends the episode, "False" its success
+
+
+def test_fleet_refuses_a_success_that_is_not_a_bool():
+    fleet = Fleet(
+        make_vec_env(
+            "RecapReach-v0",
+            n_envs=2,
+            seed=0,
+            wrapper_class=lambda env: InterventionWrapper(SuccessAsString(env), expert=ReachExpert(), trigger="requests"),
+        ),
+        n_humans=1,
+    )
+    fleet.reset()
+    with pytest.raises(ValueError, match=r"info\['is_success'\] must be a bool .*got str"):
+        hold(fleet, 1)
 
 
 def test_as_many_humans_as_robots_nobody_waits():
