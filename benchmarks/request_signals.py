@@ -1,0 +1,91 @@
+"""
+How well each candidate request signal foresees failure, on saved runs, with no new training (issue 16's first
+measurement). Per run (``model.zip`` and ``episodes.npz`` of a study run), on the robot's own steps of its rollout
+episodes, the AUROC of:
+
+- ``novelty``: the value ensemble's disagreement ``u = Var_i V_i(s)`` (today's trigger);
+- ``risk_value``: minus the ensemble's mean value, ``-mean_i V_i(s)`` (more steps to success, or failure);
+- ``risk_failure_bin``: the members' mean probability of the failure bin (normalised return -1: with RECAP's
+  ``failure_cost`` of a whole time limit, every failure's target lands there);
+
+for three events: the episode fails within ``--horizon`` steps; the episode fails from here; the same on the
+first 30 steps of an episode (an early warning).
+
+    python benchmarks/request_signals.py logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+import torch as th
+
+import sb3_recap  # noqa: F401
+from sb3_recap import RECAP
+from sb3_recap.buffers import SOURCE_ROLLOUT, EpisodeBuffer
+from sb3_recap.labeling import episode_layout
+from sb3_recap.metrics import auroc, fails_within
+
+EARLY_STEPS = 30
+
+
+def signals(model: RECAP, buffer: EpisodeBuffer) -> dict[str, np.ndarray]:
+    """Every candidate score of every step of ``buffer``, by name (higher: more likely to fail)."""
+    observations = th.as_tensor(buffer.observations, dtype=th.float32, device=model.critics.device)
+    with th.no_grad():
+        probabilities = th.softmax(model.critics(observations), dim=-1).cpu().numpy()  # (members, steps, bins)
+    members = probabilities @ model.critics.bin_values.cpu().numpy()
+    return {
+        "novelty": members.var(axis=0),
+        "risk_value": -members.mean(axis=0),
+        "risk_failure_bin": probabilities[..., 0].mean(axis=0),
+    }
+
+
+def events(buffer: EpisodeBuffer, horizon: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each event as (steps it is judged on, whether it happens there), over every step of ``buffer``."""
+    episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    robot = ~buffer.interventions & ~buffer.paused & (buffer.sources[episode_of_step] == SOURCE_ROLLOUT)
+    fails = ~buffer.successes[episode_of_step]
+    return {
+        f"fails within {horizon} steps": (robot, fails_within(buffer, horizon)),
+        "episode fails from here": (robot, fails),
+        f"episode fails, first {EARLY_STEPS} steps": (robot & (position < EARLY_STEPS), fails),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", help="study run folders (model.zip and episodes.npz)")
+    parser.add_argument("--horizon", type=int, default=10)
+    parser.add_argument("--output", help="append one JSON line per run here")
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    table: dict[tuple[str, str], list[float]] = {}
+    for run in map(pathlib.Path, args.runs):
+        model = RECAP.load(run / "model.zip")
+        buffer = EpisodeBuffer.load(run / "episodes.npz")
+        scores = signals(model, buffer)
+        row = {"run": str(run)}
+        for event, (judged, happens) in events(buffer, args.horizon).items():
+            for name, score in scores.items():
+                value = auroc(score[judged], happens[judged])
+                table.setdefault((name, event), []).append(value)
+                row[f"{name} | {event}"] = value
+        print(json.dumps(row), flush=True)
+        if args.output:
+            with open(args.output, "a") as file:
+                file.write(json.dumps(row) + "\n")
+    event_names = list(dict.fromkeys(event for _, event in table))
+    print(f"\n| signal | {' | '.join(event_names)} |\n|---|{'---|' * len(event_names)}")
+    for name in dict.fromkeys(name for name, _ in table):
+        cells = [table[(name, event)] for event in event_names]
+        ranges = (f"{np.nanmin(c):.2f}–{np.nanmax(c):.2f} (mean {np.nanmean(c):.2f})" for c in cells)
+        print(f"| {name} | " + " | ".join(ranges) + " |")
+
+
+if __name__ == "__main__":
+    main()
