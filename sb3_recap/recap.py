@@ -134,6 +134,8 @@ class RECAP(BaseAlgorithm):
         ``"positive"`` always, like corrections.
     :param correction_labels: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
         ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
+    :param human_weight: policy-loss weight of the human's steps (demonstrations and corrections) relative to the
+        robot's own (1: the same).
     :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` RECAP puts around an env it makes.
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: tensorboard log folder.
@@ -195,6 +197,7 @@ class RECAP(BaseAlgorithm):
         n_iterations: int | None = None,
         demonstration_labels: str = "advantage",
         correction_labels: str = "positive",
+        human_weight: float = 1.0,
         intervention_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -260,6 +263,10 @@ class RECAP(BaseAlgorithm):
             check_int("max_episode_steps", max_episode_steps)
         check_choice("demonstration_labels", demonstration_labels, HUMAN_LABELS)
         check_choice("correction_labels", correction_labels, HUMAN_LABELS)
+        if isinstance(human_weight, bool) or not isinstance(human_weight, (int, float)) or not human_weight > 0:
+            raise ValueError(f"human_weight must be a number > 0, got {human_weight!r}")
+        if not np.isfinite(human_weight):
+            raise ValueError(f"human_weight must be finite, got {human_weight!r}")
         if not isinstance(policy_reset, (bool, np.bool_)):
             raise ValueError(f"policy_reset must be True or False, got {policy_reset!r}")
 
@@ -323,6 +330,7 @@ class RECAP(BaseAlgorithm):
         self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
         self.demonstration_labels = demonstration_labels
         self.correction_labels = correction_labels
+        self.human_weight = float(human_weight)
         self.policy_reset = bool(policy_reset)
         self.iteration = 0
         self.demonstrations_collected = False
@@ -809,14 +817,14 @@ class RECAP(BaseAlgorithm):
         self, labels: np.ndarray, values: np.ndarray, buffer: EpisodeBuffer | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """
-        Per-step policy-loss weights, and the labels they go with: all ones, except with failure point detection and
-        ``failure_margin="soft"``, where failed episodes' negatives are weighted by how fast the value fell and the
-        ``margin_steps`` before K rejoin as decaying negatives.
+        Per-step policy-loss weights, and the labels they go with: ones, ``human_weight`` on the human's steps;
+        with failure point detection and ``failure_margin="soft"``, failed episodes' negatives are weighted by how fast
+        the value fell and the ``margin_steps`` before K rejoin as decaying negatives.
         """
-        weights = np.ones(len(labels))
-        if self.labeling != "failure_point" or self.failure_margin == "hard":
-            return weights, labels
         buffer = self.episode_buffer if buffer is None else buffer
+        human = np.where(buffer.interventions, self.human_weight, 1.0)
+        if self.labeling != "failure_point" or self.failure_margin == "hard":
+            return human, labels
         k = labeling_module.failure_points(values, buffer.episode_starts, buffer.episode_lengths, self.failure_point_smoothing)
         weights, in_margin = labeling_module.soft_negative_weights(
             values,
@@ -831,7 +839,7 @@ class RECAP(BaseAlgorithm):
         forced = self.forced_positive_steps(buffer)
         labels[in_margin & ~forced] = labeling_module.NEGATIVE
         weights[forced] = 1.0
-        return weights, labels
+        return weights * human, labels
 
     def policy_fit_steps(self, n_usable: int) -> int:
         """

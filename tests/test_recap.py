@@ -110,6 +110,32 @@ def test_positive_fraction_and_forced_positives(shared, demonstration_labels, co
     shared.demonstration_labels, shared.correction_labels = "advantage", "positive"
 
 
+@pytest.mark.parametrize("failure_margin", ["hard", "soft"])
+@pytest.mark.parametrize("human_weight", [1.0, 3.0])
+def test_human_weight_scales_the_human_steps_loss(shared, failure_margin, human_weight):
+    labeling, margin, weight = shared.labeling, shared.failure_margin, shared.human_weight
+    shared.labeling, shared.failure_margin, shared.human_weight = "failure_point", failure_margin, human_weight
+    try:
+        buffer = shared.episode_buffer
+        values, _, _ = shared.values(buffer.observations)
+        _, labels, _ = shared.compute_labels(values, shared.value_targets())
+        weights, _ = shared.loss_weights(labels, values)
+        shared.human_weight = 1.0
+        unweighted, _ = shared.loss_weights(labels, values)
+    finally:
+        shared.labeling, shared.failure_margin, shared.human_weight = labeling, margin, weight
+    human = buffer.interventions
+    assert human.any() and (~human).any()
+    np.testing.assert_allclose(weights[human], human_weight * unweighted[human])
+    np.testing.assert_array_equal(weights[~human], unweighted[~human])
+
+
+@pytest.mark.parametrize("human_weight", [0, -1.0, float("nan"), float("inf"), "2", True])
+def test_bad_human_weight(human_weight):
+    with pytest.raises(ValueError, match="human_weight"):
+        fast_model(human_weight=human_weight)
+
+
 def test_fit_policy_outside_learn_fits_the_given_labels(shared):
     """A fresh model (no learn, no logger) fitted on another's episodes moves its positive actions onto them."""
     buffer = shared.episode_buffer
