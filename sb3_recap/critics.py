@@ -83,21 +83,28 @@ class ValueEnsemble(nn.Module):
         return th.softmax(self.forward(observations), dim=-1) @ self.bin_values
 
     def variance_numpy(self, observations: np.ndarray) -> np.ndarray:
+        """``u(s) = Var_i V_i(s)`` of a few observations: :meth:`request_scores_numpy`'s novelty."""
+        return self.request_scores_numpy(observations)[0]
+
+    def request_scores_numpy(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
-        ``u(s) = Var_i V_i(s)`` of a few observations, evaluated in numpy: the collection step's hot path, where torch's
-        per-operation overhead is several times the arithmetic. Equal to :meth:`values`' variance up to float32
-        rounding; the weights are copied once after each change (``fit``, ``load_state_dict``).
+        The two request signals of a few observations, evaluated in numpy: the collection step's hot path, where
+        torch's per-operation overhead is several times the arithmetic. The weights are copied once after each change
+        (``fit``, ``load_state_dict``).
+
+        - novelty ``u(s) = Var_i V_i(s)``, equal to :meth:`values`' variance up to float32 rounding;
+        - risk: the members' mean probability of the lowest bin, :meth:`failure_probability`.
 
         :param observations: shape (n, observation_dim).
-        :return: variances, shape (n,).
+        :return: ``(novelty, risk)``, each shape (n,).
         """
+        if not isinstance(self.activation, nn.ReLU):
+            return self.values(observations)[1], self.failure_probability(observations)
         if self._numpy_weights is None:
             self._numpy_weights = [
                 (weight.detach().cpu().numpy().copy(), bias.detach().cpu().numpy().copy())
                 for weight, bias in zip(self.weights, self.biases, strict=True)
             ]
-        if not isinstance(self.activation, nn.ReLU):
-            return self.values(observations)[1]
         hidden = np.asarray(observations, dtype=np.float32)[None]
         last = len(self._numpy_weights) - 1
         for layer, (weight, bias) in enumerate(self._numpy_weights):
@@ -106,8 +113,24 @@ class ValueEnsemble(nn.Module):
                 np.maximum(hidden, 0.0, out=hidden)
         hidden -= hidden.max(axis=-1, keepdims=True)
         np.exp(hidden, out=hidden)
-        members = (hidden @ self._bin_values_numpy) / hidden.sum(axis=-1)
-        return members.var(axis=0)
+        totals = hidden.sum(axis=-1)
+        members = (hidden @ self._bin_values_numpy) / totals
+        return members.var(axis=0), (hidden[..., 0] / totals).mean(axis=0)
+
+    def failure_probability(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> np.ndarray:
+        """
+        The members' mean probability of the lowest bin (normalised return -1), without gradients: with RECAP's
+        ``failure_cost`` of a whole time limit every failed step's target is there, so this is the value's own
+        reading of "this episode fails from here" (ThriftyDAgger's risk, native to a distributional value).
+
+        :param observations: shape (n, observation_dim) or (observation_dim,).
+        :param batch_size: largest batch evaluated at once.
+        :return: shape (n,).
+        """
+        observations = self._as_tensor(observations)
+        with th.no_grad():
+            chunks = [th.softmax(self.forward(chunk), dim=-1)[..., 0].mean(dim=0) for chunk in observations.split(batch_size)]
+        return (th.cat(chunks) if chunks else th.zeros(0, device=self.device)).cpu().numpy()
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # noqa: D102 (nn.Module's)
         self._numpy_weights = None

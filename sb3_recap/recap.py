@@ -37,6 +37,8 @@ SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
 
 INTERVENTION_MODES = ("none", "passive", "requests")
 THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
+# what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), or either
+REQUEST_SIGNALS = ("novelty", "risk", "either")
 FAILURE_MARGINS = ("hard", "soft")
 VALUE_TRAINING_DATA = ("all", "success")
 HUMAN_LABELS = ("advantage", "positive")
@@ -111,8 +113,13 @@ class RECAP(BaseAlgorithm):
     :param intervention: ``"none"``, ``"passive"`` (a human watching every step takes over by its own judgement) or
         ``"requests"`` (active intervention requests: the robot pauses and asks when the value ensemble disagrees);
         needs an expert: with ``expert=None`` RECAP runs autonomously (``"requests"`` then is an error).
-    :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta for ``intervention="requests"``:
-        the robot asks for help where the ensemble variance ``u(s) = Var_i V_i(s)`` exceeds it.
+    :param request_on: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
+        value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
+        members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
+        (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate.
+    :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks
+        where ``u(s)`` exceeds it.
+    :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
     :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
         robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
         ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
@@ -186,7 +193,9 @@ class RECAP(BaseAlgorithm):
         margin_decay: float = 0.5,
         value_training_data: str = "all",
         intervention: str = "passive",
+        request_on: str = "novelty",
         threshold: float | str = "auto",
+        risk_threshold: float | str = "auto",
         threshold_calibration: str = "request_rate",
         target_request_rate: float = 0.02,
         target_false_negative_rate: float = 0.2,
@@ -255,6 +264,11 @@ class RECAP(BaseAlgorithm):
             isinstance(threshold, (int, float)) and not isinstance(threshold, bool) and threshold >= 0
         ):
             raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
+        check_choice("request_on", request_on, REQUEST_SIGNALS)
+        if risk_threshold != "auto" and not (
+            isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
+        ):
+            raise ValueError(f"risk_threshold must be 'auto' or a probability in [0, 1], got {risk_threshold!r}")
         check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
         check_fraction("target_request_rate", target_request_rate)
         check_fraction("target_false_negative_rate", target_false_negative_rate)
@@ -321,13 +335,16 @@ class RECAP(BaseAlgorithm):
         self.value_training_data = value_training_data
         self.n_demo_episodes = n_demo_episodes
         self.n_iterations = n_iterations
+        self.request_on = request_on
         self.threshold = threshold
+        self.risk_threshold = risk_threshold
         self.threshold_calibration = threshold_calibration
         self.target_request_rate = target_request_rate
         self.target_false_negative_rate = target_false_negative_rate
         self.failure_horizon = failure_horizon
         # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
         self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
+        self.failure_risk_threshold = float("inf") if risk_threshold == "auto" else float(risk_threshold)
         self.demonstration_labels = demonstration_labels
         self.correction_labels = correction_labels
         self.human_weight = float(human_weight)
@@ -636,8 +653,8 @@ class RECAP(BaseAlgorithm):
                 else:
                     actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
-                if requesting:  # u(s) of the same observations, all members in one batched (numpy) forward
-                    self._request_help(env, self.critics.variance_numpy(observations))
+                if requesting:  # both signals of the same observations, all members in one batched (numpy) forward
+                    self._request_help(env, *self.critics.request_scores_numpy(observations))
             # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)
             reset_infos = getattr(env.unwrapped, "reset_infos", None) or [{}] * env.num_envs
             for index, record in enumerate(self._in_progress):
@@ -709,12 +726,25 @@ class RECAP(BaseAlgorithm):
             resets[int(index)] = reset_info
         return resets
 
-    def _request_help(self, env: VecEnv, uncertainties: np.ndarray) -> None:
-        """Ask for the human on every robot-controlled env whose ensemble disagreement exceeds the threshold."""
-        theta = self.uncertainty_threshold
-        for index in np.flatnonzero((uncertainties > theta) & ~self._human_busy):
-            reason = f"value ensemble disagrees: u={uncertainties[index]:.4f} > θ={theta:.4f}"
-            env.env_method("request_help", reason, priority=float(uncertainties[index]), indices=[int(index)])
+    def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray) -> None:
+        """
+        Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
+        names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
+        fleet serves the robot most beyond its threshold first.
+        """
+        fired = []
+        if self.request_on in ("novelty", "either"):
+            fired.append(("value ensemble disagrees: u", novelty, self.uncertainty_threshold))
+        if self.request_on in ("risk", "either"):
+            fired.append(("failure risk: P(fail)", risk, self.failure_risk_threshold))
+        for index in np.flatnonzero(~self._human_busy):
+            above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
+            above = [entry for entry in above if entry[2] > entry[3]]
+            if not above:
+                continue
+            ratio, name, score, theta = max(above)
+            reason = f"{name}={score:.4f} > θ={theta:.4f}"
+            env.env_method("request_help", reason, priority=float(ratio), indices=[int(index)])
             self._human_busy[index] = True
 
     def _finish_episode(self, index: int, info: dict[str, Any], source: int) -> None:
@@ -949,10 +979,10 @@ class RECAP(BaseAlgorithm):
             raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
         critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
         targets = self.value_targets()
-        calibrating = self.intervention == "requests" and self.threshold == "auto"
+        calibrating = self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold)
         if calibrating and self.threshold_calibration == "false_negative_rate" and self.iteration > 0:
             # held out: the newest episodes, scored by the critics before they are refitted on them
-            self.uncertainty_threshold = self._calibrate_false_negative_rate()
+            self._calibrate_false_negative_rate()
         fit_on = self.value_training_steps()
         # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
         fit_observations, fit_targets = (
@@ -963,10 +993,15 @@ class RECAP(BaseAlgorithm):
         if buffer is not self.episode_buffer:
             targets = self.value_targets(buffer)
         values, uncertainties, _ = self.critics.values(buffer.observations)
+        risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
         if calibrating and (self.threshold_calibration == "request_rate" or self.iteration == 0):
-            self.uncertainty_threshold = calibration.threshold_for_request_rate(
-                uncertainties[self._recent_robot_steps(buffer)], self.target_request_rate
-            )
+            recent = self._recent_robot_steps(buffer)
+            # "either" asks on two signals: each gets half the rate, so that together they ask at most the target
+            rate = self.target_request_rate / (2 if self.request_on == "either" else 1)
+            if self._calibrates("novelty"):
+                self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
+            if self._calibrates("risk"):
+                self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
         advantages, labels, threshold = self.compute_labels(values, targets, buffer)
         if self.iteration == 0:
             labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
@@ -991,7 +1026,9 @@ class RECAP(BaseAlgorithm):
         if self.intervention == "requests":
             recent = self._recent_robot_steps(buffer)
             figures["human/threshold"] = self.uncertainty_threshold
+            figures["human/risk_threshold"] = self.failure_risk_threshold
             figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
+            figures["human/risk_auroc"] = metrics.uncertainty_auroc(buffer, risks, self.failure_horizon)
             figures["human/false_negative_rate"] = calibration.false_negative_rate(
                 uncertainties[recent], metrics.fails_within(buffer, self.failure_horizon)[recent], self.uncertainty_threshold
             )
@@ -1011,13 +1048,24 @@ class RECAP(BaseAlgorithm):
         recent = buffer.iterations[episode_of_step] == buffer.iterations.max()
         return recent & ~buffer.interventions & ~buffer.paused
 
-    def _calibrate_false_negative_rate(self) -> float:
+    def _calibrates(self, signal: str) -> bool:
+        """Whether ``signal``'s theta is recalibrated: ``request_on`` uses it and its threshold is ``"auto"``."""
+        own = self.threshold if signal == "novelty" else self.risk_threshold
+        return self.request_on in (signal, "either") and own == "auto"
+
+    def _calibrate_false_negative_rate(self) -> None:
         buffer = self.episode_buffer
         recent = self._recent_robot_steps()
-        _, uncertainties, _ = self.critics.values(buffer.observations[recent])
         fails_soon = metrics.fails_within(buffer, self.failure_horizon)[recent]
-        theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, self.target_false_negative_rate)
-        return theta if np.isfinite(theta) else self.uncertainty_threshold
+        target = self.target_false_negative_rate
+        if self._calibrates("novelty"):
+            _, uncertainties, _ = self.critics.values(buffer.observations[recent])
+            theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, target)
+            self.uncertainty_threshold = theta if np.isfinite(theta) else self.uncertainty_threshold
+        if self._calibrates("risk"):
+            risks = self.critics.failure_probability(buffer.observations[recent])
+            theta = calibration.threshold_for_false_negative_rate(risks, fails_soon, target)
+            self.failure_risk_threshold = theta if np.isfinite(theta) else self.failure_risk_threshold
 
     def value_training_steps(self) -> np.ndarray:
         """Steps the value ensemble is fitted on: all, or (``value_training_data="success"``) successful episodes'."""

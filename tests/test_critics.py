@@ -211,6 +211,29 @@ def test_fit_on_empty_data():
         ensemble.fit(np.zeros((0, OBS_DIM)), np.zeros(0), gradient_steps=5, batch_size=4, generator=np.random.default_rng(0))
 
 
+def test_failure_probability_is_the_members_mean_lowest_bin_mass():
+    ensemble = ValueEnsemble(6, n_critics=3, n_bins=11, net_arch=[16])
+    observations = np.random.default_rng(0).normal(size=(7, 6)).astype(np.float32)
+    with th.no_grad():
+        expected = th.softmax(ensemble(th.as_tensor(observations)), dim=-1)[..., 0].mean(dim=0).numpy()
+    risk = ensemble.failure_probability(observations)
+    np.testing.assert_allclose(risk, expected, rtol=1e-6)
+    assert risk.shape == (7,) and np.all((risk >= 0) & (risk <= 1))
+    # fitted on failures only (target -1, the lowest bin), the risk approaches 1; on successes (0), it approaches 0
+    for target, check in ((-1.0, lambda r: r > 0.9), (0.0, lambda r: r < 0.1)):
+        fitted = ValueEnsemble(6, n_critics=3, n_bins=11, net_arch=[16], learning_rate=1e-2)
+        fitted.fit(observations, np.full(7, target), gradient_steps=300, batch_size=7, generator=np.random.default_rng(1))
+        assert np.all(check(fitted.failure_probability(observations))), target
+
+
+def test_numpy_request_scores_match_the_torch_ones():
+    ensemble = ValueEnsemble(6, n_critics=4, net_arch=[16, 16])
+    observations = np.random.default_rng(0).normal(size=(9, 6)).astype(np.float32)
+    novelty, risk = ensemble.request_scores_numpy(observations)
+    np.testing.assert_allclose(novelty, ensemble.values(observations)[1], rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(risk, ensemble.failure_probability(observations), rtol=1e-5, atol=1e-9)
+
+
 def test_numpy_variance_matches_and_follows_weight_changes():
     """The collection hot path's numpy u(s) equals the torch ensemble's, also after fit() and load_state_dict()."""
     ensemble = ValueEnsemble(6, n_critics=4, net_arch=[16, 16])

@@ -686,6 +686,45 @@ def test_requests_mode_asks_calibrates_and_accounts(tmp_path):
         assert key in header
 
 
+class HelpReasons(BaseCallback):
+    """Every ``info["help_reason"]`` of the rollouts."""
+
+    def __init__(self):
+        super().__init__()
+        self.reasons = []
+
+    def _on_step(self) -> bool:
+        self.reasons += [info["help_reason"] for info in self.locals["infos"] if info.get("help_reason")]
+        return True
+
+
+@pytest.mark.parametrize("request_on", ["novelty", "risk", "either"])
+def test_request_on_asks_on_its_signal_with_its_own_threshold(request_on, tmp_path):
+    model = fast_model(intervention="requests", request_on=request_on, target_request_rate=0.1)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    reasons = HelpReasons()
+    model.learn(1000, callback=reasons)
+    novelty_used, risk_used = request_on in ("novelty", "either"), request_on in ("risk", "either")
+    assert np.isfinite(model.uncertainty_threshold) == novelty_used
+    assert np.isfinite(model.failure_risk_threshold) == risk_used
+    assert 0.0 <= model.failure_risk_threshold <= 1.0 or not risk_used
+    assert reasons.reasons, "no request was made"
+    kinds = {reason.split(":")[0] for reason in reasons.reasons}
+    allowed = {kind for kind, used in (("value ensemble disagrees", novelty_used), ("failure risk", risk_used)) if used}
+    assert kinds <= allowed, kinds
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    assert "human/risk_threshold" in header and "human/risk_auroc" in header
+
+
+@pytest.mark.parametrize(("risk_threshold", "asks"), [(1.0, False), (0.0, True)])
+def test_fixed_risk_threshold(risk_threshold, asks):
+    """A failure probability never exceeds 1: theta 1 never asks; theta 0 asks wherever the value sees any risk."""
+    model = fast_model(intervention="requests", request_on="risk", risk_threshold=risk_threshold)
+    model.learn(600)
+    assert model.failure_risk_threshold == risk_threshold
+    assert model.episode_buffer.help_requested.any() == asks
+
+
 def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
     model = fast_model(intervention="requests", threshold=1e9)
     model.learn(600)
@@ -703,6 +742,11 @@ def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
         ({"target_request_rate": 1.0}, "target_request_rate"),
         ({"target_false_negative_rate": 1.5}, "target_false_negative_rate"),
         ({"threshold_calibration": "vibes"}, "threshold_calibration"),
+        ({"request_on": "both"}, "request_on"),
+        ({"risk_threshold": 1.5}, "risk_threshold"),
+        ({"risk_threshold": -0.1}, "risk_threshold"),
+        ({"risk_threshold": "often"}, "risk_threshold"),
+        ({"risk_threshold": True}, "risk_threshold"),
     ],
 )
 def test_bad_request_arguments(kwargs, message):
@@ -710,9 +754,14 @@ def test_bad_request_arguments(kwargs, message):
         fast_model(**kwargs)
 
 
-def test_false_negative_calibration_meets_its_target():
+@pytest.mark.parametrize("request_on", ["novelty", "risk"])
+def test_false_negative_calibration_meets_its_target(request_on):
     model = fast_model(
-        intervention="requests", threshold_calibration="false_negative_rate", target_false_negative_rate=0.3, n_steps=800
+        intervention="requests",
+        request_on=request_on,
+        threshold_calibration="false_negative_rate",
+        target_false_negative_rate=0.3,
+        n_steps=800,
     )
     model.learn(800)  # the demonstrations and one iteration, whose failures the next calibration sees
     assert model.iteration == 1
@@ -720,8 +769,14 @@ def test_false_negative_calibration_meets_its_target():
     recent = model._recent_robot_steps()
     fails_soon = metrics.fails_within(buffer, model.failure_horizon)[recent]
     assert fails_soon.any()  # the short run has failures to calibrate on
-    theta = model._calibrate_false_negative_rate()
-    _, uncertainties, _ = model.values(buffer.observations[recent])
+    model._calibrate_false_negative_rate()
+    if request_on == "novelty":
+        theta, unused = model.uncertainty_threshold, model.failure_risk_threshold
+        _, uncertainties, _ = model.values(buffer.observations[recent])
+    else:
+        theta, unused = model.failure_risk_threshold, model.uncertainty_threshold
+        uncertainties = model.critics.failure_probability(buffer.observations[recent])
+    assert unused == float("inf")  # the signal request_on does not use is never calibrated
     assert calibration.false_negative_rate(uncertainties, fails_soon, theta) <= 0.3
     # and it is the largest such theta: the next risky uncertainty above it would miss too many
     above = np.sort(uncertainties[fails_soon & (uncertainties > theta)])
