@@ -1,0 +1,64 @@
+"""
+One-knob comparisons on the tuning seeds: each ``--values`` entry of ``--key`` is one study-style run per seed
+(:func:`sb3_recap.benchmark.execute`: ``record.json`` per run, resumable), 20k env steps, evaluated on 100 episodes
+seeded 10,000 + seed. Prints success, speed, human effort and the request timing per run.
+
+    python benchmarks/tuning_runs.py --key human_weight --values 3.0 -f logs/tune_human_weight
+    python benchmarks/tuning_runs.py --key request_on --values risk either -f logs/tune_request_on
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import pathlib
+
+import numpy as np
+import yaml
+
+from sb3_recap import benchmark
+
+
+def summary(record: dict) -> str:
+    """One line: success, mean success length, human effort and how early the requests came."""
+    effort, timing = record["effort"], np.array(record["takeover_timing"], dtype=float).reshape(-1, 4)
+    request, passive = timing[:, 1], timing[:, 2]
+    both = (request >= 0) & (passive >= 0)
+    first = float(np.mean(request[both] < passive[both])) if both.any() else float("nan")
+    lead = float(np.median(passive[both] - request[both])) if both.any() else float("nan")
+    return (
+        f"{record['name']} seed {record['seed']}: success {record['success']:.2f}, "
+        f"length {record['throughput']['mean_success_length']:.1f}, attention {effort['attention_steps']}, "
+        f"expert steps {effort['expert_steps']}, request first {first:.2f} (median lead {lead:+.0f})"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", default="recap")
+    parser.add_argument("--config", default="recap.yml", help="a file of zoo_configs/")
+    parser.add_argument("--name", default="RECAP+both", help="the row's name; runs go to FOLDER/tune/<name>_<key>-<value>")
+    parser.add_argument("--key", required=True, help="the hyperparameter compared")
+    parser.add_argument("--values", nargs="+", required=True, help="its values (YAML)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001], help="tuning seeds, never the study's")
+    parser.add_argument("-f", "--folder", required=True)
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args(argv)
+    settings = benchmark.Settings(20_000, tuple(args.seeds), (), eval_freq=20_000, n_eval_episodes=5, ablations=())
+    runs = []
+    for text in args.values:
+        value = yaml.safe_load(text)
+        method = benchmark.Method(args.algo, args.config, ((args.key, value),))
+        runs += [benchmark.Run(f"{args.name} {args.key}={value}", method, seed, "tune") for seed in settings.seeds]
+    folder = pathlib.Path(args.folder)
+    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+        for future in concurrent.futures.as_completed([pool.submit(benchmark.execute, run, folder, settings) for run in runs]):
+            run, outcome = future.result()
+            print(f"{run.name} seed {run.seed}: {outcome}", flush=True)
+    for run in runs:
+        print(summary(json.loads((folder / run.folder_name / "record.json").read_text())))
+
+
+if __name__ == "__main__":
+    main()
