@@ -28,6 +28,10 @@ class ValueEnsemble(nn.Module):
     :param net_arch: hidden layer sizes of each member.
     :param activation_fn: activation between layers.
     :param learning_rate: Adam learning rate.
+    :param bootstrap: members see the minibatches with their own Poisson(1) weight per sample (an online bootstrap,
+        as bootstrapped DQN's masks), so that they disagree where the data is thin, not only by initialisation.
+    :param prior_scale: beta of randomized prior functions (Osband et al. 2018): each member's logits add beta times
+        those of its own fixed, untrained random network of the same shape; 0: none.
     """
 
     def __init__(
@@ -38,26 +42,30 @@ class ValueEnsemble(nn.Module):
         net_arch: list[int] | tuple[int, ...] = DEFAULT_CRITIC_NET_ARCH,
         activation_fn: type[nn.Module] = nn.ReLU,
         learning_rate: float = 3e-4,
+        bootstrap: bool = False,
+        prior_scale: float = 0.0,
     ):
         super().__init__()
         check_int("n_critics", n_critics)
         check_int("n_bins", n_bins, minimum=2)
+        if isinstance(prior_scale, bool) or not isinstance(prior_scale, (int, float)) or not 0 <= prior_scale < np.inf:
+            raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
+        self.bootstrap = bool(bootstrap)
+        self.prior_scale = float(prior_scale)
         self.observation_dim = int(observation_dim)
         self.n_critics = int(n_critics)
         self.n_bins = int(n_bins)
         sizes = [self.observation_dim, *net_arch, self.n_bins]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
-            weight = th.empty(self.n_critics, fan_in, fan_out)
-            bias = th.empty(self.n_critics, 1, fan_out)
-            bound = 1.0 / math.sqrt(fan_in)
-            for member in range(self.n_critics):
-                # nn.Linear's default initialisation, drawn separately for each member
-                nn.init.kaiming_uniform_(weight[member].T, a=math.sqrt(5))
-                nn.init.uniform_(bias[member], -bound, bound)
+        for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+            weight, bias = self._initial_layer(fan_in, fan_out)
             self.weights.append(nn.Parameter(weight))
             self.biases.append(nn.Parameter(bias))
+            if self.prior_scale > 0:  # the fixed prior networks: buffers, saved with the ensemble, never trained
+                prior_weight, prior_bias = self._initial_layer(fan_in, fan_out)
+                self.register_buffer(f"prior_weight_{layer}", prior_weight)
+                self.register_buffer(f"prior_bias_{layer}", prior_bias)
         self.activation = activation_fn()
         self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
         self._bin_values_numpy = self.bin_values.numpy().astype(np.float32)
@@ -68,15 +76,31 @@ class ValueEnsemble(nn.Module):
     def device(self) -> th.device:
         return self.bin_values.device
 
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        """Logits of every member, shape (M, batch, n_bins), from observations of shape (batch, observation_dim)."""
+    def _initial_layer(self, fan_in: int, fan_out: int) -> tuple[th.Tensor, th.Tensor]:
+        """A layer's stacked (M, in, out) weights and (M, 1, out) biases, nn.Linear's initialisation drawn per member."""
+        weight = th.empty(self.n_critics, fan_in, fan_out)
+        bias = th.empty(self.n_critics, 1, fan_out)
+        bound = 1.0 / math.sqrt(fan_in)
+        for member in range(self.n_critics):
+            nn.init.kaiming_uniform_(weight[member].T, a=math.sqrt(5))
+            nn.init.uniform_(bias[member], -bound, bound)
+        return weight, bias
+
+    def _members_forward(self, observations: th.Tensor, layers: list[tuple[th.Tensor, th.Tensor]]) -> th.Tensor:
         hidden = observations.unsqueeze(0).expand(self.n_critics, -1, -1)
-        last = len(self.weights) - 1
-        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+        for index, (weight, bias) in enumerate(layers):
             hidden = th.baddbmm(bias, hidden, weight)
-            if layer < last:
+            if index < len(layers) - 1:
                 hidden = self.activation(hidden)
         return hidden
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        """Logits of every member, shape (M, batch, n_bins), from observations of shape (batch, observation_dim)."""
+        logits = self._members_forward(observations, list(zip(self.weights, self.biases, strict=True)))
+        if self.prior_scale > 0:
+            prior = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(len(self.weights))]
+            logits = logits + self.prior_scale * self._members_forward(observations, prior)
+        return logits
 
     def member_values(self, observations: th.Tensor) -> th.Tensor:
         """Expected normalised value of every member, shape (M, batch)."""
@@ -98,7 +122,7 @@ class ValueEnsemble(nn.Module):
         :param observations: shape (n, observation_dim).
         :return: ``(novelty, risk)``, each shape (n,).
         """
-        if not isinstance(self.activation, nn.ReLU):
+        if not isinstance(self.activation, nn.ReLU) or self.prior_scale > 0:
             return self.values(observations)[1], self.failure_probability(observations)
         if self._numpy_weights is None:
             self._numpy_weights = [
@@ -146,10 +170,17 @@ class ValueEnsemble(nn.Module):
         distribution.scatter_add_(1, (lower + 1)[:, None], upper_weight[:, None])
         return distribution
 
-    def loss(self, observations: th.Tensor, targets: th.Tensor) -> th.Tensor:
-        """Cross-entropy of every member against the two-hot targets, summed over members, mean over the batch."""
+    def loss(self, observations: th.Tensor, targets: th.Tensor, sample_weights: th.Tensor | None = None) -> th.Tensor:
+        """
+        Cross-entropy of every member against the two-hot targets, summed over members, mean over the batch.
+
+        :param sample_weights: per-member weights of the samples, shape (M, batch) (the bootstrap's); None: ones.
+        """
         log_probs = F.log_softmax(self.forward(observations), dim=-1)
-        return -(log_probs * self.two_hot(targets).unsqueeze(0)).sum(-1).mean(-1).sum()
+        cross_entropy = -(log_probs * self.two_hot(targets).unsqueeze(0)).sum(-1)
+        if sample_weights is not None:
+            cross_entropy = cross_entropy * sample_weights
+        return cross_entropy.mean(-1).sum()
 
     def _as_tensor(self, observations: np.ndarray | th.Tensor) -> th.Tensor:
         observations = th.as_tensor(observations, dtype=th.float32, device=self.device)
@@ -187,7 +218,8 @@ class ValueEnsemble(nn.Module):
         """
         Train all members on (observation, normalised return) pairs for a number of minibatch steps.
 
-        Every member sees the same minibatches: their diversity comes from their initialisations, as in the method.
+        Every member sees the same minibatches: their diversity comes from their initialisations, as in the method,
+        and with ``bootstrap`` from each member's own Poisson(1) weights of the samples.
 
         :return: mean loss per member over the steps.
         """
@@ -199,7 +231,11 @@ class ValueEnsemble(nn.Module):
         self.train()
         for _ in range(gradient_steps):
             batch = th.as_tensor(generator.integers(0, len(observations_t), size=batch_size), device=self.device)
-            loss = self.loss(observations_t[batch], targets_t[batch])
+            weights = None
+            if self.bootstrap:
+                draws = generator.poisson(1.0, size=(self.n_critics, batch_size))
+                weights = th.as_tensor(draws, dtype=th.float32, device=self.device)
+            loss = self.loss(observations_t[batch], targets_t[batch], weights)
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()

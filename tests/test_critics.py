@@ -234,6 +234,59 @@ def test_numpy_request_scores_match_the_torch_ones():
     np.testing.assert_allclose(risk, ensemble.failure_probability(observations), rtol=1e-5, atol=1e-9)
 
 
+def identical_members(**kwargs):
+    """An ensemble whose members all start from member 0's weights (and priors): only the fit can tell them apart."""
+    ensemble = ValueEnsemble(6, n_critics=3, n_bins=11, net_arch=[16], learning_rate=1e-2, **kwargs)
+    with th.no_grad():
+        for tensor in [*ensemble.parameters(), *(b for name, b in ensemble.named_buffers() if name.startswith("prior"))]:
+            tensor.copy_(tensor[:1].expand_as(tensor))
+    return ensemble
+
+
+@pytest.mark.parametrize("bootstrap", [False, True])
+def test_bootstrap_makes_members_differ_beyond_their_initialisation(bootstrap):
+    rng = np.random.default_rng(0)
+    observations, targets = rng.normal(size=(64, 6)).astype(np.float32), -rng.random(64)
+    ensemble = identical_members(bootstrap=bootstrap)
+    ensemble.fit(observations, targets, gradient_steps=50, batch_size=16, generator=np.random.default_rng(1))
+    _, variance, _ = ensemble.values(observations)
+    if bootstrap:
+        assert variance.mean() > 1e-6  # each member weighed the minibatches its own way
+    else:
+        np.testing.assert_allclose(variance, 0.0, atol=1e-10)  # same start, same minibatches: the same member
+
+
+def test_randomized_priors_are_fixed_saved_and_shift_the_logits():
+    ensemble = ValueEnsemble(6, n_critics=3, n_bins=11, net_arch=[16], prior_scale=2.0)
+    priors = {name: buffer.clone() for name, buffer in ensemble.named_buffers() if name.startswith("prior")}
+    assert len(priors) == 4  # a weight and a bias per layer
+    assert not any(name.startswith("prior") for name, _ in ensemble.named_parameters())  # never trained
+    observations = th.as_tensor(np.random.default_rng(0).normal(size=(5, 6)), dtype=th.float32)
+    with th.no_grad():
+        prior_logits = ensemble._members_forward(
+            observations, [(priors[f"prior_weight_{i}"], priors[f"prior_bias_{i}"]) for i in range(2)]
+        )
+        trained_logits = ensemble._members_forward(observations, list(zip(ensemble.weights, ensemble.biases, strict=True)))
+        th.testing.assert_close(ensemble(observations), trained_logits + 2.0 * prior_logits)
+    ensemble.fit(observations.numpy(), -np.ones(5), gradient_steps=20, batch_size=5, generator=np.random.default_rng(0))
+    for name, buffer in ensemble.named_buffers():
+        if name.startswith("prior"):
+            assert th.equal(buffer, priors[name])
+    copy = ValueEnsemble(6, n_critics=3, n_bins=11, net_arch=[16], prior_scale=2.0)
+    copy.load_state_dict(ensemble.state_dict())
+    np.testing.assert_array_equal(copy.values(observations)[2], ensemble.values(observations)[2])
+    # the numpy hot path takes the torch one with priors
+    np.testing.assert_allclose(
+        ensemble.request_scores_numpy(observations.numpy())[0], ensemble.values(observations)[1], rtol=1e-6
+    )
+
+
+@pytest.mark.parametrize("prior_scale", [-1.0, float("inf"), float("nan"), True, "1"])
+def test_bad_prior_scale(prior_scale):
+    with pytest.raises(ValueError, match="prior_scale"):
+        ValueEnsemble(6, prior_scale=prior_scale)
+
+
 def test_numpy_variance_matches_and_follows_weight_changes():
     """The collection hot path's numpy u(s) equals the torch ensemble's, also after fit() and load_state_dict()."""
     ensemble = ValueEnsemble(6, n_critics=4, net_arch=[16, 16])
