@@ -10,7 +10,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize, sync_envs_normalization
 
-from sb3_recap.checks import check_bool
+from sb3_recap.checks import episode_success
 from sb3_recap.evaluation import episode_outcomes
 
 
@@ -75,8 +75,7 @@ class HumanEffortCallback(BaseCallback):
             self._expert_before[index] = expert
             self._position[index] += 1
             if dones[index]:
-                success = False if info.get("is_success") is None else info["is_success"]  # None: not given, as SB3 reads it
-                check_bool("info['is_success']", success)  # bool("False") would count as a success
+                success = episode_success(info)
                 if demonstration:
                     self.demonstration_episodes += 1
                 else:

@@ -25,6 +25,19 @@ def check_bool(name: str, value: Any) -> None:
         raise ValueError(f"{name} must be a bool (True/False or a numpy bool), got {type(value).__name__} {value!r}")
 
 
+def episode_success(info: dict[str, Any]) -> bool:
+    """
+    An ended episode's ``info["is_success"]``, as SB3 reads it (missing or None: not a success).
+
+    :raises ValueError: if it is given and not a bool (see :func:`check_bool`).
+    """
+    success = info.get("is_success")
+    if success is None:
+        return False
+    check_bool("info['is_success']", success)
+    return bool(success)
+
+
 def check_episode_successes(infos: Sequence[dict[str, Any]], dones: np.ndarray | None) -> None:
     """
     :raises ValueError: unless ``info["is_success"]`` is a bool wherever an episode ended and the env gives one: where

@@ -8,7 +8,7 @@ from typing import Any
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-from sb3_recap.checks import check_bool, check_int
+from sb3_recap.checks import check_int, episode_success
 from sb3_recap.wrappers import InterventionWrapper
 
 
@@ -86,9 +86,7 @@ class Fleet(VecEnvWrapper):
             info["waiting_for_human"] = robot in waiting
             if dones[robot]:
                 self.episodes += 1
-                success = False if info.get("is_success") is None else info["is_success"]  # None: not given, as SB3 reads it
-                check_bool("info['is_success']", success)  # bool("False") would count as a success
-                self.successes += int(success)
+                self.successes += int(episode_success(info))
             if robot in self._served and (info.get("human_released") or dones[robot]):
                 self._served.discard(robot)
         if any(dones[robot] for robot in waiting):

@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.wrappers import TimeLimit
+from helpers import SuccessAsString
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_recap  # noqa: F401
@@ -90,13 +91,6 @@ def test_recap_takes_the_time_limit_from_a_timelimit_wrapper_without_a_spec():
     assert model.max_episode_steps == 37
     with pytest.raises(ValueError, match="no spec and no gymnasium TimeLimit"):
         RECAP("MlpPolicy", Line(), intervention="none", n_demo_episodes=0)
-
-
-class SuccessAsString(gym.Wrapper):
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        info["is_success"] = str(info["is_success"])
-        return obs, reward, terminated, truncated, info
 
 
 def test_a_success_that_is_not_a_bool_is_refused():

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import StillExpert, StopAt
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -438,22 +439,6 @@ class NeverEnds(gym.Env):
 
     def step(self, action):
         return self.np_random.uniform(-1, 1, 3).astype(np.float32), -1.0, False, False, {"is_success": False}
-
-
-class StillExpert:
-    def predict(self, observation, deterministic=True):
-        return np.zeros(2, dtype=np.float32), None
-
-
-class StopAt(BaseCallback):
-    """Stops learn at ``limit`` env steps: a collection loop that ignores the budget fails the test, not hangs it."""
-
-    def __init__(self, limit):
-        super().__init__()
-        self.limit = limit
-
-    def _on_step(self) -> bool:
-        return self.num_timesteps < self.limit
 
 
 NEVER_ENDS = dict(  # n_steps and n_demo_episodes stay at their defaults, 2000 and 20: the budget must stop both

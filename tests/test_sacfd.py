@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from helpers import StillExpert, StopAt, SuccessAsString
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -429,34 +430,11 @@ class NeverEnds(gym.Env):
         return np.zeros(3, dtype=np.float32), -1.0, False, False, {"is_success": False, "distance": 1.0, "disturbed": False}
 
 
-class StillExpert:
-    def predict(self, observation, deterministic=True):
-        return np.zeros(2, dtype=np.float32), None
-
-
-class StopAt(BaseCallback):
-    """Stops learn at ``limit`` env steps: a loop that ignores the budget fails the test, not hangs it."""
-
-    def __init__(self, limit):
-        super().__init__()
-        self.limit = limit
-
-    def _on_step(self) -> bool:
-        return self.num_timesteps < self.limit
-
-
 def test_demonstrations_stop_at_the_budget():
     env = make_vec_env(NeverEnds, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": StillExpert()})
     model = SACfD("MlpPolicy", env, **FAST)
     model.learn(100, callback=StopAt(1000))
     assert model.num_timesteps == 100 and model.replay_buffer.demonstrations.size() == 100
-
-
-class SuccessAsString(gym.Wrapper):
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        info["is_success"] = str(info["is_success"])
-        return obs, reward, terminated, truncated, info
 
 
 def test_a_success_that_is_not_a_bool_is_refused():
