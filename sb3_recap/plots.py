@@ -1,5 +1,6 @@
 """
-Plots of a RECAP run, and of the study (learning curves, human effort, request timing) from its run records.
+Plots of a RECAP run (failure points, one episode's request signals), and of the study (learning curves, human
+effort, request timing) from its run records.
 
     python -m sb3_recap.plots failure-points MODEL_OR_BUFFER [-o failure_points.png] [--episodes 4]
 
@@ -204,6 +205,58 @@ def plot_takeover_timing(groups: dict[str, list[dict]], output: str | pathlib.Pa
     bars.set_xticks(np.arange(len(categories)) + width * (len(groups) - 1) / 2, categories, fontsize=8)
     bars.set_ylabel("share of robot episodes")
     bars.legend(fontsize=7)
+    return _save(figure, output)
+
+
+def first_crossing(scores: np.ndarray, threshold: float) -> int:
+    """The first step whose score exceeds ``threshold`` (where a request on that signal fires), or -1."""
+    above = np.flatnonzero(np.asarray(scores) > threshold)
+    return int(above[0]) if len(above) else -1
+
+
+def plot_request_timeline(
+    distances: np.ndarray,
+    signals: dict[str, tuple[np.ndarray, float]],
+    output: str | pathlib.Path,
+    passive_step: int = -1,
+    success_distance: float | None = None,
+    outcome: str = "failure",
+) -> pathlib.Path:
+    """
+    One episode as the request signals saw it: the distance to the target, then each signal with its threshold,
+    the step it would first have asked, the step a watching human would first have taken over, and the end.
+
+    :param distances: per step, shape (T,).
+    :param signals: per signal name, its per-step scores, shape (T,), and its threshold.
+    :param output: the PNG to write.
+    :param passive_step: the passive human's first takeover step, -1 if none.
+    :param success_distance: drawn as a line on the distance panel, if given.
+    :param outcome: the label of the episode's last step.
+    """
+    distances = np.asarray(distances, dtype=np.float64)
+    for name, (scores, _) in signals.items():
+        if np.shape(scores) != distances.shape:
+            shapes = f"signal {name!r} has shape {np.shape(scores)}, the distances {distances.shape}"
+            raise ValueError(f"{shapes}: one score a step")
+    figure, axes = plt.subplots(1 + len(signals), 1, figsize=(7, 2.2 * (1 + len(signals))), sharex=True)
+    steps = np.arange(len(distances))
+    axes[0].plot(steps, distances, color="black")
+    if success_distance is not None:
+        axes[0].axhline(success_distance, color="green", linestyle=":", label="success distance")
+    axes[0].set_ylabel("distance (m)")
+    for axis, (name, (scores, threshold)) in zip(axes[1:], signals.items(), strict=True):
+        axis.plot(steps, scores, color="tab:blue")
+        axis.axhline(threshold, color="tab:blue", linestyle="--", label=f"θ = {threshold:.3g}")
+        crossing = first_crossing(scores, threshold)
+        if crossing >= 0:
+            axis.axvline(crossing, color="tab:orange", label=f"would ask (step {crossing})")
+        axis.set_ylabel(name)
+    for axis in axes:
+        if passive_step >= 0:
+            axis.axvline(passive_step, color="tab:red", linestyle="-.", label=f"watching human steps in ({passive_step})")
+        axis.axvline(len(distances) - 1, color="gray", linestyle=":", label=f"{outcome} ({len(distances) - 1})")
+        axis.legend(fontsize=7, loc="upper left")
+    axes[-1].set_xlabel("step")
     return _save(figure, output)
 
 

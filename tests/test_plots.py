@@ -1,4 +1,4 @@
-"""Failure-point plot (sb3_recap/plots.py): the command line on a saved model and its episodes."""
+"""Run plots (sb3_recap/plots.py): failure points (and the command line on a saved model), one episode's request signals."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from sb3_recap import RECAP
 from sb3_recap.buffers import Episode, EpisodeBuffer
 from sb3_recap.envs import ReachExpert
-from sb3_recap.plots import main, pick_failed_episodes, plot_failure_points
+from sb3_recap.plots import first_crossing, main, pick_failed_episodes, plot_failure_points, plot_request_timeline
 
 
 def failed_episode(distances_after, initial=1.0):
@@ -72,3 +72,23 @@ def test_command_line_on_model_and_buffer(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     with pytest.raises(ValueError, match="neither"):
         main(["failure-points", str(tmp_path / "run.txt")])
+
+
+@pytest.mark.parametrize(
+    "scores, threshold, expected",
+    [([0.1, 0.5, 0.9], 0.4, 1), ([0.1, 0.4, 0.2], 0.4, -1), ([0.9, 0.1, 0.9], 0.4, 0), ([], 0.4, -1)],
+)
+def test_first_crossing_is_the_first_step_strictly_above(scores, threshold, expected):
+    assert first_crossing(np.array(scores), threshold) == expected
+
+
+def test_request_timeline_writes_png(tmp_path):
+    distances = np.linspace(0.5, 0.1, 20)
+    signals = {"novelty": (np.linspace(0, 1, 20), 0.5), "risk": (np.zeros(20), 0.5)}
+    output = plot_request_timeline(distances, signals, tmp_path / "timeline.png", passive_step=7, success_distance=0.08)
+    assert output.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_request_timeline_needs_one_score_a_step(tmp_path):
+    with pytest.raises(ValueError, match="one score a step"):
+        plot_request_timeline(np.zeros(5), {"risk": (np.zeros(4), 0.5)}, tmp_path / "timeline.png")
