@@ -21,7 +21,7 @@ install: $(STAMP)
 
 train: install
 	$(BIN)/python train.py --algo recap --env RecapReach-v0 -f logs -P --seed 0
-	$(BIN)/python -m sb3_recap.evaluation -f logs --algo recap --env RecapReach-v0
+	$(BIN)/python evaluate.py -f logs --algo recap --env RecapReach-v0
 
 test: install
 	$(BIN)/python -m pytest tests -q
@@ -39,4 +39,4 @@ bench: install
 
 # The study (docs/results.md and its plots): about an hour on 2 cores; resumable, finished runs are kept in logs/study.
 study: install
-	$(BIN)/python -m sb3_recap.benchmark
+	$(BIN)/python -m study.run

@@ -4,13 +4,16 @@ Every rl_zoo3 flag works (``-n``, ``--seed``, ``-f``, ``--eval-freq``, ``-P``, `
 ``--storage``, ``--vec-env subproc``...). Without ``-conf`` the file ``zoo_configs/<algo>.yml`` is used.
 """
 
+import pathlib
 import sys
 
 from sb3_recap.zoo import prepare_zoo_arguments
 
+CONFIG_FOLDER = pathlib.Path(__file__).resolve().parent / "zoo_configs"  # the default -conf <algo>.yml
+
 
 def main(argv: list[str] | None = None) -> None:
-    arguments = prepare_zoo_arguments(sys.argv[1:] if argv is None else argv)
+    arguments = prepare_zoo_arguments(sys.argv[1:] if argv is None else argv, CONFIG_FOLDER)
     from rl_zoo3.train import train
 
     sys.argv = [sys.argv[0], *arguments]

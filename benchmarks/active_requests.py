@@ -18,11 +18,11 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.evaluation import evaluate_success_rate
+from sb3_recap.common.fleet import Fleet
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
-from sb3_recap.evaluation import evaluate_success_rate
-from sb3_recap.fleet import Fleet
-from sb3_recap.metrics import human_effort, uncertainty_auroc
-from sb3_recap.wrappers import InterventionWrapper
+from sb3_recap.recap.metrics import human_effort, uncertainty_auroc
 
 
 def main() -> None:

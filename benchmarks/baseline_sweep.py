@@ -14,7 +14,7 @@ import time
 
 from reporting import report  # benchmarks/reporting.py, next to this script
 
-from sb3_recap.evaluation import evaluate_success_rate
+from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.zoo import register
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from sb3_recap import labeling
+from sb3_recap.recap import labeling
 
 
 def main() -> None:

@@ -24,9 +24,9 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
-from sb3_recap.wrappers import InterventionWrapper
+from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 
 # The policy-fit and labelling defaults of the first study (2026-12-12), before the search of issue 15.
 FIRST_STUDY_SETTINGS = dict(

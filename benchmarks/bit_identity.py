@@ -45,7 +45,7 @@ def fingerprint() -> dict[str, np.ndarray]:
         model.learn(1200)
         for key, value in model.policy.state_dict().items():
             arrays[f"{name}/policy/{key}"] = value.cpu().numpy()
-        for key, value in model.critics.state_dict().items():
+        for key, value in (model.critics.state_dict() if hasattr(model, "critics") else {}).items():
             arrays[f"{name}/critics/{key}"] = value.cpu().numpy()
         arrays[f"{name}/actions"] = model.episode_buffer.actions
         arrays[f"{name}/interventions"] = model.episode_buffer.interventions
@@ -63,7 +63,9 @@ def main() -> None:
     if args.compare:
         with np.load(args.compare, allow_pickle=False) as other:
             names = set(other.files) | set(arrays)
-            differ = sorted(n for n in names if n not in other.files or n not in arrays or not np.array_equal(other[n], arrays[n]))
+            differ = sorted(
+                n for n in names if n not in other.files or n not in arrays or not np.array_equal(other[n], arrays[n])
+            )
         print("bit-identical" if not differ else f"{len(differ)} of {len(names)} arrays differ: {differ[:10]}")
         raise SystemExit(1 if differ else 0)
 

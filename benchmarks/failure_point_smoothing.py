@@ -12,8 +12,8 @@ import pathlib
 import numpy as np
 
 from sb3_recap import RECAP
-from sb3_recap.buffers import EpisodeBuffer
-from sb3_recap.metrics import label_accuracy
+from sb3_recap.common.buffers import EpisodeBuffer
+from sb3_recap.recap.metrics import label_accuracy
 
 
 def main() -> None:

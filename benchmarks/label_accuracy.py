@@ -3,7 +3,7 @@
 For each seed, RECAP (defaults unless ``-p key=value``; ``labeling=failure_point`` trains with FPD) runs on
 RecapReach-v0 with its default disturbances and passive corrections. At the end, the final value ensemble scores
 every stored step once, and both labellings are computed from those values and scored against the oracle
-(``sb3_recap.metrics.label_accuracy``, tolerance 0 and 1 mm).
+(``sb3_recap.recap.metrics.label_accuracy``, tolerance 0 and 1 mm).
 
     python benchmarks/label_accuracy.py --seeds 0 1 2 --timesteps 20000 [-p value_training_data=success] \
         [--save-dir logs/label_accuracy] [--output results.jsonl]
@@ -19,7 +19,7 @@ from reporting import report  # benchmarks/reporting.py, next to this script
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.envs import ReachExpert
-from sb3_recap.metrics import label_accuracy
+from sb3_recap.recap.metrics import label_accuracy
 
 
 def score_labelings(model: RECAP) -> dict[str, dict[str, float]]:

@@ -23,9 +23,9 @@ from request_signals import events  # benchmarks/request_signals.py, next to thi
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.buffers import SOURCE_ROLLOUT, EpisodeBuffer
-from sb3_recap.critics import ValueEnsemble
-from sb3_recap.metrics import auroc
+from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
+from sb3_recap.recap.critics import ValueEnsemble
+from sb3_recap.recap.metrics import auroc
 
 VARIANTS = {
     "plain, 2 members": dict(n_critics=2),

@@ -22,10 +22,10 @@ import torch as th
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap import labeling as labeling_module
-from sb3_recap.buffers import EpisodeBuffer
-from sb3_recap.evaluation import evaluate_outcomes, throughput
-from sb3_recap.metrics import distances_before
+from sb3_recap.common.buffers import EpisodeBuffer
+from sb3_recap.common.evaluation import evaluate_outcomes, throughput
+from sb3_recap.recap import labeling as labeling_module
+from sb3_recap.recap.metrics import distances_before
 
 
 def n_step_advantages(model: RECAP, buffer: EpisodeBuffer, values: np.ndarray, n_steps: int) -> np.ndarray:

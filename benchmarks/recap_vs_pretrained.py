@@ -16,8 +16,8 @@ from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.envs import ReachExpert
-from sb3_recap.evaluation import evaluate_success_rate
 
 
 def main() -> None:

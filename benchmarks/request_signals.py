@@ -25,9 +25,9 @@ import torch as th
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.buffers import SOURCE_ROLLOUT, EpisodeBuffer
-from sb3_recap.labeling import episode_layout
-from sb3_recap.metrics import auroc, fails_within
+from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
+from sb3_recap.recap.labeling import episode_layout
+from sb3_recap.recap.metrics import auroc, fails_within
 
 EARLY_STEPS = 30
 

@@ -21,11 +21,11 @@ import numpy as np
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.buffers import SOURCE_ROLLOUT, EpisodeBuffer
-from sb3_recap.calibration import threshold_for_request_rate
+from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
+from sb3_recap.common.calibration import threshold_for_request_rate
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.plots import first_crossing, plot_request_timeline
-from sb3_recap.wrappers import InterventionWrapper
 
 
 def risk_threshold(model: RECAP, buffer: EpisodeBuffer) -> float:

@@ -1,6 +1,6 @@
 """
 One-knob comparisons on the tuning seeds: each ``--values`` entry of ``--key`` is one study-style run per seed
-(:func:`sb3_recap.benchmark.execute`: ``record.json`` per run, resumable), 20k env steps, evaluated on 100 episodes
+(:func:`study.run.execute`: ``record.json`` per run, resumable), 20k env steps, evaluated on 100 episodes
 seeded 10,000 + seed. Prints success, speed, human effort and the request timing per run.
 
     python benchmarks/tuning_runs.py --key human_weight --values 3.0 -f logs/tune_human_weight
@@ -17,7 +17,7 @@ import pathlib
 import numpy as np
 import yaml
 
-from sb3_recap import benchmark
+from study import run as benchmark
 
 
 def summary(record: dict) -> str:

@@ -17,7 +17,7 @@ from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import CheckpointCallback
 
-from sb3_recap.evaluation import evaluate_success_rate
+from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.hg_dagger import HGDAgger
 from sb3_recap.recap import RECAP
 from sb3_recap.sacfd import SACfD
@@ -201,9 +201,6 @@ def register() -> None:
     hyperparams_opt.HYPERPARAMS_CONVERTER["sacfd"] = hyperparams_opt.HYPERPARAMS_CONVERTER["sac"]
 
 
-CONFIG_FOLDER = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
-
-
 def _flag_value(arguments: list[str], names: tuple[str, ...], default: str | None = None) -> str | None:
     for index, argument in enumerate(arguments):
         if argument in names and index + 1 < len(arguments):
@@ -218,13 +215,15 @@ def _command_line_hyperparams(arguments: list[str]) -> dict[str, Any]:
     return known.hyperparams
 
 
-def prepare_zoo_arguments(arguments: list[str]) -> list[str]:
+def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Path | None = None) -> list[str]:
     """
-    Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf zoo_configs/<algo>.yml``, and check
-    the env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits with
-    one line naming what is wrong.
+    Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf <config_folder>/<algo>.yml``, and
+    check the env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits
+    with one line naming what is wrong.
 
     :param arguments: rl_zoo3 command-line arguments.
+    :param config_folder: where the default configs are (``train.py`` passes the ``zoo_configs`` beside it); None:
+        no default, the config comes from ``-conf`` or rl_zoo3's own hyperparameter files.
     :return: the arguments to hand to ``rl_zoo3.train.train``.
     """
     import gymnasium as gym
@@ -238,8 +237,9 @@ def prepare_zoo_arguments(arguments: list[str]) -> list[str]:
     if "--gym-packages" not in arguments:
         arguments += ["--gym-packages", "sb3_recap"]
     config = _flag_value(arguments, ("-conf", "--conf-file"))
-    if config is None and (CONFIG_FOLDER / f"{algo}.yml").exists():
-        config = str(CONFIG_FOLDER / f"{algo}.yml")
+    default = None if config_folder is None else pathlib.Path(config_folder) / f"{algo}.yml"
+    if config is None and default is not None and default.exists():
+        config = str(default)
         arguments += ["-conf", config]
     try:
         if env_id not in gym.registry:

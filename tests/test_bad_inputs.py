@@ -7,9 +7,9 @@ import pytest
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.calibration import threshold_for_request_rate
-from sb3_recap.critics import ValueEnsemble
+from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.envs import ReachExpert
+from sb3_recap.recap.critics import ValueEnsemble
 
 SMALL = {
     "n_steps": 100,

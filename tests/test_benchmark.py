@@ -7,7 +7,8 @@ import re
 import numpy as np
 import pytest
 
-from sb3_recap import benchmark, results
+from study import report as results
+from study import run as benchmark
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from sb3_recap.buffers import (
+from sb3_recap.common.buffers import (
     EPISODE_FIELDS,
     FIELD_KINDS,
     FORMAT_NAME,

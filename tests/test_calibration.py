@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_recap.calibration import false_negative_rate, threshold_for_false_negative_rate, threshold_for_request_rate
+from sb3_recap.common.calibration import false_negative_rate, threshold_for_false_negative_rate, threshold_for_request_rate
 
 SAMPLERS = {
     "exponential": lambda rng, n: rng.exponential(0.3, n),

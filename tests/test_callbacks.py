@@ -9,11 +9,11 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
 from sb3_recap import RECAP
-from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
-from sb3_recap.callbacks import HumanEffortCallback, LearningCurveCallback
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
+from sb3_recap.common.callbacks import HumanEffortCallback, LearningCurveCallback
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.sacfd import SACfD
-from sb3_recap.wrappers import InterventionWrapper
 
 # -- HumanEffortCallback driven by hand-made infos --------------------------------------------------------------------
 

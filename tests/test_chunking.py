@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sb3_recap.chunking import (
+from sb3_recap.common.chunking import (
     CHUNK_EXECUTIONS,
     add_chunks,
     chunk_targets,

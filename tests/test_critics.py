@@ -5,7 +5,7 @@ import pytest
 import torch as th
 from torch import nn
 
-from sb3_recap.critics import ValueEnsemble
+from sb3_recap.recap.critics import ValueEnsemble
 
 OBS_DIM = 4
 

@@ -9,8 +9,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.evaluation import episode_outcomes, evaluate_outcomes, evaluate_success_rate, throughput
 from sb3_recap.envs import ReachExpert
-from sb3_recap.evaluation import episode_outcomes, evaluate_outcomes, evaluate_success_rate, throughput
 
 
 class ExpertModel:

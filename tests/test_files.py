@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from sb3_recap.buffers import Episode, EpisodeBuffer
-from sb3_recap.files import atomic_path
+from sb3_recap.common.buffers import Episode, EpisodeBuffer
+from sb3_recap.common.files import atomic_path
 
 
 def test_success_replaces_the_file(tmp_path):

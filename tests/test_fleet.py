@@ -8,9 +8,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.fleet import Fleet
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
-from sb3_recap.fleet import Fleet
-from sb3_recap.wrappers import InterventionWrapper
 
 
 def robots(n, vec_env_cls=DummyVecEnv, trigger="requests", **wrapper_kwargs):

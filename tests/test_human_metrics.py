@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
-from sb3_recap.metrics import auroc, fails_within, human_effort, uncertainty_auroc
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
+from sb3_recap.recap.metrics import auroc, fails_within, human_effort, uncertainty_auroc
 
 
 def bools(values, length):

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_recap.labeling import (
+from sb3_recap.recap.labeling import (
     DISCARDED,
     NEGATIVE,
     POSITIVE,

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from sb3_recap.buffers import Episode, EpisodeBuffer
-from sb3_recap.labeling import DISCARDED, NEGATIVE, POSITIVE
-from sb3_recap.metrics import closest_approach_steps, distances_before, label_accuracy, truly_bad_actions
+from sb3_recap.common.buffers import Episode, EpisodeBuffer
+from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, POSITIVE
+from sb3_recap.recap.metrics import closest_approach_steps, distances_before, label_accuracy, truly_bad_actions
 
 D, N, P = DISCARDED, NEGATIVE, POSITIVE
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sb3_recap import RECAP
-from sb3_recap.buffers import Episode, EpisodeBuffer
+from sb3_recap.common.buffers import Episode, EpisodeBuffer
 from sb3_recap.envs import ReachExpert
 from sb3_recap.plots import first_crossing, main, pick_failed_episodes, plot_failure_points, plot_request_timeline
 

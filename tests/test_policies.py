@@ -1,4 +1,4 @@
-"""AdvantageConditionedPolicy and FlowMatchingPolicy (sb3_recap/policies.py): conditioning, guidance, acting, training,
+"""GaussianActorPolicy and FlowMatchingPolicy (sb3_recap/policies.py): conditioning, guidance, acting, training,
 save/load, and a bimodal toy only the flow can fit."""
 
 import math
@@ -9,14 +9,14 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-from sb3_recap.policies import (
+from sb3_recap.common.policies import (
     INDICATOR_DROPPED,
     INDICATOR_NEGATIVE,
     INDICATOR_POSITIVE,
     LOG_STD_MAX,
     LOG_STD_MIN,
-    AdvantageConditionedPolicy,
     FlowMatchingPolicy,
+    GaussianActorPolicy,
 )
 
 OBS_DIM, ACT_DIM = 5, 7
@@ -31,7 +31,7 @@ def constant_schedule(value):
 def make_policy(seed=0, action_space=ACTION_SPACE, learning_rate=1e-3, **kwargs):
     th.manual_seed(seed)
     kwargs = {"net_arch": [32, 32], **kwargs}
-    return AdvantageConditionedPolicy(OBSERVATION_SPACE, action_space, constant_schedule(learning_rate), **kwargs)
+    return GaussianActorPolicy(OBSERVATION_SPACE, action_space, constant_schedule(learning_rate), **kwargs)
 
 
 def observations(n, seed=0):
@@ -335,7 +335,7 @@ def test_architecture_follows_the_constructor(net_arch, activation_fn, embedding
 
 def test_default_architecture():
     th.manual_seed(0)
-    policy = AdvantageConditionedPolicy(OBSERVATION_SPACE, ACTION_SPACE, constant_schedule(1e-3))
+    policy = GaussianActorPolicy(OBSERVATION_SPACE, ACTION_SPACE, constant_schedule(1e-3))
     assert policy.net_arch == [256, 256]
     assert linear_shapes(policy.trunk) == [(OBS_DIM + 16, 256), (256, 256)]
     assert policy.guidance == 1.0
@@ -364,8 +364,8 @@ def test_save_load_round_trip(tmp_path):
     path = tmp_path / "policy.pt"
     policy.save(str(path))
     th.manual_seed(123)  # a fresh init would differ from the saved weights
-    loaded = AdvantageConditionedPolicy.load(str(path))
-    assert isinstance(loaded, AdvantageConditionedPolicy)
+    loaded = GaussianActorPolicy.load(str(path))
+    assert isinstance(loaded, GaussianActorPolicy)
     assert loaded.net_arch == [32, 16]
     assert loaded.activation_fn is nn.Tanh
     assert loaded.indicator_embedding_dim == 8
@@ -388,7 +388,7 @@ def test_save_load_round_trip(tmp_path):
 @pytest.mark.parametrize("action_space", [spaces.Discrete(4), spaces.MultiDiscrete([2, 3]), spaces.MultiBinary(3)])
 def test_non_box_action_space_is_refused(action_space):
     with pytest.raises(ValueError):
-        AdvantageConditionedPolicy(OBSERVATION_SPACE, action_space, constant_schedule(1e-3))
+        GaussianActorPolicy(OBSERVATION_SPACE, action_space, constant_schedule(1e-3))
 
 
 # == FlowMatchingPolicy ===========================================================================================
@@ -829,7 +829,7 @@ def test_flow_learns_a_bimodal_action_distribution_the_gaussian_cannot():
     separated the modes (near_modes ~0.31).
     """
     flow = bimodal_measures(train_on_the_bimodal_toy(FlowMatchingPolicy, seed=0))
-    gaussian = bimodal_measures(train_on_the_bimodal_toy(AdvantageConditionedPolicy, seed=0))
+    gaussian = bimodal_measures(train_on_the_bimodal_toy(GaussianActorPolicy, seed=0))
     print("\nbimodal toy, seed 0:")
     for name, measures in (("flow", flow), ("gaussian", gaussian)):
         print(f"  {name:8s} " + "  ".join(f"{key} {value:.3f}" for key, value in measures.items()))

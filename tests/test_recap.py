@@ -15,11 +15,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP, calibration, labeling, metrics
-from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
+from sb3_recap.common.evaluation import evaluate_success_rate
+from sb3_recap.common.policies import FlowMatchingPolicy
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
-from sb3_recap.evaluation import evaluate_success_rate
-from sb3_recap.policies import FlowMatchingPolicy
-from sb3_recap.wrappers import InterventionWrapper
 
 FAST = dict(
     n_steps=200,
@@ -351,8 +351,14 @@ def test_set_env_wraps_and_checks(trained):
     assert trained.get_env().env_is_wrapped(InterventionWrapper) == [True]
     with pytest.raises(ValueError, match="InterventionWrapper"):
         trained.set_env(make_vec_env("RecapReach-v0", n_envs=1))
-    with pytest.raises(ValueError):
-        trained.set_env(make_vec_env("Pendulum-v1", n_envs=1))
+    pendulum = make_vec_env(
+        "Pendulum-v1",
+        n_envs=1,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={"expert": ReachExpert(), "trigger": "passive"},
+    )
+    with pytest.raises(ValueError, match="Observation spaces do not match"):  # wrapped as asked: the spaces are what's wrong
+        trained.set_env(pendulum)
     requests_envs = make_vec_env(
         "RecapReach-v0",
         n_envs=1,
@@ -772,7 +778,7 @@ def test_false_negative_calibration_meets_its_target(request_on):
 # -- the flow-matching actor and action chunks ------------------------------------------------------------------
 
 
-def test_flow_policy_learns_saves_and_loads_identical_samples(tmp_path):
+def test_flow_policy_trains_saves_and_loads_identical_samples(tmp_path):
     model = fast_model(policy="FlowMlpPolicy", labeling="failure_point", intervention="requests")
     model.learn(600)
     assert isinstance(model.policy, FlowMatchingPolicy) and model.iteration >= 2
@@ -836,7 +842,7 @@ def test_open_loop_chunk_actions_are_the_planned_ones():
 
 
 @pytest.mark.parametrize("policy", ["MlpPolicy", "FlowMlpPolicy"])
-def test_chunked_model_learns_and_evaluates(policy, tmp_path):
+def test_chunked_model_trains_saves_and_evaluates(policy, tmp_path):
     model = fast_model(policy=policy, action_chunk=3, chunk_execution="temporal_ensemble", intervention="requests")
     model.learn(600)
     mean_reward, _ = evaluate_policy(model, model.env, n_eval_episodes=2, deterministic=True)

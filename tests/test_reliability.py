@@ -21,10 +21,10 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.buffers import EpisodeBuffer
+from sb3_recap.common.buffers import EpisodeBuffer
+from sb3_recap.common.episodic import _dead_worker_error
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
-from sb3_recap.recap import _dead_worker_error
-from sb3_recap.wrappers import InterventionWrapper
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMALL = {

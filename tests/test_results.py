@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sb3_recap import results
+from study import report as results
 
 CURVE = [[2000, 900, 900, 0.40, 1.0], [4000, 1300, 1300, 0.85, 2.0], [6000, 1500, 1500, 0.95, 3.0]]
 

@@ -17,10 +17,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
-from sb3_recap.callbacks import HumanEffortCallback
+from sb3_recap.common.callbacks import HumanEffortCallback
+from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
-from sb3_recap.sacfd import MixedReplayBuffer, SACfD
-from sb3_recap.wrappers import InterventionWrapper
+from sb3_recap.sacfd.sacfd import MixedReplayBuffer, SACfD
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 N_DEMOS = 2

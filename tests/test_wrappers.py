@@ -9,8 +9,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_recap  # noqa: F401
+from sb3_recap.common.wrappers import InterventionWrapper, load_expert
 from sb3_recap.envs import ReachExpert
-from sb3_recap.wrappers import InterventionWrapper, load_expert
 
 EXPERT_ACTION = np.full(2, 0.5, dtype=np.float32)
 

@@ -54,7 +54,7 @@ def test_recap_variants_train_and_reload(tmp_path, config):
             [*enjoy, "--no-render", "-n", "30"], cwd=tmp_path, capture_output=True, text=True, timeout=3600
         )
         assert result.returncode == 0 and "RecapReach-v0_1" in result.stdout, result.stderr[-2000:]
-        evaluate = [sys.executable, "-m", "sb3_recap.evaluation", "-f", "logs", "-n", "3"]
+        evaluate = [sys.executable, "-m", "sb3_recap.common.evaluation", "-f", "logs", "-n", "3"]
         result = subprocess.run(evaluate, cwd=tmp_path, capture_output=True, text=True, timeout=3600)
         assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
 
@@ -72,7 +72,7 @@ def test_sb3_baselines_from_zoo_configs(tmp_path, algo):
     # evaluated with its frozen VecNormalize statistics where it has them (ppo.yml normalises)
     has_statistics = (tmp_path / "logs" / algo / "RecapReach-v0_1" / "RecapReach-v0" / "vecnormalize.pkl").exists()
     assert has_statistics == (algo == "ppo")
-    evaluate = [sys.executable, "-m", "sb3_recap.evaluation", "-f", "logs", "--algo", algo, "-n", "2"]
+    evaluate = [sys.executable, "-m", "sb3_recap.common.evaluation", "-f", "logs", "--algo", algo, "-n", "2"]
     result = subprocess.run(evaluate, cwd=tmp_path, capture_output=True, text=True, timeout=3600)
     assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
 

@@ -7,7 +7,7 @@ RecapReach-v0:
   labeling: trajectory
   intervention: requests
   env_wrapper:
-    - sb3_recap.wrappers.InterventionWrapper:
+    - sb3_recap.common.wrappers.InterventionWrapper:
         expert: sb3_recap.envs:ReachExpert
         expert_kwargs: {noise: 1.0}
         trigger: requests

@@ -9,7 +9,7 @@ RecapReach-v0:
   labeling: failure_point
   intervention: requests
   env_wrapper:
-    - sb3_recap.wrappers.InterventionWrapper:
+    - sb3_recap.common.wrappers.InterventionWrapper:
         expert: sb3_recap.envs:ReachExpert
         expert_kwargs: {noise: 1.0}
         trigger: requests

@@ -12,7 +12,7 @@ RecapReach-v0: &recap
   intervention: requests
   # the human beside each robot; trigger must match `intervention`
   env_wrapper:
-    - sb3_recap.wrappers.InterventionWrapper:
+    - sb3_recap.common.wrappers.InterventionWrapper:
         expert: sb3_recap.envs:ReachExpert
         expert_kwargs: {noise: 0.3}
         trigger: requests

@@ -16,7 +16,7 @@ RecapReach-v0:
   buffer_size: 100000
   policy_kwargs: dict(net_arch=[256, 256])
   env_wrapper:
-    - sb3_recap.wrappers.InterventionWrapper:
+    - sb3_recap.common.wrappers.InterventionWrapper:
         expert: sb3_recap.envs:ReachExpert
         expert_kwargs: {noise: 1.0}
         trigger: passive

@@ -10,8 +10,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize, sync_envs_normalization
 
-from sb3_recap.checks import episode_success
-from sb3_recap.evaluation import episode_outcomes
+from sb3_recap.common.evaluation import episode_outcomes
+from sb3_recap.common.utils import episode_success
 
 
 class HumanEffortCallback(BaseCallback):

@@ -8,8 +8,8 @@ from typing import Any
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-from sb3_recap.checks import check_int, episode_success
-from sb3_recap.wrappers import InterventionWrapper
+from sb3_recap.common.utils import check_int, episode_success
+from sb3_recap.common.wrappers import InterventionWrapper
 
 
 class Fleet(VecEnvWrapper):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_recap.checks import check_choice
+from sb3_recap.common.utils import check_choice
 
 CHUNK_EXECUTIONS = ("open_loop", "temporal_ensemble")
 

@@ -9,7 +9,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_recap.checks import check_int
+from sb3_recap.common.utils import check_int
 
 DEFAULT_CRITIC_NET_ARCH = (128, 128)
 

@@ -2,11 +2,11 @@
 The study: four RECAP variants, SAC with demonstrations and corrections (SACfD), SB3's PPO and SAC and behaviour
 cloning on RecapReach-v0, each seed a zoo run (``train.py`` with a config of ``zoo_configs/``) under one env-step
 budget, measured the same way by :class:`StudyCallback`; then ``docs/results.md`` and its plots are written from
-the run records (:mod:`sb3_recap.results`).
+the run records (:mod:`study.report`).
 
-    python -m sb3_recap.benchmark                  # the full study (make study)
-    python -m sb3_recap.benchmark --quick -f /tmp/study --docs /tmp/docs   # minutes: the same pipeline, tiny runs
-    python -m sb3_recap.benchmark --report-only    # rewrite the report from the finished runs
+    python -m study.run                  # the full study (make study)
+    python -m study.run --quick -f /tmp/study --docs /tmp/docs   # minutes: the same pipeline, tiny runs
+    python -m study.run --report-only    # rewrite the report from the finished runs
 
 Runs are independent processes (``--jobs``, default 2, one torch thread each). A finished run leaves
 ``record.json`` in its folder and is not redone; an interrupted one is started again from scratch.
@@ -20,7 +20,6 @@ import dataclasses
 import json
 import os
 import pathlib
-import re
 import shlex
 import shutil
 import subprocess
@@ -28,123 +27,25 @@ import sys
 import time
 from typing import Any
 
-from sb3_recap.callbacks import LearningCurveCallback
+from sb3_recap.common.callbacks import LearningCurveCallback
+from sb3_recap.common.evaluation import episode_outcomes, success_rate, throughput
+from sb3_recap.common.files import atomic_path
 from sb3_recap.envs import ReachExpert
-from sb3_recap.evaluation import episode_outcomes, success_rate, throughput
-from sb3_recap.files import atomic_path
-from sb3_recap.zoo import CONFIG_FOLDER
-
-ROOT = CONFIG_FOLDER.parent
-ENV_ID = "RecapReach-v0"
-
-
-@dataclasses.dataclass(frozen=True)
-class Method:
-    """A row of the study: a zoo algorithm, its config and hyperparameter overrides (``-params``)."""
-
-    algo: str
-    config: str
-    overrides: tuple[tuple[str, Any], ...] = ()
-    minutes: float = 2.5  # rough cost at the full budget, to start the longest runs first
-
-
-METHODS = {
-    "RECAP": Method("recap", "recap_original.yml"),
-    "RECAP+FPD": Method("recap", "recap_fpd.yml"),
-    "RECAP+AIR": Method("recap", "recap_air.yml"),
-    "RECAP+both": Method("recap", "recap.yml"),
-    "RECAP+both (flow)": Method("recap", "recap_flow.yml", minutes=3),
-    "HG-DAgger": Method("hg_dagger", "hg_dagger.yml", minutes=1.5),
-    "BC": Method("recap", "recap_original.yml", (("n_iterations", 0),), minutes=0.3),  # demonstrations and their fit
-    # the same information as RECAP: its step-count reward
-    "SACfD (step-count reward)": Method("sacfd", "sacfd_step_count.yml", minutes=11),
-    "SAC (step-count reward)": Method("sac", "sac_step_count.yml", minutes=11),
-    # more information than RECAP: the dense distance reward (DENSE_REWARD)
-    "SACfD": Method("sacfd", "sacfd.yml", minutes=11),
-    "PPO": Method("ppo", "ppo.yml", minutes=1),
-    "SAC": Method("sac", "sac.yml", minutes=11),
-    # a milder human: ReachExpert noise 0.3 instead of 1.0
-    "RECAP+both, expert noise 0.3": Method("recap", "recap_mild_expert.yml"),
-    "HG-DAgger, expert noise 0.3": Method("hg_dagger", "hg_dagger_mild_expert.yml", minutes=1.5),
-    "SACfD, expert noise 0.3": Method("sacfd", "sacfd_mild_expert.yml", minutes=11),
-}
-# rows whose reward tells distance to the target (more information than RECAP's success and time)
-DENSE_REWARD = ("SACfD", "PPO", "SAC", "SACfD, expert noise 0.3")
-# paired comparisons of the report (same seeds, same evaluation episodes): (method, its simplest peer on the same data)
-COMPARISONS = (
-    ("RECAP+both", "HG-DAgger"),
-    ("RECAP", "HG-DAgger"),
-    ("RECAP+both", "RECAP"),
-    ("RECAP+FPD", "RECAP"),
-    ("RECAP+AIR", "RECAP"),
-    ("RECAP+both, expert noise 0.3", "HG-DAgger, expert noise 0.3"),
-    ("RECAP+both", "SACfD (step-count reward)"),
-    # the human it learnt from, on the same evaluation episodes (results.EXPERT_PEER + the noise)
-    ("RECAP+both", "ReachExpert, noise 1"),
-    ("RECAP", "ReachExpert, noise 1"),
-    ("HG-DAgger", "ReachExpert, noise 1"),
-    ("RECAP+both, expert noise 0.3", "ReachExpert, noise 0.3"),
+from study.report import write_report
+from study.spec import (
+    ABLATIONS,
+    GUIDANCE_METHODS,
+    GUIDANCE_VALUES,
+    METHODS,
+    QUICK_OVERRIDES,
+    REFERENCE_EXPERT_NOISES,
+    Run,
+    Settings,
 )
-# the scripted human's own speed on the same evaluation episodes, for the throughput comparison
-REFERENCE_EXPERT_NOISES = (0.0, 0.3, 1.0)
 
-# One change each to RECAP+both (recap.yml); its main-study runs are the baseline row.
-ABLATIONS = {
-    "n_critics=2": Method("recap", "recap.yml", (("n_critics", 2),)),
-    "n_critics=10": Method("recap", "recap.yml", (("n_critics", 10),)),
-    "positive_fraction=0.1": Method("recap", "recap.yml", (("positive_fraction", 0.1),)),
-    "positive_fraction=0.5": Method("recap", "recap.yml", (("positive_fraction", 0.5),)),
-    "value_training_data=success": Method("recap", "recap.yml", (("value_training_data", "success"),)),
-    "failure_margin=soft": Method("recap", "recap.yml", (("failure_margin", "soft"),)),
-    "action_chunk=4, temporal ensemble": Method(
-        "recap", "recap.yml", (("action_chunk", 4), ("chunk_execution", "temporal_ensemble")), minutes=3
-    ),
-    # leads from the offline refits of the second edition (not searched; the defaults stay the searched ones)
-    "correction_labels=advantage": Method("recap", "recap.yml", (("correction_labels", "advantage"),)),
-    "expert noise 0.3, demonstration_labels=positive": Method(
-        "recap", "recap_mild_expert.yml", (("demonstration_labels", "positive"),)
-    ),
-}
-# Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
-GUIDANCE_VALUES = (1.5, 2.5)
-GUIDANCE_METHODS = ("RECAP+both", "RECAP+both (flow)")
-QUICK_ABLATIONS = ("n_critics=2", "failure_margin=soft")
-
-# --quick: every algorithm's iteration made tiny, so the whole pipeline runs in a couple of minutes.
-QUICK_OVERRIDES = {
-    "recap": {
-        "n_steps": 200,
-        "n_demo_episodes": 2,
-        "pretrain_gradient_steps": 10,
-        "policy_gradient_steps": 10,
-        "policy_epochs": None,
-        "critic_gradient_steps": 10,
-        "batch_size": 64,
-    },
-    "sacfd": {"n_demo_episodes": 2, "batch_size": 32},
-    "sac": {"learning_starts": 100, "batch_size": 32},
-    "ppo": {"n_steps": 128, "batch_size": 32, "n_epochs": 2},
-}
-
-
-@dataclasses.dataclass(frozen=True)
-class Settings:
-    """What every run of one study shares."""
-
-    budget: int = 20_000
-    seeds: tuple[int, ...] = (0, 1, 2)
-    ablation_seeds: tuple[int, ...] = (0,)
-    eval_freq: int = 2000
-    n_eval_episodes: int = 50
-    n_final_episodes: int = 100
-    ablations: tuple[str, ...] = tuple(ABLATIONS)
-    quick: bool = False
-
-    @classmethod
-    def quick_settings(cls) -> Settings:
-        return cls(
-            400, (0,), (0,), eval_freq=200, n_eval_episodes=3, n_final_episodes=5, ablations=QUICK_ABLATIONS, quick=True
-        )
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CONFIG_FOLDER = ROOT / "zoo_configs"
+ENV_ID = "RecapReach-v0"
 
 
 class StudyCallback(LearningCurveCallback):
@@ -206,8 +107,8 @@ class StudyCallback(LearningCurveCallback):
 
     def _recap_figures(self) -> dict[str, Any]:
         from sb3_recap.hg_dagger import HGDAgger
-        from sb3_recap.metrics import label_accuracy, uncertainty_auroc
         from sb3_recap.recap import RECAP
+        from sb3_recap.recap.metrics import label_accuracy, uncertainty_auroc
 
         model = self.model
         if not isinstance(model, RECAP) or model.episode_buffer is None or model.episode_buffer.n_steps == 0:
@@ -243,21 +144,6 @@ def write_json_atomically(path: pathlib.Path, data: Any) -> None:
         json.dump(data, file, indent=1, default=float)
 
 
-@dataclasses.dataclass(frozen=True)
-class Run:
-    """One seed of one method (or ablation)."""
-
-    name: str
-    method: Method
-    seed: int
-    group: str  # "main" or "ablation"
-
-    @property
-    def folder_name(self) -> str:
-        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name.replace("=", "-")).strip("_")
-        return f"{self.group}/{name}/seed_{self.seed}"
-
-
 def zoo_value(value: Any) -> str:
     """A Python literal as rl_zoo3's ``-params`` evaluates it."""
     return repr(value)
@@ -280,7 +166,7 @@ def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]
         "quick": settings.quick,
     }
     callback = {
-        "sb3_recap.benchmark.StudyCallback": {
+        "study.run.StudyCallback": {
             "record_path": str(folder / "record.json"),
             "n_final_episodes": settings.n_final_episodes,
             "eval_freq": settings.eval_freq,
@@ -349,7 +235,7 @@ def run_study(study_folder: pathlib.Path, settings: Settings, jobs: int = 2, **p
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_recap.benchmark", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m study.run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("-f", "--folder", default="logs/study", help="where the runs go")
     parser.add_argument("--docs", default="docs", help="where results.md and images/ go")
@@ -375,14 +261,13 @@ def main(argv: list[str] | None = None) -> None:
         settings = dataclasses.replace(settings, ablations=tuple(args.ablations))
     study_folder = pathlib.Path(args.folder)
     study_folder.mkdir(parents=True, exist_ok=True)
-    command = " ".join(["python -m sb3_recap.benchmark", *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python -m study.run", *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
     if not args.report_only:
         seconds = run_study(study_folder, settings, args.jobs, methods=args.methods, ablations=not args.no_ablations)
         history = study_folder / "study_runs.jsonl"
         with open(history, "a") as file:  # every invocation's wall-clock, resumed ones included
             file.write(json.dumps({"command": command, "seconds": round(seconds, 1), "jobs": args.jobs}) + "\n")
         print(f"study: {seconds / 60:.1f} min")
-    from sb3_recap.results import write_report
 
     readme = None if args.no_readme else args.readme or (None if args.quick else str(ROOT / "README.md"))
     report = write_report(study_folder, pathlib.Path(args.docs), command, dataclasses.asdict(settings), readme)

@@ -1,16 +1,18 @@
-"""RECAP: collect episodes -> fit the value ensemble -> label every step -> fit the advantage-conditioned policy."""
+"""
+The episode-collecting algorithm base of RECAP and HG-DAgger (as SB3's OnPolicyAlgorithm is to PPO): the env and the
+human wrapper, demonstrations, episode collection with a hook for the acting/asking decision, the learn loop and its
+logs, episode-buffer files, save/load, interrupts, and the likelihood fit of an indicator-conditioned policy on
+labelled steps.
+"""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import multiprocessing.connection
 import pathlib
-import signal
-import threading
 import time
 import zipfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -19,207 +21,120 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from sb3_recap import calibration, chunking, metrics
-from sb3_recap import labeling as labeling_module
-from sb3_recap.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
-from sb3_recap.checks import check_bool, check_choice, check_episode_successes, check_fraction, check_guidance, check_int
-from sb3_recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
-from sb3_recap.files import atomic_path
-from sb3_recap.policies import INDICATOR_DROPPED, AdvantageConditionedPolicy, FlowMatchingPolicy, IndicatorConditionedPolicy
-from sb3_recap.wrappers import InterventionWrapper, expert_action, load_expert
+from sb3_recap.common import chunking
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
+from sb3_recap.common.effort import human_effort
+from sb3_recap.common.files import atomic_path
+from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, NEGATIVE, POSITIVE, IndicatorConditionedPolicy
+from sb3_recap.common.utils import (
+    check_bool,
+    check_choice,
+    check_episode_successes,
+    check_fraction,
+    check_guidance,
+    check_int,
+    is_wrapped,
+    sigterm_as_keyboard_interrupt,
+)
+from sb3_recap.common.wrappers import InterventionWrapper, expert_action, load_expert
 
-SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
+SelfEpisodicAlgorithm = TypeVar("SelfEpisodicAlgorithm", bound="EpisodicAlgorithm")
 
 INTERVENTION_MODES = ("none", "passive", "requests")
-THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
-# what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), or either
-REQUEST_SIGNALS = ("novelty", "risk", "either")
-FAILURE_MARGINS = ("hard", "soft")
-VALUE_TRAINING_DATA = ("all", "success")
-HUMAN_LABELS = ("advantage", "positive")
 
 
-class RECAP(BaseAlgorithm):
+class EpisodicAlgorithm(BaseAlgorithm):
     """
-    RECAP (RL with Experience and Corrections via Advantage-conditioned Policies), after pi*0.6
-    (Physical Intelligence 2025, https://arxiv.org/abs/2511.14759), with failure point detection and active
-    intervention requests (Sarrocco 2026, "Improving RECAP").
+    The base of algorithms that learn from whole stored episodes, with a (scripted) human who demonstrates and
+    corrects: RECAP and HG-DAgger. Each iteration collects ``n_steps`` env steps with the policy (the human may take
+    over, see ``intervention``), then :meth:`train` fits on the episodes so far. Subclasses implement :meth:`train`
+    and may decide per step whether the robot asks for help (:meth:`_before_env_step`).
 
-    The defaults of the policy fit and the labelling (``learning_rate``, ``policy_epochs``, ``policy_reset``,
-    ``pretrain_gradient_steps``, ``advantage_n_steps``, ``positive_fraction``, ``indicator_dropout``) come from an
-    rl_zoo3 ``-optimize`` search on RecapReach-v0 (tuning seeds 1000/1001; benchmarks/results/search_recap.md).
-
-    Each iteration collects ``n_steps`` env steps with the policy conditioned on "positive" (a human expert may take
-    over, see ``intervention``), fits an ensemble of distributional value functions of the normalised step-count
-    return on all episodes so far, binarises the advantages so that ``positive_fraction`` of the steps not forced
-    positive are positive (human corrections always are), and fits the policy by likelihood on all labelled steps
-    with the indicator dropped ``indicator_dropout`` of the time.
-
-    RECAP's reward is its own: -1 a step, 0 at success, ``-failure_cost`` at failure (including the time limit),
-    rebuilt from ``info["is_success"]``; the env's reward is stored but not used.
-
-    :param policy: ``"MlpPolicy"`` or a policy class.
+    :param policy: a policy name of ``policy_aliases`` or an :class:`IndicatorConditionedPolicy` class.
     :param env: env id, gymnasium env or VecEnv (Box observations and actions).
     :param learning_rate: policy learning rate (or schedule).
-    :param critic_learning_rate: value-ensemble learning rate.
     :param n_steps: env steps collected per iteration, summed over envs.
-    :param batch_size: minibatch size of both fits.
+    :param batch_size: minibatch size of the fits.
     :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
     :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
         grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
-    :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) on all its
-        labelled steps (the demonstrations included) instead of continuing the last iteration's fit; the
-        pre-trained policy collects the first iteration only.
-    :param critic_gradient_steps: value-ensemble minibatch steps per iteration.
-    :param relabel_steps: most stored steps labelled (and fitted on by the policy) per iteration, so an iteration
-        costs the same however large the buffer grows: above it, the newest iteration's episodes and a uniform random
-        sample of the older ones, whole episodes, up to this many steps. The value ensemble is always fitted on
-        every episode. None relabels every stored step every iteration.
-    :param pretrain_gradient_steps: minibatch steps of each fit on the demonstrations before the first iteration.
-    :param n_critics: ensemble size M.
-    :param n_bins: value bins on [-1, 0].
-    :param critic_net_arch: hidden layers of each critic.
-    :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
+    :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) instead of
+        continuing the last iteration's fit; the pre-trained policy collects the first iteration only.
+    :param relabel_steps: most stored steps labelled (and fitted on) per iteration, so an iteration costs the same
+        however large the buffer grows: above it, the newest iteration's episodes and a uniform random sample of the
+        older ones, whole episodes, up to this many steps. None: every stored step every iteration.
+    :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
     :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
-        past the end or a pause); the step's label and advantage apply to the chunk.
+        past the end or a pause); the step's label applies to the chunk.
     :param chunk_execution: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
         ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
         plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
         ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
     :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
-    :param advantage_n_steps: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None
-        for Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here
-        episodes are 20-100 steps, and a short N credits each action rather than its whole episode.
-    :param failure_cost: C_fail of RECAP's step-count reward, >= 0.
-    :param max_episode_steps: normaliser of returns; None takes the env's time limit.
-    :param labeling: ``"trajectory"`` (original RECAP) or ``"failure_point"`` (failure point detection: in a failed
-        episode the steps before K, the argmax of the value, are discarded and the steps from K on are negative).
-    :param success_labels: with failure point detection, successful episodes keep their advantage labels
-        (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
-    :param failure_point_smoothing: moving-average window over the values before taking K (None: off).
-    :param failure_margin: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
-        ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
-    :param margin_steps: soft margin length before K.
-    :param margin_decay: soft margin decay per step, in (0, 1).
-    :param value_training_data: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
+    :param max_episode_steps: the episode time limit (RECAP's normaliser of returns); None takes the env's.
     :param intervention: ``"none"``, ``"passive"`` (a human watching every step takes over by its own judgement) or
-        ``"requests"`` (active intervention requests: the robot pauses and asks when the value ensemble disagrees);
-        needs an expert: with ``expert=None`` RECAP runs autonomously (``"requests"`` then is an error).
-    :param request_on: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
-        value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
-        members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
-        (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate.
-    :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks
-        where ``u(s)`` exceeds it.
-    :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
-    :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
-        robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
-        ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
-        that failed within ``failure_horizon`` steps would not have asked, on the last iteration's episodes
-        before the critics are refitted on them (held out).
-    :param target_request_rate: share of robot-controlled steps that should ask for help, in (0, 1).
-    :param target_false_negative_rate: allowed share of missed soon-failing states, in (0, 1).
-    :param failure_horizon: k of "fails within k steps" (calibration and the uncertainty AUROC).
+        ``"requests"`` (the robot pauses and asks, see the subclass); needs an expert.
     :param expert: the (scripted) human: anything with SB3's ``predict``, an import string
-        ``"package.module:Class"``, or None (autonomous RECAP: no demonstrations, no corrections).
+        ``"package.module:Class"``, or None (no demonstrations, no corrections).
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     :param n_demo_episodes: demonstrations collected with the expert before the first iteration; the policy is
-        pre-trained on them, all positive (the SFT stage).
-    :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as
-        ``iteration`` is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning);
-        None: until the budget is spent.
-    :param demonstration_labels: how demonstrations are labelled in the RECAP iterations after pre-training:
-        ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
-        ``"positive"`` always, like corrections.
-    :param correction_labels: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
-        ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
-    :param human_weight: policy-loss weight of the human's steps (demonstrations and corrections) relative to the
-        robot's own (1: the same).
-    :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` RECAP puts around an env it makes.
+        pre-trained on them, all positive.
+    :param n_iterations: iterations after which ``learn`` stops though budget is left (counted as ``iteration`` is,
+        over the model's life); 0: the demonstrations and pre-training alone; None: until the budget is spent.
+    :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` put around an env made here.
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: tensorboard log folder.
     :param policy_kwargs: policy keyword arguments (``net_arch``, ``activation_fn``, ...).
     :param verbose: 0, 1 (info) or 2 (debug).
     :param seed: random seed.
     :param device: torch device.
-    :param _init_setup_model: build the networks at construction.
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": AdvantageConditionedPolicy,
-        "FlowMlpPolicy": FlowMatchingPolicy,
-    }
     policy: IndicatorConditionedPolicy
+    # the parts a saved zip of this algorithm holds, checked before unpickling anything
+    saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth",)
 
     def __init__(
         self,
         policy: str | type[IndicatorConditionedPolicy],
         env: GymEnv | str | None,
-        learning_rate: float | Schedule = 7e-4,
-        critic_learning_rate: float = 3e-4,
-        n_steps: int = 2000,
-        batch_size: int = 256,
-        policy_gradient_steps: int = 500,
-        policy_epochs: float | None = 20.0,
-        policy_reset: bool = True,
-        critic_gradient_steps: int = 300,
-        relabel_steps: int | None = 50_000,
-        pretrain_gradient_steps: int = 500,
-        n_critics: int = 5,
-        n_bins: int = 201,
-        critic_net_arch: list[int] | None = None,
-        positive_fraction: float = 0.4,
-        indicator_dropout: float = 0.2,
-        guidance: float = 1.0,
-        action_chunk: int = 1,
-        chunk_execution: str = "open_loop",
-        temporal_ensemble_decay: float = 0.01,
-        advantage_n_steps: int | None = 3,
-        failure_cost: float = 100.0,
-        max_episode_steps: int | None = None,
-        labeling: str = "trajectory",
-        success_labels: str = "advantage",
-        failure_point_smoothing: int | None = None,
-        failure_margin: str = "hard",
-        margin_steps: int = 5,
-        margin_decay: float = 0.5,
-        value_training_data: str = "all",
-        intervention: str = "passive",
-        request_on: str = "novelty",
-        threshold: float | str = "auto",
-        risk_threshold: float | str = "auto",
-        threshold_calibration: str = "request_rate",
-        target_request_rate: float = 0.02,
-        target_false_negative_rate: float = 0.2,
-        failure_horizon: int = 10,
-        expert: Any = None,
-        expert_kwargs: dict[str, Any] | None = None,
-        n_demo_episodes: int = 20,
-        n_iterations: int | None = None,
-        demonstration_labels: str = "advantage",
-        correction_labels: str = "positive",
-        human_weight: float = 1.0,
-        intervention_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        _init_setup_model: bool = True,
+        learning_rate: float | Schedule,
+        n_steps: int,
+        batch_size: int,
+        policy_gradient_steps: int,
+        policy_epochs: float | None,
+        policy_reset: bool,
+        relabel_steps: int | None,
+        pretrain_gradient_steps: int,
+        indicator_dropout: float,
+        guidance: float,
+        action_chunk: int,
+        chunk_execution: str,
+        temporal_ensemble_decay: float,
+        max_episode_steps: int | None,
+        intervention: str,
+        expert: Any,
+        expert_kwargs: dict[str, Any] | None,
+        n_demo_episodes: int,
+        n_iterations: int | None,
+        intervention_kwargs: dict[str, Any] | None,
+        stats_window_size: int,
+        tensorboard_log: str | None,
+        policy_kwargs: dict[str, Any] | None,
+        verbose: int,
+        seed: int | None,
+        device: th.device | str,
     ):
         check_int("n_steps", n_steps)
         check_int("batch_size", batch_size)
         check_int("policy_gradient_steps", policy_gradient_steps, minimum=0)
-        check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
         if policy_epochs is not None and not (
             isinstance(policy_epochs, (int, float))
             and not isinstance(policy_epochs, bool)
@@ -230,16 +145,10 @@ class RECAP(BaseAlgorithm):
         check_int("pretrain_gradient_steps", pretrain_gradient_steps, minimum=0)
         if relabel_steps is not None:
             check_int("relabel_steps", relabel_steps)
-        check_int("n_critics", n_critics)
         check_int("n_demo_episodes", n_demo_episodes, minimum=0)
         if n_iterations is not None:
             check_int("n_iterations", n_iterations, minimum=0)
-        check_fraction("positive_fraction", positive_fraction)
         check_fraction("indicator_dropout", indicator_dropout, low_open=False)
-        if advantage_n_steps is not None:
-            check_int("advantage_n_steps", advantage_n_steps)
-        if not (np.isfinite(failure_cost) and failure_cost >= 0):
-            raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
         check_guidance(guidance)
         check_int("action_chunk", action_chunk)
         check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
@@ -247,40 +156,12 @@ class RECAP(BaseAlgorithm):
             raise ValueError(f"temporal_ensemble_decay must be finite and >= 0, got {temporal_ensemble_decay!r}")
         for name in ("guidance", "action_chunk"):
             if name in (policy_kwargs or {}):
-                raise ValueError(f"set {name} as RECAP's own argument, not in policy_kwargs (RECAP passes it to the policy)")
-        check_choice("labeling", labeling, labeling_module.LABELING_MODES)
-        check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
-        check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
-        check_choice("value_training_data", value_training_data, VALUE_TRAINING_DATA)
-        if failure_point_smoothing is not None:
-            check_int("failure_point_smoothing", failure_point_smoothing)
-        check_int("margin_steps", margin_steps, minimum=0)
-        check_fraction("margin_decay", margin_decay)
-        if intervention not in INTERVENTION_MODES:
-            raise ValueError(f"intervention must be one of {INTERVENTION_MODES}, got {intervention!r}")
-        if intervention == "requests" and expert is None:
-            raise ValueError("intervention='requests' needs an expert to answer the requests")
-        if threshold != "auto" and not (
-            isinstance(threshold, (int, float)) and not isinstance(threshold, bool) and threshold >= 0
-        ):
-            raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
-        check_choice("request_on", request_on, REQUEST_SIGNALS)
-        if risk_threshold != "auto" and not (
-            isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
-        ):
-            raise ValueError(f"risk_threshold must be 'auto' or a probability in [0, 1], got {risk_threshold!r}")
-        check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
-        check_fraction("target_request_rate", target_request_rate)
-        check_fraction("target_false_negative_rate", target_false_negative_rate)
-        check_int("failure_horizon", failure_horizon)
+                raise ValueError(
+                    f"set {name} as {type(self).__name__}'s own argument, not in policy_kwargs (it is passed to the policy)"
+                )
+        check_choice("intervention", intervention, INTERVENTION_MODES)
         if max_episode_steps is not None:
             check_int("max_episode_steps", max_episode_steps)
-        check_choice("demonstration_labels", demonstration_labels, HUMAN_LABELS)
-        check_choice("correction_labels", correction_labels, HUMAN_LABELS)
-        if isinstance(human_weight, bool) or not isinstance(human_weight, (int, float)) or not human_weight > 0:
-            raise ValueError(f"human_weight must be a number > 0, got {human_weight!r}")
-        if not np.isfinite(human_weight):
-            raise ValueError(f"human_weight must be finite, got {human_weight!r}")
         if not isinstance(policy_reset, (bool, np.bool_)):
             raise ValueError(f"policy_reset must be True or False, got {policy_reset!r}")
 
@@ -305,71 +186,41 @@ class RECAP(BaseAlgorithm):
             support_multi_env=True,
             seed=seed,
         )
-        self.critic_learning_rate = critic_learning_rate
         self.n_steps = n_steps
         self.batch_size = batch_size
         self.policy_gradient_steps = policy_gradient_steps
         self.policy_epochs = policy_epochs
-        self.critic_gradient_steps = critic_gradient_steps
+        self.policy_reset = bool(policy_reset)
         self.relabel_steps = relabel_steps
         self.pretrain_gradient_steps = pretrain_gradient_steps
-        self.n_critics = n_critics
-        self.n_bins = n_bins
-        self.critic_net_arch = list(DEFAULT_CRITIC_NET_ARCH if critic_net_arch is None else critic_net_arch)
-        self.positive_fraction = positive_fraction
         self.indicator_dropout = indicator_dropout
         self.guidance = float(guidance)
         self.action_chunk = action_chunk
         self.chunk_execution = chunk_execution
         self.temporal_ensemble_decay = float(temporal_ensemble_decay)
         self._chunk_state: chunking.ChunkState | None = None
-        self.advantage_n_steps = advantage_n_steps
-        self.failure_cost = float(failure_cost)
         self.max_episode_steps = max_episode_steps
-        self.labeling = labeling
-        self.success_labels = success_labels
-        self.failure_point_smoothing = failure_point_smoothing
-        self.failure_margin = failure_margin
-        self.margin_steps = margin_steps
-        self.margin_decay = margin_decay
-        self.value_training_data = value_training_data
         self.n_demo_episodes = n_demo_episodes
         self.n_iterations = n_iterations
-        self.request_on = request_on
-        self.threshold = threshold
-        self.risk_threshold = risk_threshold
-        self.threshold_calibration = threshold_calibration
-        self.target_request_rate = target_request_rate
-        self.target_false_negative_rate = target_false_negative_rate
-        self.failure_horizon = failure_horizon
-        # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
-        self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
-        self.failure_risk_threshold = float("inf") if risk_threshold == "auto" else float(risk_threshold)
-        self.demonstration_labels = demonstration_labels
-        self.correction_labels = correction_labels
-        self.human_weight = float(human_weight)
-        self.policy_reset = bool(policy_reset)
         self.iteration = 0
         self.demonstrations_collected = False
         self.episode_buffer: EpisodeBuffer | None = None
-        self.critics: ValueEnsemble | None = None
         self._in_progress: list[dict[str, Any]] = []
         self._human_busy = np.zeros(0, dtype=bool)
         # the last train()'s labels and values, for inspection: of the steps of episode_buffer.subset(last_relabelled)
         self.last_labels: np.ndarray | None = None
         self.last_values: np.ndarray | None = None
         self.last_relabelled: np.ndarray | None = None
-        if _init_setup_model:
-            self._setup_model()
 
     # -- set-up ---------------------------------------------------------------------------------------------------
 
-    @staticmethod
-    def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
         if not isinstance(action_space, spaces.Box):
-            raise ValueError(f"RECAP supports Box action spaces only, got {action_space}")
+            raise ValueError(f"{type(self).__name__} supports Box action spaces only, got {action_space}")
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"RECAP's MlpPolicy supports flat Box observation spaces only, got {observation_space}")
+            raise ValueError(
+                f"{type(self).__name__}'s policies support flat Box observation spaces only, got {observation_space}"
+            )
 
     def _prepare_env(self, env: GymEnv) -> GymEnv:
         """Check the spaces and, for a gymnasium env that needs one, put the InterventionWrapper around it."""
@@ -379,8 +230,9 @@ class RECAP(BaseAlgorithm):
         if isinstance(env, VecEnv):
             if not all(env.env_is_wrapped(InterventionWrapper)):
                 raise ValueError(
-                    f"intervention={self.intervention!r} needs every env wrapped in sb3_recap.wrappers.InterventionWrapper; "
-                    "pass an env id or a gymnasium env and RECAP wraps it, or build the VecEnv with "
+                    f"intervention={self.intervention!r} needs every env wrapped in "
+                    "sb3_recap.common.wrappers.InterventionWrapper; "
+                    f"pass an env id or a gymnasium env and {type(self).__name__} wraps it, or build the VecEnv with "
                     "make_vec_env(..., wrapper_class=InterventionWrapper, wrapper_kwargs=dict(expert=..., trigger=...))"
                 )
             triggers = set(env.get_attr("trigger"))
@@ -390,7 +242,7 @@ class RECAP(BaseAlgorithm):
                     "they must match"
                 )
             return env
-        if isinstance(env, gym.Env) and not _is_wrapped(env, InterventionWrapper):
+        if isinstance(env, gym.Env) and not is_wrapped(env, InterventionWrapper):
             env = InterventionWrapper(env, self.expert, trigger=self.intervention, **self.intervention_kwargs)
         return env
 
@@ -413,13 +265,6 @@ class RECAP(BaseAlgorithm):
             self.expert = load_expert(self.expert_spec, self.expert_kwargs)
             self._seed_expert(self.seed)
         self.policy = self._make_policy()
-        self.critics = ValueEnsemble(
-            int(np.prod(self.observation_space.shape)),
-            n_critics=self.n_critics,
-            n_bins=self.n_bins,
-            net_arch=self.critic_net_arch,
-            learning_rate=self.critic_learning_rate,
-        ).to(self.device)
         self.episode_buffer = EpisodeBuffer(int(np.prod(self.observation_space.shape)), int(np.prod(self.action_space.shape)))
         if self.env is not None:
             self._resolve_max_episode_steps()
@@ -446,7 +291,7 @@ class RECAP(BaseAlgorithm):
                 limit = None
         if limit is None:
             raise ValueError(
-                "RECAP normalises returns by the episode time limit, and this env has none (no spec and no "
+                f"{type(self).__name__} needs the episode time limit, and this env has none (no spec and no "
                 "gymnasium TimeLimit wrapper): pass max_episode_steps=..., or wrap the env in TimeLimit"
             )
         self.max_episode_steps = int(limit)
@@ -467,7 +312,6 @@ class RECAP(BaseAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
-            "critics",
             "episode_buffer",
             "expert",
             "_in_progress",
@@ -480,9 +324,7 @@ class RECAP(BaseAlgorithm):
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.optimizer", "critics", "critics.optimizer"], []
-
-    # -- episode buffer files (like SB3's replay-buffer pair) -----------------------------------------------------
+        return ["policy", "policy.optimizer"], []
 
     def save_episode_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
         """Save every collected episode as ``.npz`` (no pickle, atomic write)."""
@@ -537,7 +379,7 @@ class RECAP(BaseAlgorithm):
 
     @classmethod
     def load(  # type: ignore[override]
-        cls: type[SelfRECAP],
+        cls: type[SelfEpisodicAlgorithm],
         path: str | pathlib.Path | Any,
         env: GymEnv | None = None,
         device: th.device | str = "auto",
@@ -545,21 +387,19 @@ class RECAP(BaseAlgorithm):
         print_system_info: bool = False,
         force_reset: bool = True,
         **kwargs: Any,
-    ) -> SelfRECAP:
+    ) -> SelfEpisodicAlgorithm:
         """
-        SB3's load, after checking that the file is there, is a whole zip and holds a RECAP model (a clear error
+        SB3's load, after checking that the file is there, is a whole zip and holds a model of this algorithm (a clear error
         naming the file otherwise). As with SB3, the zip's data is unpickled: load only files from a trusted source.
         """
         if isinstance(path, (str, pathlib.Path)):
             candidates = [pathlib.Path(path), pathlib.Path(f"{path}.zip")]
             found = next((candidate for candidate in candidates if candidate.is_file()), None)
             if found is None:
-                raise FileNotFoundError(f"no saved RECAP model at {path} (nor {path}.zip)")
-            _check_saved_recap_model(found)
+                raise FileNotFoundError(f"no saved {cls.__name__} model at {path} (nor {path}.zip)")
+            _check_saved_model(found, cls.__name__, cls.saved_parts)
             path = found
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-
-    # -- inference ------------------------------------------------------------------------------------------------
 
     def predict(
         self,
@@ -605,13 +445,6 @@ class RECAP(BaseAlgorithm):
             state = chunking.add_chunks(state, chunks, needed, self.chunk_execution, self.temporal_ensemble_decay)
         return chunking.pop_actions(state)
 
-    def values(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Value ensemble ``(mean, variance, per_member)`` of observations (normalised returns in [-1, 0])."""
-        assert self.critics is not None
-        return self.critics.values(observation)
-
-    # -- collection -----------------------------------------------------------------------------------------------
-
     def _new_episode_record(self) -> dict[str, list]:
         fields = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
         record: dict[str, Any] = {name: [] for name in fields}
@@ -630,7 +463,6 @@ class RECAP(BaseAlgorithm):
         assert self._last_obs is not None and self.episode_buffer is not None
         if len(self._in_progress) != env.num_envs:
             self._in_progress = [self._new_episode_record() for _ in range(env.num_envs)]
-        requesting = not demonstration and self.intervention == "requests" and self.corrections_enabled
         if len(self._human_busy) != env.num_envs:
             self._human_busy = np.zeros(env.num_envs, dtype=bool)
         self.policy.set_training_mode(False)
@@ -653,8 +485,7 @@ class RECAP(BaseAlgorithm):
                 else:
                     actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
-                if requesting:  # both signals of the same observations, all members in one batched (numpy) forward
-                    self._request_help(env, *self.critics.request_scores_numpy(observations))
+                self._before_env_step(env, observations)
             # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)
             reset_infos = getattr(env.unwrapped, "reset_infos", None) or [{}] * env.num_envs
             for index, record in enumerate(self._in_progress):
@@ -695,6 +526,12 @@ class RECAP(BaseAlgorithm):
         callback.on_rollout_end()
         return True
 
+    def _before_env_step(self, env: VecEnv, observations: np.ndarray) -> None:
+        """
+        The robot's decision before each collected step, after its actions are chosen: a subclass may ask for the
+        human here (``env.env_method("request_help", ...)`` on the envs it wants help on). The base never asks.
+        """
+
     def _truncate_long_episodes(
         self, env: VecEnv, new_obs: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]
     ) -> dict[int, dict[str, Any]]:
@@ -714,9 +551,9 @@ class RECAP(BaseAlgorithm):
             if isinstance(env, VecEnvWrapper):  # a reset through env_method would bypass the wrapper (VecNormalize...)
                 limit = self.max_episode_steps
                 raise ValueError(
-                    f"env {index}'s episode reached max_episode_steps={limit} without ending, and RECAP cannot reset one "
-                    f"env of a {type(env).__name__} without bypassing the wrapper: wrap each env in gymnasium's "
-                    f"TimeLimit(max_episode_steps={limit}) (make_vec_env(..., wrapper_class=...)) below the VecEnv"
+                    f"env {index}'s episode reached max_episode_steps={limit} without ending, and {type(self).__name__} "
+                    f"cannot reset one env of a {type(env).__name__} without bypassing the wrapper: wrap each env in "
+                    f"gymnasium's TimeLimit(max_episode_steps={limit}) (make_vec_env(..., wrapper_class=...)) below the VecEnv"
                 )
             observation, reset_info = env.env_method("reset", indices=[int(index)])[0]
             infos[index]["terminal_observation"] = np.array(new_obs[index])
@@ -726,32 +563,11 @@ class RECAP(BaseAlgorithm):
             resets[int(index)] = reset_info
         return resets
 
-    def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray) -> None:
-        """
-        Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
-        names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
-        fleet serves the robot most beyond its threshold first.
-        """
-        fired = []
-        if self.request_on in ("novelty", "either"):
-            fired.append(("value ensemble disagrees: u", novelty, self.uncertainty_threshold))
-        if self.request_on in ("risk", "either"):
-            fired.append(("failure risk: P(fail)", risk, self.failure_risk_threshold))
-        for index in np.flatnonzero(~self._human_busy):
-            above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
-            above = [entry for entry in above if entry[2] > entry[3]]
-            if not above:
-                continue
-            ratio, name, score, theta = max(above)
-            reason = f"{name}={score:.4f} > θ={theta:.4f}"
-            env.env_method("request_help", reason, priority=float(ratio), indices=[int(index)])
-            self._human_busy[index] = True
-
     def _finish_episode(self, index: int, info: dict[str, Any], source: int) -> None:
         if "is_success" not in info:
             raise ValueError(
-                "RECAP needs info['is_success'] at the end of every episode (its value is steps-to-success); "
-                "this env does not provide it"
+                f"{type(self).__name__} needs info['is_success'] at the end of every episode (RECAP's value is "
+                "steps-to-success); this env does not provide it"
             )
         check_bool("info['is_success']", info["is_success"])
         truncated = info.get("TimeLimit.truncated", False)
@@ -776,100 +592,7 @@ class RECAP(BaseAlgorithm):
         )
         self._in_progress[index] = self._new_episode_record()
 
-    # -- training -------------------------------------------------------------------------------------------------
-
-    def value_targets(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
-        """Normalised Monte Carlo step-count return of every step of ``buffer`` (default: the episode buffer)."""
-        buffer = self.episode_buffer if buffer is None else buffer
-        return labeling_module.step_count_targets(
-            buffer.episode_starts, buffer.episode_lengths, buffer.successes, self.failure_cost, self.max_episode_steps
-        )
-
-    def forced_positive_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
-        """
-        Steps labelled positive whatever their advantage: the human's, demonstrations and corrections each unless
-        ``demonstration_labels`` / ``correction_labels`` say ``"advantage"``.
-        """
-        buffer = self.episode_buffer if buffer is None else buffer
-        demonstration = buffer.sources[buffer.episode_index()] == SOURCE_DEMONSTRATION
-        forced = buffer.interventions.copy()
-        if self.demonstration_labels == "advantage":
-            forced &= ~demonstration
-        if self.correction_labels == "advantage":
-            forced &= demonstration
-        return forced
-
-    def compute_labels(
-        self, values: np.ndarray, targets: np.ndarray, buffer: EpisodeBuffer | None = None
-    ) -> tuple[np.ndarray, np.ndarray, float]:
-        """
-        Advantages, labels and the threshold epsilon of every step of ``buffer``, from the critics' mean values.
-
-        :param values: the critics' mean value of each step.
-        :param targets: each step's value target (:meth:`value_targets`).
-        :param buffer: the episodes labelled; default: the whole episode buffer.
-        """
-        buffer = self.episode_buffer if buffer is None else buffer
-        if self.advantage_n_steps is None:
-            advantages = labeling_module.monte_carlo_advantages(targets, values)
-        else:
-            advantages = np.concatenate(
-                [
-                    labeling_module.n_step_advantages(
-                        labeling_module.step_count_rewards(int(length), bool(success), self.failure_cost),
-                        values[start : start + length],
-                        self.advantage_n_steps,
-                        self.max_episode_steps,
-                    )
-                    for start, length, success in zip(
-                        buffer.episode_starts, buffer.episode_lengths, buffer.successes, strict=True
-                    )
-                ]
-            )
-        forced_positive = self.forced_positive_steps(buffer)
-        eligible = ~forced_positive & ~buffer.paused
-        indicator, threshold = labeling_module.binarize_advantages(advantages, self.positive_fraction, eligible=eligible)
-        labels = labeling_module.label_steps(
-            indicator,
-            forced_positive,
-            buffer.episode_starts,
-            buffer.episode_lengths,
-            buffer.successes,
-            values,
-            labeling=self.labeling,
-            success_labels=self.success_labels,
-            failure_point_smoothing=self.failure_point_smoothing,
-        )
-        labels[buffer.paused] = labeling_module.DISCARDED  # nobody chose the hold action while waiting for the human
-        return advantages, labels, threshold
-
-    def loss_weights(
-        self, labels: np.ndarray, values: np.ndarray, buffer: EpisodeBuffer | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """
-        Per-step policy-loss weights, and the labels they go with: ones, ``human_weight`` on the human's steps;
-        with failure point detection and ``failure_margin="soft"``, failed episodes' negatives are weighted by how fast
-        the value fell and the ``margin_steps`` before K rejoin as decaying negatives.
-        """
-        buffer = self.episode_buffer if buffer is None else buffer
-        human = np.where(buffer.interventions, self.human_weight, 1.0)
-        if self.labeling != "failure_point" or self.failure_margin == "hard":
-            return human, labels
-        k = labeling_module.failure_points(values, buffer.episode_starts, buffer.episode_lengths, self.failure_point_smoothing)
-        weights, in_margin = labeling_module.soft_negative_weights(
-            values,
-            buffer.episode_starts,
-            buffer.episode_lengths,
-            buffer.successes,
-            k,
-            margin_steps=self.margin_steps,
-            margin_decay=self.margin_decay,
-        )
-        labels = labels.copy()
-        forced = self.forced_positive_steps(buffer)
-        labels[in_margin & ~forced] = labeling_module.NEGATIVE
-        weights[forced] = 1.0
-        return weights * human, labels
+    # -- the policy fit ---------------------------------------------------------------------------------------------
 
     def policy_fit_steps(self, n_usable: int) -> int:
         """
@@ -903,13 +626,13 @@ class RECAP(BaseAlgorithm):
         labels = np.asarray(labels)
         if labels.shape != (buffer.n_steps,):
             raise ValueError(f"labels must have one entry per step of the buffer, ({buffer.n_steps},), got {labels.shape}")
-        allowed = (labeling_module.POSITIVE, labeling_module.NEGATIVE, labeling_module.DISCARDED)
+        allowed = (POSITIVE, NEGATIVE, DISCARDED)
         if not np.isin(labels, allowed).all():
             raise ValueError(f"labels must be labeling.POSITIVE, NEGATIVE or DISCARDED ({allowed}), got {np.unique(labels)}")
         weights = np.ones(buffer.n_steps) if weights is None else np.asarray(weights, dtype=np.float64)
         if weights.shape != labels.shape or not np.all(np.isfinite(weights)) or np.any(weights < 0):
             raise ValueError(f"weights must be finite, >= 0 and of shape {labels.shape}")
-        usable = np.flatnonzero((labels != labeling_module.DISCARDED) & (weights > 0))
+        usable = np.flatnonzero((labels != DISCARDED) & (weights > 0))
         steps = self.policy_fit_steps(len(usable)) if gradient_steps is None else gradient_steps
         check_int("gradient_steps", steps, minimum=0)
         if len(usable) == 0 or steps == 0:
@@ -968,115 +691,13 @@ class RECAP(BaseAlgorithm):
         if self.policy_reset and self.iteration > 0:
             self.policy = self._make_policy()
 
-    def train(self, policy_gradient_steps: int | None = None, critic_gradient_steps: int | None = None) -> dict[str, float]:
-        """
-        Fit the value ensemble on all episodes, relabel the :meth:`relabelled_episodes` (every step unless the buffer
-        outgrew ``relabel_steps``), fit the policy on them. Returns the logged figures; the ``labels/`` and
-        ``human/uncertainty_auroc`` figures are of the relabelled episodes.
-        """
-        buffer = self.episode_buffer
-        if buffer is None or buffer.n_steps == 0:
-            raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
-        critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
-        targets = self.value_targets()
-        calibrating = self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold)
-        if calibrating and self.threshold_calibration == "false_negative_rate" and self.iteration > 0:
-            # held out: the newest episodes, scored by the critics before they are refitted on them
-            self._calibrate_false_negative_rate()
-        fit_on = self.value_training_steps()
-        # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
-        fit_observations, fit_targets = (
-            (buffer.observations, targets) if fit_on.all() else (buffer.observations[fit_on], targets[fit_on])
-        )
-        value_loss = self.critics.fit(fit_observations, fit_targets, critic_steps, self.batch_size, self._rng)
-        relabelled, buffer = self._relabel_set()
-        if buffer is not self.episode_buffer:
-            targets = self.value_targets(buffer)
-        values, uncertainties, _ = self.critics.values(buffer.observations)
-        risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
-        if calibrating and (self.threshold_calibration == "request_rate" or self.iteration == 0):
-            recent = self._recent_robot_steps(buffer)
-            # "either" asks on two signals: each gets half the rate, so that together they ask at most the target
-            rate = self.target_request_rate / (2 if self.request_on == "either" else 1)
-            if self._calibrates("novelty"):
-                self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
-            if self._calibrates("risk"):
-                self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
-        advantages, labels, threshold = self.compute_labels(values, targets, buffer)
-        if self.iteration == 0:
-            labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
-        weights, labels = self.loss_weights(labels, values, buffer)
-        self._reset_policy_for_fit()
-        policy_loss = self.fit_policy(labels, buffer, weights, policy_gradient_steps)
-        self.last_labels, self.last_values, self.last_relabelled = labels, values, relabelled
-        robot = ~self.forced_positive_steps(buffer)
-        figures = {
-            "train/value_loss": value_loss,
-            "train/policy_loss": policy_loss,
-            "train/n_updates": self._n_updates,
-            "recap/positive_fraction": float(np.mean(labels[robot] == labeling_module.POSITIVE))
-            if robot.any()
-            else float("nan"),
-            "recap/negative_fraction": float(np.mean(labels == labeling_module.NEGATIVE)),
-            "recap/advantage_threshold": threshold,
-            "recap/buffer_episodes": self.episode_buffer.n_episodes,
-            "recap/buffer_steps": self.episode_buffer.n_steps,
-            "recap/relabelled_steps": buffer.n_steps,
-        }
-        if self.intervention == "requests":
-            recent = self._recent_robot_steps(buffer)
-            figures["human/threshold"] = self.uncertainty_threshold
-            figures["human/risk_threshold"] = self.failure_risk_threshold
-            figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
-            figures["human/risk_auroc"] = metrics.uncertainty_auroc(buffer, risks, self.failure_horizon)
-            figures["human/false_negative_rate"] = calibration.false_negative_rate(
-                uncertainties[recent], metrics.fails_within(buffer, self.failure_horizon)[recent], self.uncertainty_threshold
-            )
-        if self.iteration > 0 and np.isfinite(buffer.distances).any():
-            accuracy = metrics.label_accuracy(buffer, labels, values, smoothing=self.failure_point_smoothing)
-            figures.update({f"labels/{key}": value for key, value in accuracy.items()})
-        for key, value in figures.items():
-            self.logger.record(key, value)
-        return figures
+    def train(self, policy_gradient_steps: int | None = None) -> dict[str, float]:
+        """Fit on the episodes collected so far (after each collection, and once on the demonstrations)."""
+        raise NotImplementedError
 
-    def _recent_robot_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
-        """Robot-controlled steps of the newest iteration's episodes (the demonstrations' before any iteration)."""
-        buffer = self.episode_buffer if buffer is None else buffer
-        episode_of_step = buffer.episode_index()
-        if self.iteration == 0:
-            return buffer.sources[episode_of_step] == SOURCE_DEMONSTRATION
-        recent = buffer.iterations[episode_of_step] == buffer.iterations.max()
-        return recent & ~buffer.interventions & ~buffer.paused
-
-    def _calibrates(self, signal: str) -> bool:
-        """Whether ``signal``'s theta is recalibrated: ``request_on`` uses it and its threshold is ``"auto"``."""
-        own = self.threshold if signal == "novelty" else self.risk_threshold
-        return self.request_on in (signal, "either") and own == "auto"
-
-    def _calibrate_false_negative_rate(self) -> None:
-        buffer = self.episode_buffer
-        recent = self._recent_robot_steps()
-        fails_soon = metrics.fails_within(buffer, self.failure_horizon)[recent]
-        target = self.target_false_negative_rate
-        if self._calibrates("novelty"):
-            _, uncertainties, _ = self.critics.values(buffer.observations[recent])
-            theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, target)
-            self.uncertainty_threshold = theta if np.isfinite(theta) else self.uncertainty_threshold
-        if self._calibrates("risk"):
-            risks = self.critics.failure_probability(buffer.observations[recent])
-            theta = calibration.threshold_for_false_negative_rate(risks, fails_soon, target)
-            self.failure_risk_threshold = theta if np.isfinite(theta) else self.failure_risk_threshold
-
-    def value_training_steps(self) -> np.ndarray:
-        """Steps the value ensemble is fitted on: all, or (``value_training_data="success"``) successful episodes'."""
-        buffer = self.episode_buffer
-        if self.value_training_data == "all":
-            return np.ones(buffer.n_steps, dtype=bool)
-        successful = buffer.successes[buffer.episode_index()]
-        if not successful.any():
-            # nothing to fit on yet: all data is better than an untrained ensemble
-            return np.ones(buffer.n_steps, dtype=bool)
-        return successful
+    def _pretrain(self) -> None:
+        """The fit on the demonstrations alone, before the first iteration."""
+        self.train(self.pretrain_gradient_steps)
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
@@ -1085,7 +706,7 @@ class RECAP(BaseAlgorithm):
         recent = buffer.iterations == self.iteration
         rollout = recent & (buffer.sources == SOURCE_ROLLOUT)
         episode_of_step = buffer.episode_index()
-        effort = metrics.human_effort(buffer, rollout)
+        effort = human_effort(buffer, rollout)
         self.logger.record("recap/interventions_per_episode", effort["interventions_per_episode"])
         self.logger.record("recap/human_steps", effort["expert_steps"])
         for key, value in effort.items():
@@ -1124,22 +745,22 @@ class RECAP(BaseAlgorithm):
                 self.env.env_method("set_enabled", True)
 
     def learn(
-        self: SelfRECAP,
+        self: SelfEpisodicAlgorithm,
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 1,
-        tb_log_name: str = "RECAP",
+        tb_log_name: str = "run",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
-    ) -> SelfRECAP:
+    ) -> SelfEpisodicAlgorithm:
         """
-        Run RECAP iterations until ``total_timesteps`` env steps (human steps and demonstrations included): the
+        Run iterations until ``total_timesteps`` env steps (human steps and demonstrations included): the
         demonstrations and the last iteration stop there (rounded up to a step of every env).
 
         Ctrl-C (and SIGTERM, turned into KeyboardInterrupt while learning) stops it with every finished episode in
         :attr:`episode_buffer`; an episode is never half-stored. Save it with :meth:`save_episode_buffer`, or let
         ``CheckpointCallback(save_replay_buffer=True)`` / the zoo's ``--save-replay-buffer`` do it, then continue with
-        ``RECAP.load`` + ``load_episode_buffer`` + ``learn(reset_num_timesteps=False)``.
+        ``load`` + ``load_episode_buffer`` + ``learn(reset_num_timesteps=False)``.
 
         :param total_timesteps: env-step budget.
         :param callback: SB3 callback(s), called every env step.
@@ -1153,12 +774,12 @@ class RECAP(BaseAlgorithm):
         if not isinstance(total_timesteps, (int, np.integer)) or total_timesteps < 0:
             raise ValueError(f"total_timesteps must be an integer >= 0, got {total_timesteps!r}")
         if self.env is None:
-            raise ValueError("RECAP.learn needs an env: pass one to the constructor, load() or set_env()")
+            raise ValueError(f"{type(self).__name__}.learn needs an env: pass one to the constructor, load() or set_env()")
         try:
             self._prepare_env(self.env)  # a VecEnv set since construction is checked again (wrapper, trigger)
             if reset_num_timesteps:
                 self._in_progress = []
-            with _sigterm_as_keyboard_interrupt():
+            with sigterm_as_keyboard_interrupt():
                 return self._learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
         except (EOFError, BrokenPipeError, ConnectionResetError) as error:
             # what SB3's SubprocVecEnv raises when a worker has died: say which, and that the episodes are safe
@@ -1168,14 +789,14 @@ class RECAP(BaseAlgorithm):
             raise dead_worker from error
 
     def _learn(
-        self: SelfRECAP,
+        self: SelfEpisodicAlgorithm,
         total_timesteps: int,
         callback: MaybeCallback,
         log_interval: int,
         tb_log_name: str,
         reset_num_timesteps: bool,
         progress_bar: bool,
-    ) -> SelfRECAP:
+    ) -> SelfEpisodicAlgorithm:
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
@@ -1193,7 +814,7 @@ class RECAP(BaseAlgorithm):
             self._last_obs = self.env.reset()
             self._in_progress = []
             if self.episode_buffer.n_steps > 0:  # the budget can end before the first demonstration does
-                self.train(self.pretrain_gradient_steps, self.pretrain_gradient_steps)
+                self._pretrain()
             self.logger.record("recap/demonstration_steps", int(self.episode_buffer.n_steps))
             self.dump_logs()
 
@@ -1213,24 +834,26 @@ class RECAP(BaseAlgorithm):
 
     def _describe_setup(self) -> str:
         if not self.uses_expert:
-            return "RECAP: autonomous (expert=None): no demonstrations, no corrections"
+            return f"{type(self).__name__}: no expert: no demonstrations, no corrections"
         corrections = "no corrections" if self.intervention == "none" else f"{self.intervention} human corrections"
-        return f"RECAP: expert {type(self.expert).__name__}, {self.n_demo_episodes} demonstrations, {corrections}"
+        return (
+            f"{type(self).__name__}: expert {type(self.expert).__name__}, {self.n_demo_episodes} demonstrations, {corrections}"
+        )
 
 
-def _check_saved_recap_model(path: pathlib.Path) -> None:
-    """Read the zip's JSON part (no unpickling) and say what is wrong if it is not a whole RECAP model."""
+def _check_saved_model(path: pathlib.Path, algorithm: str, parts: tuple[str, ...]) -> None:
+    """Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model with ``parts``."""
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
             names = set(archive.namelist())
     except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a whole saved model (expected a zip written by RECAP.save): {error}") from error
-    if not {"policy.pth", "critics.pth"} <= names:  # every RECAP zip holds its policy and its value ensemble
+        raise ValueError(f"{path} is not a whole saved model (expected a zip written by {algorithm}.save): {error}") from error
+    if not set(parts) <= names:
         policy_class = data.get("policy_class") if isinstance(data, dict) else None
         saved_by = policy_class.get("__module__", "?") if isinstance(policy_class, dict) else "an unknown library"
         raise ValueError(
-            f"{path} is not a RECAP model: it has no {sorted({'policy.pth', 'critics.pth'} - names)} "
+            f"{path} is not a {algorithm} model: it has no {sorted(set(parts) - names)} "
             f"(its policy comes from {saved_by}); load it with its own algorithm"
         )
 
@@ -1266,31 +889,3 @@ def _dead_worker_error(env: VecEnv, error: Exception, buffer: EpisodeBuffer | No
 def _npz_path(path: str | pathlib.Path) -> pathlib.Path:
     path = pathlib.Path(path)
     return path.with_suffix(".npz") if path.suffix == ".pkl" else path
-
-
-@contextlib.contextmanager
-def _sigterm_as_keyboard_interrupt() -> Iterator[None]:
-    """
-    While learning (main thread), SIGTERM raises KeyboardInterrupt like Ctrl-C, so whatever saves on Ctrl-C (the
-    zoo saves the model, and the episodes with --save-replay-buffer) also saves when a job scheduler stops the run.
-    """
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
-        yield  # someone else handles SIGTERM: leave it to them
-        return
-
-    def interrupt(signal_number: int, _frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signal_number}")
-
-    signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-def _is_wrapped(env: gym.Env, wrapper_class: type[gym.Wrapper]) -> bool:
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, wrapper_class):
-            return True
-        env = env.env
-    return False

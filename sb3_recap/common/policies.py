@@ -1,7 +1,9 @@
 """
-The indicator-conditioned actors RECAP trains: a Gaussian MLP (``"MlpPolicy"``) and a conditional flow-matching
-MLP (``"FlowMlpPolicy"``). Both take the improvement indicator as an input, predict a chunk of ``action_chunk``
-future actions, and act conditioned on "positive" with classifier-free guidance.
+The indicator-conditioned actors RECAP trains (pi*0.6, https://arxiv.org/abs/2511.14759), and HG-DAgger with
+every step positive: a Gaussian MLP (``GaussianActorPolicy``, RECAP's ``"MlpPolicy"``) and a conditional
+flow-matching MLP (``FlowMatchingPolicy``, ``"FlowMlpPolicy"``). Both are advantage-conditioned: they take the
+improvement indicator as an input, predict a chunk of ``action_chunk`` future actions, and act conditioned on
+"positive" with classifier-free guidance.
 """
 
 from __future__ import annotations
@@ -15,12 +17,17 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_recap.checks import check_guidance, check_int
+from sb3_recap.common.utils import check_guidance, check_int
 
 # Indicator tokens fed to the actor's embedding.
 INDICATOR_NEGATIVE = 0
 INDICATOR_POSITIVE = 1
 INDICATOR_DROPPED = 2  # the unconditional model (indicator dropout, and the other half of guidance)
+
+# A stored step's label: positive or negative (the indicator it is fitted with), or discarded (not fitted on).
+POSITIVE = INDICATOR_POSITIVE
+NEGATIVE = INDICATOR_NEGATIVE
+DISCARDED = -1
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
@@ -29,7 +36,7 @@ class IndicatorConditionedPolicy(BasePolicy):
     """
     What RECAP's actors share: the features extractor, the indicator embedding, the guidance weight, and a chunk of
     ``action_chunk`` future actions per observation. ``predict`` and ``forward`` return the chunk's first action;
-    RECAP executes whole chunks (:mod:`sb3_recap.chunking`).
+    RECAP executes whole chunks (:mod:`sb3_recap.common.chunking`).
 
     Subclasses implement :meth:`imitation_loss` (per-sample loss of labelled action chunks) and
     :meth:`predict_chunk` (the guided "positive" chunk).
@@ -54,8 +61,8 @@ class IndicatorConditionedPolicy(BasePolicy):
         super().__init__(
             observation_space,
             action_space,
-            features_extractor_class,
-            features_extractor_kwargs,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
@@ -132,7 +139,7 @@ class IndicatorConditionedPolicy(BasePolicy):
         return self.predict_chunk(observation, deterministic)[:, 0]
 
 
-class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
+class GaussianActorPolicy(IndicatorConditionedPolicy):
     """
     Gaussian actor ``pi(a | s, I)`` conditioned on the binary improvement indicator I (positive / negative /
     dropped), trained by maximum likelihood on labelled steps; it acts conditioned on "positive".
@@ -187,16 +194,16 @@ class AdvantageConditionedPolicy(IndicatorConditionedPolicy):
             observation_space,
             action_space,
             lr_schedule,
-            net_arch,
-            activation_fn,
-            indicator_embedding_dim,
-            guidance,
-            action_chunk,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images,
-            optimizer_class,
-            optimizer_kwargs,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            indicator_embedding_dim=indicator_embedding_dim,
+            guidance=guidance,
+            action_chunk=action_chunk,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
         )
         self.min_guided_precision_ratio = min_guided_precision_ratio
         self.censored_likelihood = bool(censored_likelihood)
@@ -336,16 +343,16 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
             observation_space,
             action_space,
             lr_schedule,
-            net_arch,
-            activation_fn,
-            indicator_embedding_dim,
-            guidance,
-            action_chunk,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images,
-            optimizer_class,
-            optimizer_kwargs,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            indicator_embedding_dim=indicator_embedding_dim,
+            guidance=guidance,
+            action_chunk=action_chunk,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
         )
         check_int("n_integration_steps", n_integration_steps)
         check_int("time_embedding_dim", time_embedding_dim, minimum=2)
@@ -457,3 +464,7 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
         batch = len(observations)
         noise = self.fixed_noise.expand(batch, -1) if deterministic else th.randn(batch, self.chunk_dim, device=self.device)
         return self.sample(observations, noise).reshape(batch, self.action_chunk, self.action_dim)
+
+
+# The Gaussian actor's name before version 0.2, kept for one release: zips saved then name this class.
+AdvantageConditionedPolicy = GaussianActorPolicy

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_recap.checks import check_bool, check_int
-from sb3_recap.files import atomic_path
+from sb3_recap.common.files import atomic_path
+from sb3_recap.common.utils import check_bool, check_int
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
 FORMAT_VERSION = 2  # 2 added the per-step "paused" flag; version 1 files read with paused all False

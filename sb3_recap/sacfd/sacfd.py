@@ -22,10 +22,10 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, TrainFreq
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_recap.calibration import threshold_for_request_rate
-from sb3_recap.callbacks import HumanEffortCallback
-from sb3_recap.checks import check_episode_successes, check_fraction, check_int
-from sb3_recap.wrappers import InterventionWrapper
+from sb3_recap.common.calibration import threshold_for_request_rate
+from sb3_recap.common.callbacks import HumanEffortCallback
+from sb3_recap.common.utils import check_episode_successes, check_fraction, check_int
+from sb3_recap.common.wrappers import InterventionWrapper
 
 
 class MixedReplayBuffer(ReplayBuffer):
@@ -100,7 +100,7 @@ class SACfD(SAC):
     """
     SAC with demonstrations and human corrections in its replay (HIL-SERL / RLPD style).
 
-    The env must be wrapped in :class:`~sb3_recap.wrappers.InterventionWrapper` with ``trigger=intervention``:
+    The env must be wrapped in :class:`~sb3_recap.common.wrappers.InterventionWrapper` with ``trigger=intervention``:
     before the first robot step its expert records ``n_demo_episodes`` demonstrations; afterwards a passive human
     corrects the robot by its own judgement, or, with ``intervention="requests"``, the robot asks when SAC's own
     critics disagree: ``u = Var_i Q_i(s, a)`` over the critic ensemble (``policy_kwargs=dict(n_critics=...)``, 2
@@ -160,7 +160,7 @@ class SACfD(SAC):
     def _check_env(self, env: VecEnv) -> None:
         if not all(env.env_is_wrapped(InterventionWrapper)):
             raise ValueError(
-                "SACfD needs its env wrapped in sb3_recap.wrappers.InterventionWrapper(expert, "
+                "SACfD needs its env wrapped in sb3_recap.common.wrappers.InterventionWrapper(expert, "
                 f"trigger={self.intervention!r}) (in a zoo config: env_wrapper): its expert demonstrates and corrects"
             )
         triggers = env.get_attr("trigger")

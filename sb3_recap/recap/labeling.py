@@ -10,11 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_recap.checks import check_choice, check_fraction
-
-POSITIVE = 1
-NEGATIVE = 0
-DISCARDED = -1
+from sb3_recap.common.policies import DISCARDED, NEGATIVE, POSITIVE
+from sb3_recap.common.utils import check_choice, check_fraction
 
 LABELING_MODES = ("trajectory", "failure_point")
 SUCCESS_LABELS = ("advantage", "all_positive")

@@ -4,36 +4,40 @@ HG-DAgger (Kelly et al. 2019, https://arxiv.org/abs/1810.02890), the imitation p
 A human watches the robot and takes over when it goes wrong; the policy is fitted by likelihood on the
 human-controlled steps only (demonstrations and corrections), all data so far, and the robot acts from it. It is
 RECAP with its value and its labels taken away: the same collection, human, budget, policy class and policy fit
-(:meth:`RECAP.fit_policy`), so that any gain RECAP shows over it comes from learning from the robot's own steps.
+(:class:`~sb3_recap.common.episodic.EpisodicAlgorithm`), so that any gain RECAP shows over it comes from learning
+from the robot's own steps.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
-from sb3_recap import labeling as labeling_module
-from sb3_recap.buffers import EpisodeBuffer
-from sb3_recap.policies import IndicatorConditionedPolicy
-from sb3_recap.recap import RECAP
+from sb3_recap.common.buffers import EpisodeBuffer
+from sb3_recap.common.episodic import EpisodicAlgorithm
+from sb3_recap.common.policies import DISCARDED, POSITIVE, FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
+
+SelfHGDAgger = TypeVar("SelfHGDAgger", bound="HGDAgger")
 
 
 def human_labels(buffer: EpisodeBuffer) -> np.ndarray:
     """HG-DAgger's labels: the human's steps positive, every robot step (and pause) discarded."""
-    labels = np.full(buffer.n_steps, labeling_module.DISCARDED, dtype=np.int8)
-    labels[buffer.interventions & ~buffer.paused] = labeling_module.POSITIVE
+    labels = np.full(buffer.n_steps, DISCARDED, dtype=np.int8)
+    labels[buffer.interventions & ~buffer.paused] = POSITIVE
     return labels
 
 
-class HGDAgger(RECAP):
+class HGDAgger(EpisodicAlgorithm):
     """
     HG-DAgger: human-gated corrections, the policy fitted on the human's steps only.
 
-    It takes RECAP's collection, human and policy-fit arguments (see :class:`RECAP`); it has no value function and no
-    labelling, so RECAP's value, labelling and request arguments do not exist here. The defaults of its fit
+    It takes RECAP's collection, human and policy-fit arguments (those of
+    :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`); it has no value function and no labelling, so RECAP's
+    value, labelling and request arguments do not exist here. The defaults of its fit
     (``learning_rate``, ``policy_epochs``, ``policy_reset``, ``pretrain_gradient_steps``, ``batch_size``, ``n_steps``)
     come from a search of the same size as RECAP's (benchmarks/results/search_hg_dagger.md). The human is passive (it
     watches every step and takes over by its own judgement, the "human-gated" of the name) or absent (``"none"``:
@@ -48,7 +52,7 @@ class HGDAgger(RECAP):
     :param policy_epochs: passes over the human's steps per iteration instead of a fixed step count.
     :param policy_reset: fit each iteration's policy from freshly initialised weights.
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
-    :param relabel_steps: most stored steps fitted on per iteration (see :class:`RECAP`).
+    :param relabel_steps: most stored steps fitted on per iteration (see :class:`EpisodicAlgorithm`).
     :param action_chunk: future actions the actor predicts per observation.
     :param chunk_execution: ``"open_loop"`` or ``"temporal_ensemble"``.
     :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``.
@@ -68,6 +72,11 @@ class HGDAgger(RECAP):
     :param device: torch device.
     :param _init_setup_model: build the networks at construction.
     """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": GaussianActorPolicy,
+        "FlowMlpPolicy": FlowMatchingPolicy,
+    }
 
     def __init__(
         self,
@@ -115,11 +124,10 @@ class HGDAgger(RECAP):
             policy_gradient_steps=policy_gradient_steps,
             policy_epochs=policy_epochs,
             policy_reset=policy_reset,
-            critic_gradient_steps=0,
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
-            n_critics=1,
             indicator_dropout=0.0,  # every step is positive: there is no unconditional model to learn
+            guidance=1.0,
             action_chunk=action_chunk,
             chunk_execution=chunk_execution,
             temporal_ensemble_decay=temporal_ensemble_decay,
@@ -136,10 +144,11 @@ class HGDAgger(RECAP):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=_init_setup_model,
         )
+        if _init_setup_model:
+            self._setup_model()
 
-    def train(self, policy_gradient_steps: int | None = None, critic_gradient_steps: int | None = None) -> dict[str, float]:
+    def train(self, policy_gradient_steps: int | None = None) -> dict[str, float]:
         """Fit the policy on the human's steps of the :meth:`relabelled_episodes`. Returns the logged figures."""
         buffer = self.episode_buffer
         if buffer is None or buffer.n_steps == 0:
@@ -152,13 +161,31 @@ class HGDAgger(RECAP):
         figures = {
             "train/policy_loss": policy_loss,
             "train/n_updates": self._n_updates,
-            "hg_dagger/human_steps_fitted": int(np.sum(labels == labeling_module.POSITIVE)),
+            "hg_dagger/human_steps_fitted": int(np.sum(labels == POSITIVE)),
             "recap/buffer_episodes": self.episode_buffer.n_episodes,
             "recap/buffer_steps": self.episode_buffer.n_steps,
         }
         for key, value in figures.items():
             self.logger.record(key, value)
         return figures
+
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
+        """SB3's, for zips saved before version 0.2 too: HG-DAgger was then built on RECAP and saved an unused critic."""
+        if isinstance(load_path_or_dict, dict):
+            load_path_or_dict = {k: v for k, v in load_path_or_dict.items() if k not in ("critics", "critics.optimizer")}
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+
+    def learn(
+        self: SelfHGDAgger,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "HGDAgger",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfHGDAgger:
+        """HG-DAgger iterations until ``total_timesteps`` env steps: :meth:`EpisodicAlgorithm.learn`."""
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
 
     def _describe_setup(self) -> str:
         human = "passive human corrections" if self.intervention == "passive" else "no corrections"

@@ -1,10 +1,17 @@
-"""Argument checks shared by the algorithms, policies and wrappers: one clear ValueError naming what was allowed."""
+"""
+Small helpers shared by the algorithms, policies and wrappers: argument checks (one clear ValueError naming what was
+allowed), SIGTERM turned into Ctrl-C while learning, and a look through an env's wrappers.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 
@@ -78,3 +85,32 @@ def check_guidance(value: Any) -> float:
     if not (float(value) >= 1.0):
         raise ValueError(f"guidance must be >= 1 (1 is plain conditioning), got {value!r}")
     return float(value)
+
+
+@contextlib.contextmanager
+def sigterm_as_keyboard_interrupt() -> Iterator[None]:
+    """
+    While learning (main thread), SIGTERM raises KeyboardInterrupt like Ctrl-C, so whatever saves on Ctrl-C (the
+    zoo saves the model, and the episodes with --save-replay-buffer) also saves when a job scheduler stops the run.
+    """
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield  # someone else handles SIGTERM: leave it to them
+        return
+
+    def interrupt(signal_number: int, _frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signal_number}")
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def is_wrapped(env: gym.Env, wrapper_class: type[gym.Wrapper]) -> bool:
+    """Whether ``wrapper_class`` is anywhere in ``env``'s stack of gymnasium wrappers."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, wrapper_class):
+            return True
+        env = env.env
+    return False

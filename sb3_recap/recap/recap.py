@@ -1,0 +1,578 @@
+"""RECAP: collect episodes -> fit the value ensemble -> label every step -> fit the advantage-conditioned policy."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_recap.common import calibration
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
+from sb3_recap.common.episodic import EpisodicAlgorithm
+from sb3_recap.common.policies import FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
+from sb3_recap.common.utils import check_choice, check_fraction, check_int
+from sb3_recap.recap import labeling as labeling_module
+from sb3_recap.recap import metrics
+from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
+
+SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
+
+THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
+# what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), or either
+REQUEST_SIGNALS = ("novelty", "risk", "either")
+FAILURE_MARGINS = ("hard", "soft")
+VALUE_TRAINING_DATA = ("all", "success")
+HUMAN_LABELS = ("advantage", "positive")
+
+
+class RECAP(EpisodicAlgorithm):
+    """
+    RECAP (RL with Experience and Corrections via Advantage-conditioned Policies), after pi*0.6
+    (Physical Intelligence 2025, https://arxiv.org/abs/2511.14759), with failure point detection and active
+    intervention requests (Sarrocco 2026, "Improving RECAP"); ``request_on="either"`` asks as ThriftyDAgger does
+    (Hoque et al. 2021, https://arxiv.org/abs/2109.08273). Episode collection, the human, the learn loop, files and
+    the policy fit are :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`'s.
+
+    The defaults of the policy fit and the labelling (``learning_rate``, ``policy_epochs``, ``policy_reset``,
+    ``pretrain_gradient_steps``, ``advantage_n_steps``, ``positive_fraction``, ``indicator_dropout``) come from an
+    rl_zoo3 ``-optimize`` search on RecapReach-v0 (tuning seeds 1000/1001; benchmarks/results/search_recap.md).
+
+    Each iteration collects ``n_steps`` env steps with the policy conditioned on "positive" (a human expert may take
+    over, see ``intervention``), fits an ensemble of distributional value functions of the normalised step-count
+    return on all episodes so far, binarises the advantages so that ``positive_fraction`` of the steps not forced
+    positive are positive (human corrections always are), and fits the policy by likelihood on all labelled steps
+    with the indicator dropped ``indicator_dropout`` of the time.
+
+    RECAP's reward is its own: -1 a step, 0 at success, ``-failure_cost`` at failure (including the time limit),
+    rebuilt from ``info["is_success"]``; the env's reward is stored but not used.
+
+    :param policy: ``"MlpPolicy"`` or a policy class.
+    :param env: env id, gymnasium env or VecEnv (Box observations and actions).
+    :param learning_rate: policy learning rate (or schedule).
+    :param critic_learning_rate: value-ensemble learning rate.
+    :param n_steps: env steps collected per iteration, summed over envs.
+    :param batch_size: minibatch size of both fits.
+    :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
+    :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
+        grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
+    :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) on all its
+        labelled steps (the demonstrations included) instead of continuing the last iteration's fit; the
+        pre-trained policy collects the first iteration only.
+    :param critic_gradient_steps: value-ensemble minibatch steps per iteration.
+    :param relabel_steps: most stored steps labelled (and fitted on by the policy) per iteration, so an iteration
+        costs the same however large the buffer grows: above it, the newest iteration's episodes and a uniform random
+        sample of the older ones, whole episodes, up to this many steps. The value ensemble is always fitted on
+        every episode. None relabels every stored step every iteration.
+    :param pretrain_gradient_steps: minibatch steps of each fit on the demonstrations before the first iteration.
+    :param n_critics: ensemble size M.
+    :param n_bins: value bins on [-1, 0].
+    :param critic_net_arch: hidden layers of each critic.
+    :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
+    :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
+    :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
+    :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
+        stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
+        past the end or a pause); the step's label and advantage apply to the chunk.
+    :param chunk_execution: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
+        ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
+        plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
+        ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
+    :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
+    :param advantage_n_steps: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None
+        for Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here
+        episodes are 20-100 steps, and a short N credits each action rather than its whole episode.
+    :param failure_cost: C_fail of RECAP's step-count reward, >= 0.
+    :param max_episode_steps: normaliser of returns; None takes the env's time limit.
+    :param labeling: ``"trajectory"`` (original RECAP) or ``"failure_point"`` (failure point detection: in a failed
+        episode the steps before K, the argmax of the value, are discarded and the steps from K on are negative).
+    :param success_labels: with failure point detection, successful episodes keep their advantage labels
+        (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
+    :param failure_point_smoothing: moving-average window over the values before taking K (None: off).
+    :param failure_margin: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
+        ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
+    :param margin_steps: soft margin length before K.
+    :param margin_decay: soft margin decay per step, in (0, 1).
+    :param value_training_data: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
+    :param intervention: ``"none"``, ``"passive"`` (a human watching every step takes over by its own judgement) or
+        ``"requests"`` (active intervention requests: the robot pauses and asks when the value ensemble disagrees);
+        needs an expert: with ``expert=None`` RECAP runs autonomously (``"requests"`` then is an error).
+    :param request_on: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
+        value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
+        members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
+        (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate.
+    :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks
+        where ``u(s)`` exceeds it.
+    :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
+    :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
+        robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
+        ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
+        that failed within ``failure_horizon`` steps would not have asked, on the last iteration's episodes
+        before the critics are refitted on them (held out).
+    :param target_request_rate: share of robot-controlled steps that should ask for help, in (0, 1).
+    :param target_false_negative_rate: allowed share of missed soon-failing states, in (0, 1).
+    :param failure_horizon: k of "fails within k steps" (calibration and the uncertainty AUROC).
+    :param expert: the (scripted) human: anything with SB3's ``predict``, an import string
+        ``"package.module:Class"``, or None (autonomous RECAP: no demonstrations, no corrections).
+    :param expert_kwargs: keyword arguments for an expert given as an import string.
+    :param n_demo_episodes: demonstrations collected with the expert before the first iteration; the policy is
+        pre-trained on them, all positive (the SFT stage).
+    :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as
+        ``iteration`` is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning);
+        None: until the budget is spent.
+    :param demonstration_labels: how demonstrations are labelled in the RECAP iterations after pre-training:
+        ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
+        ``"positive"`` always, like corrections.
+    :param correction_labels: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
+        ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
+    :param human_weight: policy-loss weight of the human's steps (demonstrations and corrections) relative to the
+        robot's own (1: the same).
+    :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` RECAP puts around an env it makes.
+    :param stats_window_size: episodes averaged in the rollout logs.
+    :param tensorboard_log: tensorboard log folder.
+    :param policy_kwargs: policy keyword arguments (``net_arch``, ``activation_fn``, ...).
+    :param verbose: 0, 1 (info) or 2 (debug).
+    :param seed: random seed.
+    :param device: torch device.
+    :param _init_setup_model: build the networks at construction.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": GaussianActorPolicy,
+        "FlowMlpPolicy": FlowMatchingPolicy,
+    }
+    policy: IndicatorConditionedPolicy
+    saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth", "critics.pth")  # the policy and the value ensemble
+
+    def __init__(
+        self,
+        policy: str | type[IndicatorConditionedPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 7e-4,
+        critic_learning_rate: float = 3e-4,
+        n_steps: int = 2000,
+        batch_size: int = 256,
+        policy_gradient_steps: int = 500,
+        policy_epochs: float | None = 20.0,
+        policy_reset: bool = True,
+        critic_gradient_steps: int = 300,
+        relabel_steps: int | None = 50_000,
+        pretrain_gradient_steps: int = 500,
+        n_critics: int = 5,
+        n_bins: int = 201,
+        critic_net_arch: list[int] | None = None,
+        positive_fraction: float = 0.4,
+        indicator_dropout: float = 0.2,
+        guidance: float = 1.0,
+        action_chunk: int = 1,
+        chunk_execution: str = "open_loop",
+        temporal_ensemble_decay: float = 0.01,
+        advantage_n_steps: int | None = 3,
+        failure_cost: float = 100.0,
+        max_episode_steps: int | None = None,
+        labeling: str = "trajectory",
+        success_labels: str = "advantage",
+        failure_point_smoothing: int | None = None,
+        failure_margin: str = "hard",
+        margin_steps: int = 5,
+        margin_decay: float = 0.5,
+        value_training_data: str = "all",
+        intervention: str = "passive",
+        request_on: str = "novelty",
+        threshold: float | str = "auto",
+        risk_threshold: float | str = "auto",
+        threshold_calibration: str = "request_rate",
+        target_request_rate: float = 0.02,
+        target_false_negative_rate: float = 0.2,
+        failure_horizon: int = 10,
+        expert: Any = None,
+        expert_kwargs: dict[str, Any] | None = None,
+        n_demo_episodes: int = 20,
+        n_iterations: int | None = None,
+        demonstration_labels: str = "advantage",
+        correction_labels: str = "positive",
+        human_weight: float = 1.0,
+        intervention_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
+        check_int("n_critics", n_critics)
+        check_fraction("positive_fraction", positive_fraction)
+        if advantage_n_steps is not None:
+            check_int("advantage_n_steps", advantage_n_steps)
+        if not (np.isfinite(failure_cost) and failure_cost >= 0):
+            raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
+        check_choice("labeling", labeling, labeling_module.LABELING_MODES)
+        check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
+        check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
+        check_choice("value_training_data", value_training_data, VALUE_TRAINING_DATA)
+        if failure_point_smoothing is not None:
+            check_int("failure_point_smoothing", failure_point_smoothing)
+        check_int("margin_steps", margin_steps, minimum=0)
+        check_fraction("margin_decay", margin_decay)
+        if intervention == "requests" and expert is None:
+            raise ValueError("intervention='requests' needs an expert to answer the requests")
+        if threshold != "auto" and not (
+            isinstance(threshold, (int, float)) and not isinstance(threshold, bool) and threshold >= 0
+        ):
+            raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
+        check_choice("request_on", request_on, REQUEST_SIGNALS)
+        if risk_threshold != "auto" and not (
+            isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
+        ):
+            raise ValueError(f"risk_threshold must be 'auto' or a probability in [0, 1], got {risk_threshold!r}")
+        check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
+        check_fraction("target_request_rate", target_request_rate)
+        check_fraction("target_false_negative_rate", target_false_negative_rate)
+        check_int("failure_horizon", failure_horizon)
+        check_choice("demonstration_labels", demonstration_labels, HUMAN_LABELS)
+        check_choice("correction_labels", correction_labels, HUMAN_LABELS)
+        if isinstance(human_weight, bool) or not isinstance(human_weight, (int, float)) or not human_weight > 0:
+            raise ValueError(f"human_weight must be a number > 0, got {human_weight!r}")
+        if not np.isfinite(human_weight):
+            raise ValueError(f"human_weight must be finite, got {human_weight!r}")
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            policy_gradient_steps=policy_gradient_steps,
+            policy_epochs=policy_epochs,
+            policy_reset=policy_reset,
+            relabel_steps=relabel_steps,
+            pretrain_gradient_steps=pretrain_gradient_steps,
+            indicator_dropout=indicator_dropout,
+            guidance=guidance,
+            action_chunk=action_chunk,
+            chunk_execution=chunk_execution,
+            temporal_ensemble_decay=temporal_ensemble_decay,
+            max_episode_steps=max_episode_steps,
+            intervention=intervention,
+            expert=expert,
+            expert_kwargs=expert_kwargs,
+            n_demo_episodes=n_demo_episodes,
+            n_iterations=n_iterations,
+            intervention_kwargs=intervention_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+        )
+        self.critic_learning_rate = critic_learning_rate
+        self.critic_gradient_steps = critic_gradient_steps
+        self.n_critics = n_critics
+        self.n_bins = n_bins
+        self.critic_net_arch = list(DEFAULT_CRITIC_NET_ARCH if critic_net_arch is None else critic_net_arch)
+        self.positive_fraction = positive_fraction
+        self.advantage_n_steps = advantage_n_steps
+        self.failure_cost = float(failure_cost)
+        self.labeling = labeling
+        self.success_labels = success_labels
+        self.failure_point_smoothing = failure_point_smoothing
+        self.failure_margin = failure_margin
+        self.margin_steps = margin_steps
+        self.margin_decay = margin_decay
+        self.value_training_data = value_training_data
+        self.request_on = request_on
+        self.threshold = threshold
+        self.risk_threshold = risk_threshold
+        self.threshold_calibration = threshold_calibration
+        self.target_request_rate = target_request_rate
+        self.target_false_negative_rate = target_false_negative_rate
+        self.failure_horizon = failure_horizon
+        # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
+        self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
+        self.failure_risk_threshold = float("inf") if risk_threshold == "auto" else float(risk_threshold)
+        self.demonstration_labels = demonstration_labels
+        self.correction_labels = correction_labels
+        self.human_weight = float(human_weight)
+        self.critics: ValueEnsemble | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.critics = ValueEnsemble(
+            int(np.prod(self.observation_space.shape)),
+            n_critics=self.n_critics,
+            n_bins=self.n_bins,
+            net_arch=self.critic_net_arch,
+            learning_rate=self.critic_learning_rate,
+        ).to(self.device)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "critics"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer", "critics", "critics.optimizer"], []
+
+    def values(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Value ensemble ``(mean, variance, per_member)`` of observations (normalised returns in [-1, 0])."""
+        assert self.critics is not None
+        return self.critics.values(observation)
+
+    # -- asking for help ------------------------------------------------------------------------------------------
+
+    def _before_env_step(self, env: VecEnv, observations: np.ndarray) -> None:
+        """With requests: both signals of the same observations, all members in one batched (numpy) forward."""
+        if self.intervention == "requests" and self.corrections_enabled:
+            self._request_help(env, *self.critics.request_scores_numpy(observations))
+
+    def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray) -> None:
+        """
+        Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
+        names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
+        fleet serves the robot most beyond its threshold first.
+        """
+        fired = []
+        if self.request_on in ("novelty", "either"):
+            fired.append(("value ensemble disagrees: u", novelty, self.uncertainty_threshold))
+        if self.request_on in ("risk", "either"):
+            fired.append(("failure risk: P(fail)", risk, self.failure_risk_threshold))
+        for index in np.flatnonzero(~self._human_busy):
+            above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
+            above = [entry for entry in above if entry[2] > entry[3]]
+            if not above:
+                continue
+            ratio, name, score, theta = max(above)
+            reason = f"{name}={score:.4f} > θ={theta:.4f}"
+            env.env_method("request_help", reason, priority=float(ratio), indices=[int(index)])
+            self._human_busy[index] = True
+
+    # -- training -------------------------------------------------------------------------------------------------
+
+    def value_targets(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
+        """Normalised Monte Carlo step-count return of every step of ``buffer`` (default: the episode buffer)."""
+        buffer = self.episode_buffer if buffer is None else buffer
+        return labeling_module.step_count_targets(
+            buffer.episode_starts, buffer.episode_lengths, buffer.successes, self.failure_cost, self.max_episode_steps
+        )
+
+    def forced_positive_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
+        """
+        Steps labelled positive whatever their advantage: the human's, demonstrations and corrections each unless
+        ``demonstration_labels`` / ``correction_labels`` say ``"advantage"``.
+        """
+        buffer = self.episode_buffer if buffer is None else buffer
+        demonstration = buffer.sources[buffer.episode_index()] == SOURCE_DEMONSTRATION
+        forced = buffer.interventions.copy()
+        if self.demonstration_labels == "advantage":
+            forced &= ~demonstration
+        if self.correction_labels == "advantage":
+            forced &= demonstration
+        return forced
+
+    def compute_labels(
+        self, values: np.ndarray, targets: np.ndarray, buffer: EpisodeBuffer | None = None
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """
+        Advantages, labels and the threshold epsilon of every step of ``buffer``, from the critics' mean values.
+
+        :param values: the critics' mean value of each step.
+        :param targets: each step's value target (:meth:`value_targets`).
+        :param buffer: the episodes labelled; default: the whole episode buffer.
+        """
+        buffer = self.episode_buffer if buffer is None else buffer
+        if self.advantage_n_steps is None:
+            advantages = labeling_module.monte_carlo_advantages(targets, values)
+        else:
+            advantages = np.concatenate(
+                [
+                    labeling_module.n_step_advantages(
+                        labeling_module.step_count_rewards(int(length), bool(success), self.failure_cost),
+                        values[start : start + length],
+                        self.advantage_n_steps,
+                        self.max_episode_steps,
+                    )
+                    for start, length, success in zip(
+                        buffer.episode_starts, buffer.episode_lengths, buffer.successes, strict=True
+                    )
+                ]
+            )
+        forced_positive = self.forced_positive_steps(buffer)
+        eligible = ~forced_positive & ~buffer.paused
+        indicator, threshold = labeling_module.binarize_advantages(advantages, self.positive_fraction, eligible=eligible)
+        labels = labeling_module.label_steps(
+            indicator,
+            forced_positive,
+            buffer.episode_starts,
+            buffer.episode_lengths,
+            buffer.successes,
+            values,
+            labeling=self.labeling,
+            success_labels=self.success_labels,
+            failure_point_smoothing=self.failure_point_smoothing,
+        )
+        labels[buffer.paused] = labeling_module.DISCARDED  # nobody chose the hold action while waiting for the human
+        return advantages, labels, threshold
+
+    def loss_weights(
+        self, labels: np.ndarray, values: np.ndarray, buffer: EpisodeBuffer | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Per-step policy-loss weights, and the labels they go with: ones, ``human_weight`` on the human's steps;
+        with failure point detection and ``failure_margin="soft"``, failed episodes' negatives are weighted by how fast
+        the value fell and the ``margin_steps`` before K rejoin as decaying negatives.
+        """
+        buffer = self.episode_buffer if buffer is None else buffer
+        human = np.where(buffer.interventions, self.human_weight, 1.0)
+        if self.labeling != "failure_point" or self.failure_margin == "hard":
+            return human, labels
+        k = labeling_module.failure_points(values, buffer.episode_starts, buffer.episode_lengths, self.failure_point_smoothing)
+        weights, in_margin = labeling_module.soft_negative_weights(
+            values,
+            buffer.episode_starts,
+            buffer.episode_lengths,
+            buffer.successes,
+            k,
+            margin_steps=self.margin_steps,
+            margin_decay=self.margin_decay,
+        )
+        labels = labels.copy()
+        forced = self.forced_positive_steps(buffer)
+        labels[in_margin & ~forced] = labeling_module.NEGATIVE
+        weights[forced] = 1.0
+        return weights * human, labels
+
+    def train(self, policy_gradient_steps: int | None = None, critic_gradient_steps: int | None = None) -> dict[str, float]:
+        """
+        Fit the value ensemble on all episodes, relabel the :meth:`relabelled_episodes` (every step unless the buffer
+        outgrew ``relabel_steps``), fit the policy on them. Returns the logged figures; the ``labels/`` and
+        ``human/uncertainty_auroc`` figures are of the relabelled episodes.
+        """
+        buffer = self.episode_buffer
+        if buffer is None or buffer.n_steps == 0:
+            raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
+        critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
+        targets = self.value_targets()
+        calibrating = self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold)
+        if calibrating and self.threshold_calibration == "false_negative_rate" and self.iteration > 0:
+            # held out: the newest episodes, scored by the critics before they are refitted on them
+            self._calibrate_false_negative_rate()
+        fit_on = self.value_training_steps()
+        # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
+        fit_observations, fit_targets = (
+            (buffer.observations, targets) if fit_on.all() else (buffer.observations[fit_on], targets[fit_on])
+        )
+        value_loss = self.critics.fit(fit_observations, fit_targets, critic_steps, self.batch_size, self._rng)
+        relabelled, buffer = self._relabel_set()
+        if buffer is not self.episode_buffer:
+            targets = self.value_targets(buffer)
+        values, uncertainties, _ = self.critics.values(buffer.observations)
+        risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
+        if calibrating and (self.threshold_calibration == "request_rate" or self.iteration == 0):
+            recent = self._recent_robot_steps(buffer)
+            # "either" asks on two signals: each gets half the rate, so that together they ask at most the target
+            rate = self.target_request_rate / (2 if self.request_on == "either" else 1)
+            if self._calibrates("novelty"):
+                self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
+            if self._calibrates("risk"):
+                self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
+        advantages, labels, threshold = self.compute_labels(values, targets, buffer)
+        if self.iteration == 0:
+            labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
+        weights, labels = self.loss_weights(labels, values, buffer)
+        self._reset_policy_for_fit()
+        policy_loss = self.fit_policy(labels, buffer, weights, policy_gradient_steps)
+        self.last_labels, self.last_values, self.last_relabelled = labels, values, relabelled
+        robot = ~self.forced_positive_steps(buffer)
+        figures = {
+            "train/value_loss": value_loss,
+            "train/policy_loss": policy_loss,
+            "train/n_updates": self._n_updates,
+            "recap/positive_fraction": float(np.mean(labels[robot] == labeling_module.POSITIVE))
+            if robot.any()
+            else float("nan"),
+            "recap/negative_fraction": float(np.mean(labels == labeling_module.NEGATIVE)),
+            "recap/advantage_threshold": threshold,
+            "recap/buffer_episodes": self.episode_buffer.n_episodes,
+            "recap/buffer_steps": self.episode_buffer.n_steps,
+            "recap/relabelled_steps": buffer.n_steps,
+        }
+        if self.intervention == "requests":
+            recent = self._recent_robot_steps(buffer)
+            figures["human/threshold"] = self.uncertainty_threshold
+            figures["human/risk_threshold"] = self.failure_risk_threshold
+            figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
+            figures["human/risk_auroc"] = metrics.uncertainty_auroc(buffer, risks, self.failure_horizon)
+            figures["human/false_negative_rate"] = calibration.false_negative_rate(
+                uncertainties[recent], metrics.fails_within(buffer, self.failure_horizon)[recent], self.uncertainty_threshold
+            )
+        if self.iteration > 0 and np.isfinite(buffer.distances).any():
+            accuracy = metrics.label_accuracy(buffer, labels, values, smoothing=self.failure_point_smoothing)
+            figures.update({f"labels/{key}": value for key, value in accuracy.items()})
+        for key, value in figures.items():
+            self.logger.record(key, value)
+        return figures
+
+    def _pretrain(self) -> None:
+        self.train(self.pretrain_gradient_steps, self.pretrain_gradient_steps)
+
+    def _recent_robot_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
+        """Robot-controlled steps of the newest iteration's episodes (the demonstrations' before any iteration)."""
+        buffer = self.episode_buffer if buffer is None else buffer
+        episode_of_step = buffer.episode_index()
+        if self.iteration == 0:
+            return buffer.sources[episode_of_step] == SOURCE_DEMONSTRATION
+        recent = buffer.iterations[episode_of_step] == buffer.iterations.max()
+        return recent & ~buffer.interventions & ~buffer.paused
+
+    def _calibrates(self, signal: str) -> bool:
+        """Whether ``signal``'s theta is recalibrated: ``request_on`` uses it and its threshold is ``"auto"``."""
+        own = self.threshold if signal == "novelty" else self.risk_threshold
+        return self.request_on in (signal, "either") and own == "auto"
+
+    def _calibrate_false_negative_rate(self) -> None:
+        buffer = self.episode_buffer
+        recent = self._recent_robot_steps()
+        fails_soon = metrics.fails_within(buffer, self.failure_horizon)[recent]
+        target = self.target_false_negative_rate
+        if self._calibrates("novelty"):
+            _, uncertainties, _ = self.critics.values(buffer.observations[recent])
+            theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, target)
+            self.uncertainty_threshold = theta if np.isfinite(theta) else self.uncertainty_threshold
+        if self._calibrates("risk"):
+            risks = self.critics.failure_probability(buffer.observations[recent])
+            theta = calibration.threshold_for_false_negative_rate(risks, fails_soon, target)
+            self.failure_risk_threshold = theta if np.isfinite(theta) else self.failure_risk_threshold
+
+    def value_training_steps(self) -> np.ndarray:
+        """Steps the value ensemble is fitted on: all, or (``value_training_data="success"``) successful episodes'."""
+        buffer = self.episode_buffer
+        if self.value_training_data == "all":
+            return np.ones(buffer.n_steps, dtype=bool)
+        successful = buffer.successes[buffer.episode_index()]
+        if not successful.any():
+            # nothing to fit on yet: all data is better than an untrained ensemble
+            return np.ones(buffer.n_steps, dtype=bool)
+        return successful
+
+    def learn(
+        self: SelfRECAP,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "RECAP",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfRECAP:
+        """RECAP iterations until ``total_timesteps`` env steps: :meth:`EpisodicAlgorithm.learn`."""
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def _describe_setup(self) -> str:
+        if not self.uses_expert:
+            return "RECAP: autonomous (expert=None): no demonstrations, no corrections"
+        corrections = "no corrections" if self.intervention == "none" else f"{self.intervention} human corrections"
+        return f"RECAP: expert {type(self.expert).__name__}, {self.n_demo_episodes} demonstrations, {corrections}"

@@ -1,0 +1,134 @@
+"""
+What the study measures: its rows (methods), the paired comparisons of the report, the ablations, and the settings
+every run shares. Read by the runner (:mod:`study.run`) and the report (:mod:`study.report`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from typing import Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A row of the study: a zoo algorithm, its config and hyperparameter overrides (``-params``)."""
+
+    algo: str
+    config: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+    minutes: float = 2.5  # rough cost at the full budget, to start the longest runs first
+
+
+METHODS = {
+    "RECAP": Method("recap", "recap_original.yml"),
+    "RECAP+FPD": Method("recap", "recap_fpd.yml"),
+    "RECAP+AIR": Method("recap", "recap_air.yml"),
+    "RECAP+both": Method("recap", "recap.yml"),
+    "RECAP+both (flow)": Method("recap", "recap_flow.yml", minutes=3),
+    "HG-DAgger": Method("hg_dagger", "hg_dagger.yml", minutes=1.5),
+    "BC": Method("recap", "recap_original.yml", (("n_iterations", 0),), minutes=0.3),  # demonstrations and their fit
+    # the same information as RECAP: its step-count reward
+    "SACfD (step-count reward)": Method("sacfd", "sacfd_step_count.yml", minutes=11),
+    "SAC (step-count reward)": Method("sac", "sac_step_count.yml", minutes=11),
+    # more information than RECAP: the dense distance reward (DENSE_REWARD)
+    "SACfD": Method("sacfd", "sacfd.yml", minutes=11),
+    "PPO": Method("ppo", "ppo.yml", minutes=1),
+    "SAC": Method("sac", "sac.yml", minutes=11),
+    # a milder human: ReachExpert noise 0.3 instead of 1.0
+    "RECAP+both, expert noise 0.3": Method("recap", "recap_mild_expert.yml"),
+    "HG-DAgger, expert noise 0.3": Method("hg_dagger", "hg_dagger_mild_expert.yml", minutes=1.5),
+    "SACfD, expert noise 0.3": Method("sacfd", "sacfd_mild_expert.yml", minutes=11),
+}
+# rows whose reward tells distance to the target (more information than RECAP's success and time)
+DENSE_REWARD = ("SACfD", "PPO", "SAC", "SACfD, expert noise 0.3")
+# paired comparisons of the report (same seeds, same evaluation episodes): (method, its simplest peer on the same data)
+COMPARISONS = (
+    ("RECAP+both", "HG-DAgger"),
+    ("RECAP", "HG-DAgger"),
+    ("RECAP+both", "RECAP"),
+    ("RECAP+FPD", "RECAP"),
+    ("RECAP+AIR", "RECAP"),
+    ("RECAP+both, expert noise 0.3", "HG-DAgger, expert noise 0.3"),
+    ("RECAP+both", "SACfD (step-count reward)"),
+    # the human it learnt from, on the same evaluation episodes (results.EXPERT_PEER + the noise)
+    ("RECAP+both", "ReachExpert, noise 1"),
+    ("RECAP", "ReachExpert, noise 1"),
+    ("HG-DAgger", "ReachExpert, noise 1"),
+    ("RECAP+both, expert noise 0.3", "ReachExpert, noise 0.3"),
+)
+# the scripted human's own speed on the same evaluation episodes, for the throughput comparison
+REFERENCE_EXPERT_NOISES = (0.0, 0.3, 1.0)
+
+# One change each to RECAP+both (recap.yml); its main-study runs are the baseline row.
+ABLATIONS = {
+    "n_critics=2": Method("recap", "recap.yml", (("n_critics", 2),)),
+    "n_critics=10": Method("recap", "recap.yml", (("n_critics", 10),)),
+    "positive_fraction=0.1": Method("recap", "recap.yml", (("positive_fraction", 0.1),)),
+    "positive_fraction=0.5": Method("recap", "recap.yml", (("positive_fraction", 0.5),)),
+    "value_training_data=success": Method("recap", "recap.yml", (("value_training_data", "success"),)),
+    "failure_margin=soft": Method("recap", "recap.yml", (("failure_margin", "soft"),)),
+    "action_chunk=4, temporal ensemble": Method(
+        "recap", "recap.yml", (("action_chunk", 4), ("chunk_execution", "temporal_ensemble")), minutes=3
+    ),
+    # leads from the offline refits of the second edition (not searched; the defaults stay the searched ones)
+    "correction_labels=advantage": Method("recap", "recap.yml", (("correction_labels", "advantage"),)),
+    "expert noise 0.3, demonstration_labels=positive": Method(
+        "recap", "recap_mild_expert.yml", (("demonstration_labels", "positive"),)
+    ),
+}
+# Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
+GUIDANCE_VALUES = (1.5, 2.5)
+GUIDANCE_METHODS = ("RECAP+both", "RECAP+both (flow)")
+QUICK_ABLATIONS = ("n_critics=2", "failure_margin=soft")
+
+# --quick: every algorithm's iteration made tiny, so the whole pipeline runs in a couple of minutes.
+QUICK_OVERRIDES = {
+    "recap": {
+        "n_steps": 200,
+        "n_demo_episodes": 2,
+        "pretrain_gradient_steps": 10,
+        "policy_gradient_steps": 10,
+        "policy_epochs": None,
+        "critic_gradient_steps": 10,
+        "batch_size": 64,
+    },
+    "sacfd": {"n_demo_episodes": 2, "batch_size": 32},
+    "sac": {"learning_starts": 100, "batch_size": 32},
+    "ppo": {"n_steps": 128, "batch_size": 32, "n_epochs": 2},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """What every run of one study shares."""
+
+    budget: int = 20_000
+    seeds: tuple[int, ...] = (0, 1, 2)
+    ablation_seeds: tuple[int, ...] = (0,)
+    eval_freq: int = 2000
+    n_eval_episodes: int = 50
+    n_final_episodes: int = 100
+    ablations: tuple[str, ...] = tuple(ABLATIONS)
+    quick: bool = False
+
+    @classmethod
+    def quick_settings(cls) -> Settings:
+        return cls(
+            400, (0,), (0,), eval_freq=200, n_eval_episodes=3, n_final_episodes=5, ablations=QUICK_ABLATIONS, quick=True
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One seed of one method (or ablation)."""
+
+    name: str
+    method: Method
+    seed: int
+    group: str  # "main" or "ablation"
+
+    @property
+    def folder_name(self) -> str:
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name.replace("=", "-")).strip("_")
+        return f"{self.group}/{name}/seed_{self.seed}"
