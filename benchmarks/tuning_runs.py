@@ -13,11 +13,14 @@ import argparse
 import concurrent.futures
 import json
 import pathlib
+import sys
 
 import numpy as np
 import yaml
 
-from study import run as benchmark
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from study import run as runner  # noqa: E402
+from study import spec  # noqa: E402
 
 
 def summary(record: dict) -> str:
@@ -45,15 +48,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("-f", "--folder", required=True)
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args(argv)
-    settings = benchmark.Settings(20_000, tuple(args.seeds), (), eval_freq=20_000, n_eval_episodes=5, ablations=())
+    settings = spec.Settings(20_000, tuple(args.seeds), (), eval_freq=20_000, n_eval_episodes=5, ablations=())
     runs = []
     for text in args.values:
         value = yaml.safe_load(text)
-        method = benchmark.Method(args.algo, args.config, ((args.key, value),))
-        runs += [benchmark.Run(f"{args.name} {args.key}={value}", method, seed, "tune") for seed in settings.seeds]
+        method = spec.Method(args.algo, args.config, ((args.key, value),))
+        runs += [spec.Run(f"{args.name} {args.key}={value}", method, seed, "tune") for seed in settings.seeds]
     folder = pathlib.Path(args.folder)
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        for future in concurrent.futures.as_completed([pool.submit(benchmark.execute, run, folder, settings) for run in runs]):
+        for future in concurrent.futures.as_completed([pool.submit(runner.execute, run, folder, settings) for run in runs]):
             run, outcome = future.result()
             print(f"{run.name} seed {run.seed}: {outcome}", flush=True)
     for run in runs:

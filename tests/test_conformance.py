@@ -75,10 +75,12 @@ def test_save_load_gives_the_same_actions_and_parameters(trained, tmp_path):
 
 @pytest.mark.parametrize("name", list(ALGORITHMS))
 def test_the_same_seed_gives_the_same_run(name):
-    first, second, other = make(name, seed=3), make(name, seed=3), make(name, seed=4)
-    for model in (first, second, other):
+    runs = []
+    for seed in (3, 3, 4):  # one after the other: SB3 seeds torch's global generator when a model is built
+        model = make(name, seed=seed)
         model.learn(BUDGET)
-    a, b, c = parameters(first), parameters(second), parameters(other)
+        runs.append(parameters(model))
+    a, b, c = runs
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=f"{name}: {key}")
     assert any(not np.array_equal(a[key], c[key]) for key in a), f"{name}: another seed gave the same parameters"
@@ -95,11 +97,11 @@ def test_several_envs_each_step_once_per_step(name):
 
 def test_set_env_then_continue_without_resetting_the_step_count(trained):
     _, model = trained
-    before = model.num_timesteps
-    model.set_env(human_envs(2))
+    before, new_env = model.num_timesteps, human_envs()
+    model.set_env(new_env)
     model.learn(200, reset_num_timesteps=False)
     assert model.num_timesteps >= before + 200
-    assert model.get_env().num_envs == 2
+    assert model.get_env() is new_env
 
 
 def test_reset_num_timesteps_counts_again_from_zero(trained):

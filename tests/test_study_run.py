@@ -7,14 +7,14 @@ import re
 import numpy as np
 import pytest
 
-from study import report as results
-from study import run as benchmark
+from study import report, spec
+from study import run as runner
 
 
 @pytest.fixture(scope="module")
 def quick_study(tmp_path_factory):
     folder, docs = tmp_path_factory.mktemp("study"), tmp_path_factory.mktemp("docs")
-    benchmark.main(["--quick", "-f", str(folder), "--docs", str(docs)])
+    runner.main(["--quick", "-f", str(folder), "--docs", str(docs)])
     return folder, docs
 
 
@@ -32,9 +32,9 @@ def table(markdown: str, first_column: str) -> tuple[list[str], list[list[str]]]
 
 def test_every_planned_run_left_a_record(quick_study):
     folder, _ = quick_study
-    settings = benchmark.Settings.quick_settings()
-    records = results.load_records(folder)
-    planned = {(run.name, run.seed) for run in benchmark.plan(settings)}
+    settings = spec.Settings.quick_settings()
+    records = report.load_records(folder)
+    planned = {(run.name, run.seed) for run in runner.plan(settings)}
     assert {(record["name"], record["seed"]) for record in records} == planned
     for record in records:
         if record["name"] == "BC":  # n_iterations=0: the demonstrations and their fit, then it stops
@@ -50,8 +50,8 @@ def test_every_planned_run_left_a_record(quick_study):
 def test_main_table_has_the_columns_and_every_method(quick_study):
     _, docs = quick_study
     header, rows = table((docs / "results.md").read_text(), "Method")
-    assert tuple(header) == results.MAIN_COLUMNS
-    assert [row[0] for row in rows] == list(benchmark.METHODS)
+    assert tuple(header) == report.MAIN_COLUMNS
+    assert [row[0] for row in rows] == list(spec.METHODS)
     assert all(len(row) == len(header) for row in rows)
     for image in ("study_success_vs_env_steps.png", "study_success_vs_human_steps.png", "study_human_effort.png"):
         assert (docs / "images" / image).stat().st_size > 0
@@ -62,12 +62,12 @@ def test_every_number_in_the_main_table_comes_from_the_records(quick_study):
     """One seed per method in --quick, so each cell is that run's figure, formatted; recomputed here from JSON."""
     folder, docs = quick_study
     header, rows = table((docs / "results.md").read_text(), "Method")
-    by_name = {record["name"]: record for record in results.load_records(folder) if record["group"] == "main"}
+    by_name = {record["name"]: record for record in report.load_records(folder) if record["group"] == "main"}
     for row in rows:
         record, cells = by_name[row[0]], dict(zip(header, row, strict=True))
         assert cells["Success"] == f"{record['success']:.2f}"
         assert cells["Wall-clock [s]"] == f"{record['training_seconds']:,.0f}"
-        assert cells["Reward"] == ("dense (more information)" if row[0] in benchmark.DENSE_REWARD else "success and time only")
+        assert cells["Reward"] == ("dense (more information)" if row[0] in spec.DENSE_REWARD else "success and time only")
         speed = record["throughput"]
         assert speed["success_rate"] == pytest.approx(record["success"])  # the same final episodes
         assert cells["Successes / 1k steps"] == f"{speed['successes_per_1000_steps']:.1f}"
@@ -97,7 +97,7 @@ def test_report_follows_the_records(quick_study, tmp_path):
         record = json.loads(path.read_text())
         record["success"] = 0.123 if record["name"] == "PPO" else record["success"]
         target.write_text(json.dumps(record))
-    output = results.write_report(copy, tmp_path / "docs")
+    output = report.write_report(copy, tmp_path / "docs")
     header, rows = table(output.read_text(), "Method")
     success = header.index("Success")
     assert {row[0]: row[success] for row in rows}["PPO"] == "0.12"
@@ -108,7 +108,7 @@ def test_paired_comparisons_and_the_experts_own_speed_are_reported(quick_study):
     text = (docs / "results.md").read_text()
     header, rows = table(text, "Method | Peer")
     pairs = {(row[0], row[1], row[3]): row for row in rows}
-    by_name = {record["name"]: record for record in results.load_records(folder) if record["group"] == "main"}
+    by_name = {record["name"]: record for record in report.load_records(folder) if record["group"] == "main"}
     recap, peer = by_name["RECAP+both"], by_name["HG-DAgger"]
     row = pairs[("RECAP+both", "HG-DAgger", "Success")]
     assert row[2] == "1" and row[6] == f"{recap['success'] - peer['success']:+.2f} (one seed)"
@@ -121,44 +121,44 @@ def test_paired_comparisons_and_the_experts_own_speed_are_reported(quick_study):
 
 def test_finished_runs_are_not_redone_and_interrupted_ones_are(quick_study):
     folder, _ = quick_study
-    settings = benchmark.Settings.quick_settings()
-    bc = benchmark.Run("BC", benchmark.METHODS["BC"], 0, "main")
+    settings = spec.Settings.quick_settings()
+    bc = spec.Run("BC", spec.METHODS["BC"], 0, "main")
     record = folder / bc.folder_name / "record.json"
     before = record.stat().st_mtime_ns
-    assert benchmark.execute(bc, folder, settings)[1] == "done before"
+    assert runner.execute(bc, folder, settings)[1] == "done before"
     assert record.stat().st_mtime_ns == before
     # an interrupted run: its folder without a record (and a stale half-written file) is wiped and run again
     record.unlink()
     (folder / bc.folder_name / "record.json.tmp").write_text("{")
-    _, outcome = benchmark.execute(bc, folder, settings)
+    _, outcome = runner.execute(bc, folder, settings)
     assert outcome != "done before"
     assert json.loads(record.read_text())["name"] == "BC"
     assert not (folder / bc.folder_name / "record.json.tmp").exists()
 
 
 def test_a_failing_run_is_reported(tmp_path):
-    broken = benchmark.Method("recap", "recap.yml", (("n_critics", 0),))
-    run = benchmark.Run("broken", broken, 0, "main")
+    broken = spec.Method("recap", "recap.yml", (("n_critics", 0),))
+    run = spec.Run("broken", broken, 0, "main")
     with pytest.raises(RuntimeError, match="broken seed 0 failed"):
-        benchmark.execute(run, tmp_path, benchmark.Settings.quick_settings())
+        runner.execute(run, tmp_path, spec.Settings.quick_settings())
     assert (tmp_path / run.folder_name / "train.log").exists()
 
 
 @pytest.mark.parametrize("argv", [["--jobs", "0"], ["--methods", "TRPO"]])
 def test_bad_arguments(argv):
     with pytest.raises(SystemExit):
-        benchmark.main(argv)
+        runner.main(argv)
 
 
 def test_report_needs_runs(tmp_path):
     with pytest.raises(ValueError, match="no finished run"):
-        results.write_report(tmp_path, tmp_path / "docs")
+        report.write_report(tmp_path, tmp_path / "docs")
 
 
 def test_run_command_is_a_zoo_command():
-    settings = benchmark.Settings()
-    run = benchmark.Run("RECAP+FPD", benchmark.METHODS["RECAP+FPD"], 2, "main")
-    command = benchmark.run_command(run, pathlib.Path("/tmp/x"), settings)
+    settings = spec.Settings()
+    run = spec.Run("RECAP+FPD", spec.METHODS["RECAP+FPD"], 2, "main")
+    command = runner.run_command(run, pathlib.Path("/tmp/x"), settings)
     assert command[command.index("-conf") + 1].endswith("zoo_configs/recap_fpd.yml")
     assert command[command.index("-n") + 1] == "20000" and command[command.index("--seed") + 1] == "2"
     assert any(argument.startswith("callback:") for argument in command)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from study import report as results
+from study import report
 
 CURVE = [[2000, 900, 900, 0.40, 1.0], [4000, 1300, 1300, 0.85, 2.0], [6000, 1500, 1500, 0.95, 3.0]]
 
@@ -15,7 +15,7 @@ CURVE = [[2000, 900, 900, 0.40, 1.0], [4000, 1300, 1300, 0.85, 2.0], [6000, 1500
     [(0.8, 0, 4000.0), (0.9, 0, 6000.0), (0.8, 1, 1300.0), (0.3, 0, 2000.0), (0.99, 0, math.inf), (0.95, 1, 1500.0)],
 )
 def test_steps_to_success(threshold, column, expected):
-    assert results.steps_to_success(CURVE, threshold, column) == expected
+    assert report.steps_to_success(CURVE, threshold, column) == expected
 
 
 @pytest.mark.parametrize(
@@ -33,16 +33,16 @@ def test_steps_to_success(threshold, column, expected):
     ],
 )
 def test_format_cell(column, values, expected):
-    assert results.format_cell(column, values) == expected
+    assert report.format_cell(column, values) == expected
 
 
 def test_format_cell_std_is_over_seeds_with_ddof_0():
     values = [0.1, 0.4, 0.6, 0.9]
-    assert results.format_cell("Success", values) == f"{np.mean(values):.2f} ± {np.std(values, ddof=0):.2f}"
+    assert report.format_cell("Success", values) == f"{np.mean(values):.2f} ± {np.std(values, ddof=0):.2f}"
 
 
 def test_markdown_table_escapes_pipes():
-    text = results.markdown_table(("a", "|K − K*|"), [["x", "1"]])
+    text = report.markdown_table(("a", "|K − K*|"), [["x", "1"]])
     header, separator, row = text.splitlines()
     assert header == "| a | \\|K − K*\\| |"
     assert separator == "|---|---|"
@@ -70,18 +70,18 @@ def record(name, seed, success, human_steps=0, guidance=None, group="main"):
 
 
 def test_table_rows_aggregate_per_name_in_order():
-    groups = results.group_records(
+    groups = report.group_records(
         [record("B", 1, 0.5), record("A", 0, 0.2, 100), record("B", 0, 0.9), record("C", 0, 1.0, group="ablation")],
         "main",
     )
     assert [r["seed"] for r in groups["B"]] == [0, 1] and "C" not in groups
-    rows = results.table_rows(groups, results.MAIN_COLUMNS, ["A", "B", "missing"])
+    rows = report.table_rows(groups, report.MAIN_COLUMNS, ["A", "B", "missing"])
     assert [row[0] for row in rows] == ["A", "B"]
-    cells = dict(zip(results.MAIN_COLUMNS, rows[1], strict=True))
+    cells = dict(zip(report.MAIN_COLUMNS, rows[1], strict=True))
     assert cells["Seeds"] == "2" and cells["Success"] == "0.70 ± 0.20"
     assert cells["Human steps"] == "—" and cells["Human steps to 80%"] == "—"  # no human in B's runs
     assert cells["Env steps to 80%"] == "2,000 (1/2)"
-    assert dict(zip(results.MAIN_COLUMNS, rows[0], strict=True))["Human steps"] == "100"
+    assert dict(zip(report.MAIN_COLUMNS, rows[0], strict=True))["Human steps"] == "100"
 
 
 def test_guidance_rows():
@@ -89,18 +89,18 @@ def test_guidance_rows():
         record("RECAP+both", 0, 0.5, guidance={"1.5": 0.6, "2.5": 0.2}),
         record("RECAP+both", 1, 0.7, guidance={"1.5": 0.8}),
     ]
-    rows = results.guidance_rows(runs)
+    rows = report.guidance_rows(runs)
     assert rows == [["1 (trained)", "2", "0.60 ± 0.10"], ["1.5", "2", "0.70 ± 0.10"], ["2.5", "1", "0.20"]]
 
 
 def test_paired_difference_interval():
-    mean, low, high = results.paired_difference([0.1, 0.2, 0.3, 0.4, 0.5])
+    mean, low, high = report.paired_difference([0.1, 0.2, 0.3, 0.4, 0.5])
     assert mean == pytest.approx(0.3) and 0.1 <= low < 0.3 < high <= 0.5
-    assert results.paired_difference([0.2, 0.2]) == (0.2, 0.2, 0.2)
-    mean, low, high = results.paired_difference([0.4])
+    assert report.paired_difference([0.2, 0.2]) == (0.2, 0.2, 0.2)
+    mean, low, high = report.paired_difference([0.4])
     assert mean == 0.4 and math.isnan(low) and math.isnan(high)
     # an interval that straddles zero: undecided
-    _, low, high = results.paired_difference([-0.2, 0.3, -0.1, 0.25, 0.05])
+    _, low, high = report.paired_difference([-0.2, 0.3, -0.1, 0.25, 0.05])
     assert low < 0 < high
 
 
@@ -119,7 +119,7 @@ def test_comparison_rows_pair_by_seed():
         ],
         "B": [timed_record("B", 0, 0.7, 25.0, 25.0), timed_record("B", 1, 0.9, 24.0, 28.0)],
     }
-    rows = {row[3]: row for row in results.comparison_rows(groups, (("A", "B"), ("A", "missing")))}
+    rows = {row[3]: row for row in report.comparison_rows(groups, (("A", "B"), ("A", "missing")))}
     assert set(rows) == {"Success", "Success length", "Successes / 1k steps"}
     success = rows["Success"]
     assert success[2] == "2" and success[4] == "0.85" and success[5] == "0.80"  # seed 7 has no pair
@@ -134,7 +134,7 @@ def test_comparison_against_the_scripted_human_on_the_same_episodes():
         record["expert_throughput"] = {
             "1": {"success_rate": 1.0, "mean_success_length": length, "successes_per_1000_steps": 40.0}
         }
-    rows = {row[3]: row for row in results.comparison_rows({"A": records}, (("A", results.EXPERT_PEER + "1"),))}
+    rows = {row[3]: row for row in report.comparison_rows({"A": records}, (("A", report.EXPERT_PEER + "1"),))}
     assert rows["Success length"][5] == "23.0" and rows["Success length"][6].startswith("-2.0 [")
     assert rows["Success length"][7] == "1/2" and rows["Success"][7] == "0/2"
-    assert results.comparison_rows({"A": records}, (("A", results.EXPERT_PEER + "0.3"),)) == []  # not measured
+    assert report.comparison_rows({"A": records}, (("A", report.EXPERT_PEER + "0.3"),)) == []  # not measured
