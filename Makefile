@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: install train test lint format bench study
+.PHONY: install train test test-slow lint format bench study
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +23,13 @@ train: install
 	$(BIN)/python train.py --algo recap --env RecapReach-v0 -f logs -P --seed 0
 	$(BIN)/python evaluate.py -f logs --algo recap --env RecapReach-v0
 
+# the suite without its end-to-end set (a few minutes); test-slow runs that set (the study pipeline, an Optuna search,
+# SACfD through train.py). CI runs both.
 test: install
-	$(BIN)/python -m pytest tests -q
+	$(BIN)/python -m pytest tests -q -m "not slow"
+
+test-slow: install
+	$(BIN)/python -m pytest tests -q -m slow
 
 lint: install
 	$(BIN)/ruff check .

@@ -345,6 +345,7 @@ def test_set_env_and_load_check_the_wrapper(env, message, tmp_path):
         SACfD.load(tmp_path / "model", env=env())
 
 
+@pytest.mark.slow
 def test_train_py_runs_sacfd(tmp_path):
     """The zoo entry point trains SACfD from zoo_configs/sacfd.yml with command-line overrides and saves a model."""
     command = [

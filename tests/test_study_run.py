@@ -30,6 +30,7 @@ def table(markdown: str, first_column: str) -> tuple[list[str], list[list[str]]]
     return rows[0], rows[2:]
 
 
+@pytest.mark.slow
 def test_every_planned_run_left_a_record(quick_study):
     folder, _ = quick_study
     settings = spec.Settings.quick_settings()
@@ -47,6 +48,7 @@ def test_every_planned_run_left_a_record(quick_study):
         assert steps == sorted(steps) and all(point[1] <= point[0] for point in record["curve"])
 
 
+@pytest.mark.slow
 def test_main_table_has_the_columns_and_every_method(quick_study):
     _, docs = quick_study
     header, rows = table((docs / "results.md").read_text(), "Method")
@@ -58,6 +60,7 @@ def test_main_table_has_the_columns_and_every_method(quick_study):
         assert f"images/{image}" in (docs / "results.md").read_text()
 
 
+@pytest.mark.slow
 def test_every_number_in_the_main_table_comes_from_the_records(quick_study):
     """One seed per method in --quick, so each cell is that run's figure, formatted; recomputed here from JSON."""
     folder, docs = quick_study
@@ -87,6 +90,7 @@ def test_every_number_in_the_main_table_comes_from_the_records(quick_study):
         assert cells["Env steps to 80%"] == (f"{reached[0]:,.0f} (1/1)" if reached else "not reached")
 
 
+@pytest.mark.slow
 def test_report_follows_the_records(quick_study, tmp_path):
     """Change a record and regenerate: the table changes with it (nothing in the report is fixed text)."""
     folder, _ = quick_study
@@ -103,6 +107,7 @@ def test_report_follows_the_records(quick_study, tmp_path):
     assert {row[0]: row[success] for row in rows}["PPO"] == "0.12"
 
 
+@pytest.mark.slow
 def test_paired_comparisons_and_the_experts_own_speed_are_reported(quick_study):
     folder, docs = quick_study
     text = (docs / "results.md").read_text()
@@ -119,6 +124,7 @@ def test_paired_comparisons_and_the_experts_own_speed_are_reported(quick_study):
     assert experts[0][2] == f"{clean['success_rate']:.2f}"
 
 
+@pytest.mark.slow
 def test_finished_runs_are_not_redone_and_interrupted_ones_are(quick_study):
     folder, _ = quick_study
     settings = spec.Settings.quick_settings()

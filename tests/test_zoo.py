@@ -54,7 +54,7 @@ def test_recap_variants_train_and_reload(tmp_path, config):
             [*enjoy, "--no-render", "-n", "30"], cwd=tmp_path, capture_output=True, text=True, timeout=3600
         )
         assert result.returncode == 0 and "RecapReach-v0_1" in result.stdout, result.stderr[-2000:]
-        evaluate = [sys.executable, "-m", "sb3_recap.common.evaluation", "-f", "logs", "-n", "3"]
+        evaluate = [sys.executable, str(ROOT / "evaluate.py"), "-f", "logs", "-n", "3"]
         result = subprocess.run(evaluate, cwd=tmp_path, capture_output=True, text=True, timeout=3600)
         assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
 
@@ -72,11 +72,12 @@ def test_sb3_baselines_from_zoo_configs(tmp_path, algo):
     # evaluated with its frozen VecNormalize statistics where it has them (ppo.yml normalises)
     has_statistics = (tmp_path / "logs" / algo / "RecapReach-v0_1" / "RecapReach-v0" / "vecnormalize.pkl").exists()
     assert has_statistics == (algo == "ppo")
-    evaluate = [sys.executable, "-m", "sb3_recap.common.evaluation", "-f", "logs", "--algo", algo, "-n", "2"]
+    evaluate = [sys.executable, str(ROOT / "evaluate.py"), "-f", "logs", "--algo", algo, "-n", "2"]
     result = subprocess.run(evaluate, cwd=tmp_path, capture_output=True, text=True, timeout=3600)
     assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_optimize_scores_trials_by_mean_success_over_tuning_seeds(tmp_path):
     algo, n_trials, searched = "recap", 2, "positive_fraction"
     storage = f"sqlite:///{tmp_path / 'study.db'}"
@@ -172,9 +173,9 @@ def test_bad_configs_fail_in_one_line_before_training(tmp_path, params, message)
 
 def test_unknown_env_and_missing_section():
     with pytest.raises(SystemExit, match="not registered"):
-        prepare_zoo_arguments(["--algo", "recap", "--env", "NoSuchEnv-v9"])
+        prepare_zoo_arguments(["--algo", "recap", "--env", "NoSuchEnv-v9"], ROOT / "zoo_configs")
     with pytest.raises(SystemExit, match="no section for 'Pendulum-v1'"):
-        prepare_zoo_arguments(["--algo", "recap", "--env", "Pendulum-v1"])
+        prepare_zoo_arguments(["--algo", "recap", "--env", "Pendulum-v1"], ROOT / "zoo_configs")
 
 
 def test_check_recap_config_accepts_the_shipped_configs():
