@@ -10,7 +10,7 @@
 4. ``RECAP.learn`` for RECAP+both (failure points + requests) with the searched defaults against the same run with
    the first study's fitting and labelling settings (``FIRST_STUDY_SETTINGS``): what the longer policy fit costs.
 
-    python benchmarks/bench_recap.py [--timesteps 20000] [--learn-only]
+    python benchmarks/bench_recap.py [--timesteps 20000] [--learn-only | --micro-only]
 """
 
 import argparse
@@ -74,11 +74,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--collection-steps", type=int, default=4000)
     parser.add_argument("--learn-only", action="store_true", help="only the learn() comparisons (3 and 4)")
+    parser.add_argument("--micro-only", action="store_true", help="only the forward and collection comparisons (1 and 3)")
     args = parser.parse_args()
     print(f"machine: {platform.machine()}, {th.get_num_threads()} torch threads, torch {th.__version__}")
     if not args.learn_only:
         micro_benchmarks(args)
-    learn_benchmarks(args)
+    if not args.micro_only:
+        learn_benchmarks(args)
 
 
 def micro_benchmarks(args: argparse.Namespace) -> None:

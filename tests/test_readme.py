@@ -13,8 +13,6 @@ import sys
 
 import pytest
 
-import sb3_recap  # noqa: F401 (RecapReach-v0)
-
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 # the bash block's lines, comments dropped, and every `python ...` quoted in the text
@@ -82,18 +80,10 @@ def tiny(command: str) -> list[str]:
     return [sys.executable, *words[1:]]
 
 
-def can_render() -> bool:
-    """Whether MuJoCo renders off-screen here (EGL), as record_video.py needs."""
-    import gymnasium as gym
-
-    try:
-        env = gym.make("RecapReach-v0", render_mode="rgb_array", width=32, height=24)
-        env.reset(seed=0)
-        env.render()
-        env.close()
-        return True
-    except Exception:  # no GL context of any kind: MuJoCo raises a variety of errors
-        return False
+def can_render(environment: dict[str, str]) -> bool:
+    """Whether MuJoCo renders off-screen with ``environment`` (MUJOCO_GL), as record_video.py needs."""
+    probe = "import gymnasium, sb3_recap; e = gymnasium.make('RecapReach-v0', render_mode='rgb_array'); e.reset(); e.render()"
+    return subprocess.run([sys.executable, "-c", probe], env=environment, capture_output=True).returncode == 0
 
 
 @pytest.mark.slow
@@ -103,7 +93,7 @@ def test_the_zoo_commands_run_as_written(tmp_path):
     assert zoo and plots
     environment = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     for command in [*zoo, *plots]:
-        if "record_video.py" in command and (importlib.util.find_spec("moviepy") is None or not can_render()):
+        if "record_video.py" in command and (importlib.util.find_spec("moviepy") is None or not can_render(environment)):
             continue  # no mp4 writer or no GL here (tests/test_record_video.py says which when it skips)
         result = subprocess.run(tiny(command), cwd=tmp_path, capture_output=True, text=True, env=environment)
         assert result.returncode == 0, f"{command}\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}"

@@ -142,7 +142,8 @@ class IndicatorConditionedPolicy(BasePolicy):
 class GaussianActorPolicy(IndicatorConditionedPolicy):
     """
     Gaussian actor ``pi(a | s, I)`` conditioned on the binary improvement indicator I (positive / negative /
-    dropped), trained by maximum likelihood on labelled steps; it acts conditioned on "positive".
+    dropped), trained by maximum likelihood on labelled steps; it acts conditioned on "positive" (pi*0.6's
+    advantage-conditioned policy, https://arxiv.org/abs/2511.14759, with a Gaussian head).
 
     With ``guidance`` beta, acting samples from ``pi(a|s)^(1-beta) * pi(a|s, positive)^beta``, which for diagonal
     Gaussians is again Gaussian: precisions combine linearly and the mean is the precision-weighted mean. Beta = 1
@@ -287,7 +288,8 @@ class GaussianActorPolicy(IndicatorConditionedPolicy):
 
 class FlowMatchingPolicy(IndicatorConditionedPolicy):
     """
-    Conditional flow-matching actor (``"FlowMlpPolicy"``), the MLP-scale analogue of pi0's action expert: an MLP
+    Conditional flow-matching actor (``"FlowMlpPolicy"``), the MLP-scale analogue of pi0's action expert (pi0,
+    https://arxiv.org/abs/2410.24164; advantage-conditioned as in pi*0.6, https://arxiv.org/abs/2511.14759): an MLP
     velocity field ``v(x, tau | s, I)`` carries Gaussian noise (tau = 0) to an action chunk (tau = 1).
 
     Training (:meth:`imitation_loss`): for a labelled chunk ``a``, noise ``eps`` and ``tau ~ U(0, 1)``, the point
@@ -311,8 +313,7 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
     :param time_embedding_dim: size of the sinusoidal embedding of the flow time tau (even).
     :param noise_seed: where deterministic acting starts: None, the noise distribution's centre (zero); an int, a
         standard-normal draw with that seed. One draw is a typical noise vector, so starting every step from it
-        biases every action the same way: on a seed-0 RECAP+both flow model (a first study run, since redone), 50
-        evaluation episodes succeeded 0.10 from seed 0's draw, 0.60 from zero (and 0.84 with fresh noise every step).
+        biases every action the same way (the README's "Flow policy" has a measurement).
     :param features_extractor_class: SB3 features extractor (flatten by default).
     :param features_extractor_kwargs: its keyword arguments.
     :param normalize_images: SB3's image normalisation flag.

@@ -33,7 +33,8 @@ def human_labels(buffer: EpisodeBuffer) -> np.ndarray:
 
 class HGDAgger(EpisodicAlgorithm):
     """
-    HG-DAgger: human-gated corrections, the policy fitted on the human's steps only.
+    HG-DAgger (Kelly et al. 2019, https://arxiv.org/abs/1810.02890): human-gated corrections, the policy fitted on
+    the human's steps only.
 
     It takes RECAP's collection, human and policy-fit arguments (those of
     :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`); it has no value function and no labelling, so RECAP's

@@ -448,67 +448,85 @@ class RECAP(EpisodicAlgorithm):
 
     def train(self, policy_gradient_steps: int | None = None, critic_gradient_steps: int | None = None) -> dict[str, float]:
         """
-        Fit the value ensemble on all episodes, relabel the :meth:`relabelled_episodes` (every step unless the buffer
-        outgrew ``relabel_steps``), fit the policy on them. Returns the logged figures; the ``labels/`` and
-        ``human/uncertainty_auroc`` figures are of the relabelled episodes.
+        The RECAP box: fit the value ensemble on all episodes, take the :meth:`relabelled_episodes` (every step unless
+        the buffer outgrew ``relabel_steps``), recalibrate the request thresholds, label the steps (before the first
+        iteration: the supervised stage, every demonstration step positive) and fit the policy on them. Returns the
+        logged figures; the ``labels/`` and ``human/`` AUROC figures are of the relabelled episodes.
         """
-        buffer = self.episode_buffer
-        if buffer is None or buffer.n_steps == 0:
+        if self.episode_buffer is None or self.episode_buffer.n_steps == 0:
             raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
-        critic_steps = self.critic_gradient_steps if critic_gradient_steps is None else critic_gradient_steps
-        targets = self.value_targets()
-        calibrating = self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold)
-        if calibrating and self.threshold_calibration == "false_negative_rate" and self.iteration > 0:
-            # held out: the newest episodes, scored by the critics before they are refitted on them
-            self._calibrate_false_negative_rate()
-        fit_on = self.value_training_steps()
-        # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
-        fit_observations, fit_targets = (
-            (buffer.observations, targets) if fit_on.all() else (buffer.observations[fit_on], targets[fit_on])
-        )
-        value_loss = self.critics.fit(fit_observations, fit_targets, critic_steps, self.batch_size, self._rng)
+        value_loss = self._fit_critics(critic_gradient_steps)
         relabelled, buffer = self._relabel_set()
-        if buffer is not self.episode_buffer:
-            targets = self.value_targets(buffer)
         values, uncertainties, _ = self.critics.values(buffer.observations)
         risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
-        if calibrating and (self.threshold_calibration == "request_rate" or self.iteration == 0):
-            recent = self._recent_robot_steps(buffer)
-            # "either" asks on two signals: each gets half the rate, so that together they ask at most the target
-            rate = self.target_request_rate / (2 if self.request_on == "either" else 1)
-            if self._calibrates("novelty"):
-                self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
-            if self._calibrates("risk"):
-                self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
-        advantages, labels, threshold = self.compute_labels(values, targets, buffer)
+        self._calibrate_request_rate(buffer, uncertainties, risks)
+        _, labels, threshold = self.compute_labels(values, self.value_targets(buffer), buffer)
         if self.iteration == 0:
-            labels = np.full_like(labels, labeling_module.POSITIVE)  # the SFT stage: demonstrations alone, all positive
+            labels = np.full_like(labels, labeling_module.POSITIVE)
         weights, labels = self.loss_weights(labels, values, buffer)
         self._reset_policy_for_fit()
         policy_loss = self.fit_policy(labels, buffer, weights, policy_gradient_steps)
         self.last_labels, self.last_values, self.last_relabelled = labels, values, relabelled
+        losses = {"train/value_loss": value_loss, "train/policy_loss": policy_loss, "recap/advantage_threshold": threshold}
+        return self._log_training(buffer, labels, values, uncertainties, risks, losses)
+
+    def _fit_critics(self, gradient_steps: int | None = None) -> float:
+        """Fit the value ensemble on every stored episode (or the successful ones); returns the mean loss."""
+        buffer = self.episode_buffer
+        if self._calibrating() and self.threshold_calibration == "false_negative_rate" and self.iteration > 0:
+            # held out: the newest episodes, scored by the critics before they are refitted on them
+            self._calibrate_false_negative_rate()
+        targets, fit_on = self.value_targets(), self.value_training_steps()
+        # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
+        observations, targets = (
+            (buffer.observations, targets) if fit_on.all() else (buffer.observations[fit_on], targets[fit_on])
+        )
+        steps = self.critic_gradient_steps if gradient_steps is None else gradient_steps
+        return self.critics.fit(observations, targets, steps, self.batch_size, self._rng)
+
+    def _calibrating(self) -> bool:
+        return self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold)
+
+    def _calibrate_request_rate(self, buffer: EpisodeBuffer, uncertainties: np.ndarray, risks: np.ndarray | None) -> None:
+        """Set each ``"auto"`` theta of ``request_on`` to ask on ``target_request_rate`` of the newest robot steps."""
+        if not (self._calibrating() and (self.threshold_calibration == "request_rate" or self.iteration == 0)):
+            return
+        recent = self._recent_robot_steps(buffer)
+        # "either" asks on two signals: each gets half the rate, so that together they ask at most the target
+        rate = self.target_request_rate / (2 if self.request_on == "either" else 1)
+        if self._calibrates("novelty"):
+            self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
+        if self._calibrates("risk"):
+            self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
+
+    def _log_training(
+        self,
+        buffer: EpisodeBuffer,
+        labels: np.ndarray,
+        values: np.ndarray,
+        uncertainties: np.ndarray,
+        risks: np.ndarray | None,
+        losses: dict[str, float],
+    ) -> dict[str, float]:
+        """Record (and return) the iteration's figures: the losses, the labels, the thresholds and their AUROC."""
         robot = ~self.forced_positive_steps(buffer)
         figures = {
-            "train/value_loss": value_loss,
-            "train/policy_loss": policy_loss,
+            **losses,
             "train/n_updates": self._n_updates,
-            "recap/positive_fraction": float(np.mean(labels[robot] == labeling_module.POSITIVE))
-            if robot.any()
-            else float("nan"),
+            "recap/positive_fraction": float(np.mean(labels[robot] == labeling_module.POSITIVE)) if robot.any() else np.nan,
             "recap/negative_fraction": float(np.mean(labels == labeling_module.NEGATIVE)),
-            "recap/advantage_threshold": threshold,
             "recap/buffer_episodes": self.episode_buffer.n_episodes,
             "recap/buffer_steps": self.episode_buffer.n_steps,
             "recap/relabelled_steps": buffer.n_steps,
         }
         if self.intervention == "requests":
-            recent = self._recent_robot_steps(buffer)
+            recent, fails_soon = self._recent_robot_steps(buffer), metrics.fails_within(buffer, self.failure_horizon)
             figures["human/threshold"] = self.uncertainty_threshold
             figures["human/risk_threshold"] = self.failure_risk_threshold
             figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
             figures["human/risk_auroc"] = metrics.uncertainty_auroc(buffer, risks, self.failure_horizon)
             figures["human/false_negative_rate"] = calibration.false_negative_rate(
-                uncertainties[recent], metrics.fails_within(buffer, self.failure_horizon)[recent], self.uncertainty_threshold
+                uncertainties[recent], fails_soon[recent], self.uncertainty_threshold
             )
         if self.iteration > 0 and np.isfinite(buffer.distances).any():
             accuracy = metrics.label_accuracy(buffer, labels, values, smoothing=self.failure_point_smoothing)

@@ -98,7 +98,8 @@ class MixedReplayBuffer(ReplayBuffer):
 
 class SACfD(SAC):
     """
-    SAC with demonstrations and human corrections in its replay (HIL-SERL / RLPD style).
+    SAC with demonstrations and human corrections in its replay, in the style of RLPD (Ball et al. 2023,
+    https://arxiv.org/abs/2302.02948) and HIL-SERL (Luo et al. 2024, https://arxiv.org/abs/2410.21845).
 
     The env must be wrapped in :class:`~sb3_recap.common.wrappers.InterventionWrapper` with ``trigger=intervention``:
     before the first robot step its expert records ``n_demo_episodes`` demonstrations; afterwards a passive human
