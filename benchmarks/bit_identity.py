@@ -37,11 +37,16 @@ def fingerprint() -> dict[str, np.ndarray]:
         "recap_flow": (RECAP, "FlowMlpPolicy", dict(labeling="failure_point", intervention="requests", **CRITICS)),
         "recap_passive": (RECAP, "MlpPolicy", dict(labeling="trajectory", intervention="passive", **CRITICS)),
         "hg_dagger": (HGDAgger, "MlpPolicy", dict(intervention="passive")),
+        # the same, with torch's generator reseeded after construction: what is left once the random numbers a
+        # model draws when it is built (0.1's HG-DAgger built an unused critic) are taken out of the comparison
+        "hg_dagger_reseeded": (HGDAgger, "MlpPolicy", dict(intervention="passive")),
     }
     arrays = {}
     for name, (algorithm, policy, kwargs) in runs.items():
         expert = ReachExpert(noise=1.0, seed=0)
         model = algorithm(policy, "RecapReach-v0", expert=expert, seed=0, **SHORT, **kwargs)
+        if name.endswith("_reseeded"):
+            th.manual_seed(0)
         model.learn(1200)
         for key, value in model.policy.state_dict().items():
             arrays[f"{name}/policy/{key}"] = value.cpu().numpy()
