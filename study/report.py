@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sb3_recap.plots import plot_saved_failure_points
-from study import plots
+from study import plots, statistics
 from study.spec import ABLATIONS, COMPARISONS, DENSE_REWARD, GUIDANCE_METHODS, METHODS, Run
 
 # Main table: (column, how the cell is made); see main_rows.
@@ -432,6 +432,77 @@ def update_readme(readme: pathlib.Path, main: dict[str, list[dict[str, Any]]], o
     readme.write_text(before + "\n".join(block) + after)
 
 
+INTERVAL_COLUMNS = ("Method", "Seeds", "Success IQM [95% CI]", "Success mean [95% CI]", "Successes / 1k steps IQM [95% CI]")
+PROFILED = ("RECAP", "RECAP+FPD", "RECAP+AIR", "RECAP+both", "HG-DAgger", "SACfD (step-count reward)")
+FIGURE_NAMES = {"success": "success", "successes_per_1000_steps": "successes / 1k steps", "attention_steps": "attended steps"}
+
+
+def interval_cell(estimate: dict[str, float] | None, kind: str, digits: int = 3) -> str:
+    """``point [low, high]`` of an rliable estimate (``kind`` "iqm" or "mean"), or — without one."""
+    if estimate is None:
+        return "—"
+    point, low, high = estimate[kind], estimate[kind + "_low"], estimate[kind + "_high"]
+    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def interval_lines(main: dict[str, list[dict[str, Any]]], images: pathlib.Path, plots_written: dict[str, str]) -> list[str]:
+    """The rliable section: IQM and mean with stratified bootstrap intervals, probabilities of improvement, profiles."""
+    success = statistics.interval_estimates(main, "success")
+    speed = statistics.interval_estimates(main, "successes_per_1000_steps")
+    if not success:
+        return []
+    rows = [
+        [
+            name,
+            str(success[name]["n"]),
+            interval_cell(success[name], "iqm"),
+            interval_cell(success[name], "mean"),
+            interval_cell(speed.get(name), "iqm", digits=1),
+        ]
+        for name in main
+        if name in success
+    ]
+    claims = []
+    for method, peer, name, higher in statistics.CLAIMS:
+        if method in main and peer in main:
+            estimate = statistics.probability_of_improvement(main[method], main[peer], name, higher)
+            if estimate is not None:
+                better = "higher" if higher else "fewer"
+                claims.append(
+                    [
+                        f"{method} vs {peer}",
+                        f"{FIGURE_NAMES[name]} ({better} is better)",
+                        f"{estimate[0]:.2f} [{estimate[1]:.2f}, {estimate[2]:.2f}]",
+                        f"{len(main[method])} / {len(main[peer])}",
+                    ]
+                )
+    lines = [
+        "## Interval estimates (rliable)",
+        "",
+        "With rliable (Agarwal et al. 2021): the interquartile mean (IQM) and the mean over the seeds, each with its",
+        f"95% stratified bootstrap interval ({statistics.REPETITIONS:,} resamples, seed {statistics.SEED}, per row). One",
+        "task, so a method's scores are its seeds' final success rates (or throughputs).",
+        "",
+        markdown_table(INTERVAL_COLUMNS, rows),
+        "",
+    ]
+    if claims:
+        lines += [
+            "Probability of improvement: P(a run of the method beats a run of the peer), ties counting half, with its 95%",
+            "stratified bootstrap interval. 0.5 is a tie; an interval that contains 0.5 is undecided at this power.",
+            "",
+            markdown_table(("Claim", "Figure", "P(improvement) [95% CI]", "Seeds"), claims),
+            "",
+        ]
+    profiled = {name: main[name] for name in PROFILED if name in main}
+    try:
+        output = statistics.plot_performance_profiles(profiled, images / "study_performance_profile.png")
+        plots_written["profile"] = output.name
+    except ValueError:  # no method with two seeds (a --quick study)
+        pass
+    return lines
+
+
 def write_report(
     folder: str | pathlib.Path,
     docs: str | pathlib.Path,
@@ -519,6 +590,7 @@ def write_report(
             markdown_table(COMPARISON_COLUMNS, comparisons),
             "",
         ]
+    lines += interval_lines(main, images, plots_written)
     experts = expert_rows([record for runs in main.values() for record in runs])
     if experts:
         lines += [
@@ -534,6 +606,7 @@ def write_report(
         "effort": "Human effort per method",
         "failed": "Failed episodes: value, K and K*",
         "timing": "Request timing vs the passive human's",
+        "profile": "Performance profiles of success",
     }
     lines += ["## Plots", ""]
     for key, name in plots_written.items():
