@@ -326,6 +326,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
 
+    # -- episode files and saving (SB3's save/load, the episodes beside them as .npz) -----------------------------
+
     def save_episode_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
         """Save every collected episode as ``.npz`` (no pickle, atomic write)."""
         assert self.episode_buffer is not None
@@ -401,6 +403,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
             path = found
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
+    # -- acting ---------------------------------------------------------------------------------------------------
+
     def predict(
         self,
         observation: np.ndarray | dict[str, np.ndarray],
@@ -444,6 +448,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 chunks = self.policy.predict_chunk(observations[th.as_tensor(needed)], deterministic).cpu().numpy()
             state = chunking.add_chunks(state, chunks, needed, self.chunk_execution, self.temporal_ensemble_decay)
         return chunking.pop_actions(state)
+
+    # -- collection -----------------------------------------------------------------------------------------------
 
     def _new_episode_record(self) -> dict[str, list]:
         fields = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
@@ -592,7 +598,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         )
         self._in_progress[index] = self._new_episode_record()
 
-    # -- the policy fit ---------------------------------------------------------------------------------------------
+    # -- the policy fit -------------------------------------------------------------------------------------------
 
     def policy_fit_steps(self, n_usable: int) -> int:
         """
