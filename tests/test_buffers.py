@@ -1,4 +1,4 @@
-"""EpisodeBuffer (sb3_recap/buffers.py): filling, reading, and .npz files that survive crashes and refuse bad input."""
+"""EpisodeBuffer (sb3_recap/common/buffers.py): filling, reading, and .npz files that survive crashes and refuse bad input."""
 
 import functools
 import os

@@ -1,4 +1,4 @@
-"""Uncertainty thresholds for active intervention requests (sb3_recap/calibration.py)."""
+"""Uncertainty thresholds for active intervention requests (sb3_recap/common/calibration.py)."""
 
 import math
 

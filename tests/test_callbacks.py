@@ -1,4 +1,4 @@
-"""Callbacks (sb3_recap/callbacks.py): the human's effort counted from the infos, and learning curves."""
+"""Callbacks (sb3_recap/common/callbacks.py): the human's effort counted from the infos, and learning curves."""
 
 import numpy as np
 import pytest

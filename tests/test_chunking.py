@@ -1,4 +1,4 @@
-"""Action chunks (sb3_recap/chunking.py): training targets, open-loop execution, temporal ensembling, per-env state."""
+"""Action chunks (sb3_recap/common/chunking.py): training targets, open-loop execution, temporal ensembling, per-env state."""
 
 import math
 

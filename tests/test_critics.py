@@ -1,4 +1,4 @@
-"""ValueEnsemble (sb3_recap/critics.py): batched members, two-hot targets, values and fitting."""
+"""ValueEnsemble (sb3_recap/recap/critics.py): batched members, two-hot targets, values and fitting."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Success rate and throughput of a model on its own env (sb3_recap/evaluation.py)."""
+"""Success rate and throughput of a model on its own env (sb3_recap/common/evaluation.py)."""
 
 import gymnasium as gym
 import numpy as np

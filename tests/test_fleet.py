@@ -1,4 +1,4 @@
-"""Fleet (sb3_recap/fleet.py): robots sharing few humans, requests queued by priority."""
+"""Fleet (sb3_recap/common/fleet.py): robots sharing few humans, requests queued by priority."""
 
 import gymnasium as gym
 import numpy as np

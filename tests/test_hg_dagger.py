@@ -1,4 +1,4 @@
-"""The HG-DAgger peer (sb3_recap/hg_dagger.py): the same loop as RECAP, fitted on the human's steps only."""
+"""The HG-DAgger peer (sb3_recap/hg_dagger/hg_dagger.py): the same loop as RECAP, fitted on the human's steps only."""
 
 import numpy as np
 import pytest

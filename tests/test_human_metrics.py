@@ -1,4 +1,4 @@
-"""Human effort and request-quality metrics (sb3_recap/metrics.py), on hand-made episode buffers."""
+"""Human effort (sb3_recap/common/effort.py) and request-quality metrics (sb3_recap/recap/metrics.py), on hand-made buffers."""
 
 import math
 

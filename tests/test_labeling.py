@@ -1,4 +1,4 @@
-"""Labelling (sb3_recap/labeling.py): returns, advantages, the binary indicator and the episode labels."""
+"""Labelling (sb3_recap/recap/labeling.py): returns, advantages, the binary indicator and the episode labels."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Label metrics against the oracle (sb3_recap/metrics.py), on hand-made episode buffers."""
+"""Label metrics against the oracle (sb3_recap/recap/metrics.py), on hand-made episode buffers."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""GaussianActorPolicy and FlowMatchingPolicy (sb3_recap/policies.py): conditioning, guidance, acting, training,
+"""GaussianActorPolicy and FlowMatchingPolicy (sb3_recap/common/policies.py): conditioning, guidance, acting, training,
 save/load, and a bimodal toy only the flow can fit."""
 
 import math

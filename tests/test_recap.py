@@ -1,4 +1,4 @@
-"""RECAP as an SB3 algorithm (sb3_recap/recap.py): runs, save/load conformance, VecEnvs, bad input."""
+"""RECAP as an SB3 algorithm (sb3_recap/recap/recap.py): runs, save/load conformance, VecEnvs, bad input."""
 
 import inspect
 

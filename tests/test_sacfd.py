@@ -1,4 +1,4 @@
-"""SACfD (sb3_recap/sacfd.py): the mixed replay buffer, demonstrations and corrections in SAC, save/load, zoo."""
+"""SACfD (sb3_recap/sacfd/sacfd.py): the mixed replay buffer, demonstrations and corrections in SAC, save/load, zoo."""
 
 import os
 import pathlib

@@ -1,4 +1,4 @@
-"""InterventionWrapper (sb3_recap/wrappers.py): the passive human's state machine, with a fake env and expert."""
+"""InterventionWrapper (sb3_recap/common/wrappers.py): the passive human's state machine, with a fake env and expert."""
 
 import warnings
 
