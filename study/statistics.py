@@ -7,7 +7,9 @@ scores are its seeds' figures, an (n_seeds, 1) matrix as rliable wants.
 
 from __future__ import annotations
 
+import contextlib
 import pathlib
+from collections.abc import Iterator
 from typing import Any
 
 import matplotlib
@@ -31,6 +33,21 @@ CLAIMS = (
     ("RECAP+both", "HG-DAgger", "successes_per_1000_steps", True),
     ("RECAP+both", "SACfD (step-count reward)", "success", True),
 )
+
+
+@contextlib.contextmanager
+def seeded_numpy(seed: int) -> Iterator[None]:
+    """
+    numpy's global generator seeded for the block, then put back: rliable 1.2's stratified bootstrap draws its
+    resamples with ``np.random.choice`` whatever ``random_state`` it is given, so this is what makes a cell
+    reproducible.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
 
 
 def figure(record: dict[str, Any], name: str) -> float | None:
@@ -70,14 +87,11 @@ def interval_estimates(
         return np.array([metrics.aggregate_iqm(matrix), metrics.aggregate_mean(matrix)])
 
     estimates = {}
-    for method, matrix in scores.items():  # each its own generator: a cell does not depend on the other rows
-        points, intervals = library.get_interval_estimates(
-            {method: matrix},
-            aggregate,
-            reps=repetitions,
-            confidence_interval_size=CONFIDENCE,
-            random_state=np.random.RandomState(seed),
-        )
+    for method, matrix in scores.items():  # each seeded afresh: a cell does not depend on the other rows
+        with seeded_numpy(seed):
+            points, intervals = library.get_interval_estimates(
+                {method: matrix}, aggregate, reps=repetitions, confidence_interval_size=CONFIDENCE
+            )
         point, interval = points[method], intervals[method]
         estimates[method] = {
             "n": len(matrix),
@@ -113,13 +127,10 @@ def probability_of_improvement(
         return None
     if not higher_is_better:
         x, y = -x, -y
-    points, intervals = library.get_interval_estimates(
-        {"pair": (x, y)},
-        metrics.probability_of_improvement,
-        reps=repetitions,
-        confidence_interval_size=CONFIDENCE,
-        random_state=np.random.RandomState(seed),
-    )
+    with seeded_numpy(seed):
+        points, intervals = library.get_interval_estimates(
+            {"pair": (x, y)}, metrics.probability_of_improvement, reps=repetitions, confidence_interval_size=CONFIDENCE
+        )
     interval = np.asarray(intervals["pair"]).ravel()
     return float(np.asarray(points["pair"]).ravel()[0]), float(interval[0]), float(interval[1])
 
@@ -138,9 +149,10 @@ def plot_performance_profiles(
     if not scores:
         raise ValueError(f"no method has two runs with {name!r}")
     thresholds = np.linspace(0.0, 1.0, 201)
-    distributions, bands = library.create_performance_profile(
-        scores, thresholds, reps=2000, confidence_interval_size=CONFIDENCE
-    )
+    with seeded_numpy(seed):
+        distributions, bands = library.create_performance_profile(
+            scores, thresholds, reps=2000, confidence_interval_size=CONFIDENCE
+        )
     figure_, axis = plt.subplots(figsize=(7, 4.5))
     colors = dict(zip(scores, plt.rcParams["axes.prop_cycle"].by_key()["color"] * 3, strict=False))
     plot_utils.plot_performance_profiles(

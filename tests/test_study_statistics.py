@@ -37,11 +37,11 @@ def test_one_iqm_cell_recomputed_with_rliable_matches_the_table(written):
     cells = [cell.strip() for cell in row.strip("|").split("|")]
     successes = [r["success"] for r in report.load_records(RECORDS) if r["name"] == "RECAP+both" and r["group"] == "main"]
     assert cells[1] == str(len(successes)) and len(successes) >= 2
+    np.random.seed(statistics.SEED)  # rliable 1.2 resamples with numpy's global generator
     points, intervals = library.get_interval_estimates(
         {"x": np.asarray(successes).reshape(-1, 1)},
         lambda scores: np.array([metrics.aggregate_iqm(scores)]),
         reps=statistics.REPETITIONS,
-        random_state=np.random.RandomState(statistics.SEED),
     )
     expected = f"{points['x'][0]:.3f} [{intervals['x'][0, 0]:.3f}, {intervals['x'][1, 0]:.3f}]"
     assert cells[2] == expected
@@ -72,6 +72,16 @@ def test_iqm_drops_the_outer_quarters():
     assert estimate["iqm"] == pytest.approx(0.5) and estimate["mean"] == pytest.approx(0.5)
     skewed = statistics.interval_estimates({"m": runs(0.0, 0.9, 0.9, 0.9)}, "success", repetitions=200)["m"]
     assert skewed["iqm"] == pytest.approx(0.9) and skewed["mean"] == pytest.approx(0.675)
+
+
+def test_estimates_do_not_depend_on_numpys_global_state():
+    rows = {"m": runs(0.90, 0.81, 0.97, 0.88, 1.00, 0.96, 0.92, 0.92, 0.91, 0.96)}
+    first = statistics.interval_estimates(rows, "success", repetitions=500)
+    np.random.seed(12345)
+    before = np.random.get_state()[1].copy()
+    second = statistics.interval_estimates(rows, "success", repetitions=500)
+    assert first == second
+    np.testing.assert_array_equal(np.random.get_state()[1], before)  # and the caller's generator is left as it was
 
 
 def test_an_unknown_figure_is_an_error():
