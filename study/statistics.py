@@ -19,7 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-# rliable's defaults: 95% percentile intervals of stratified bootstrap resamples
+# 95% percentile intervals of stratified bootstrap resamples, as rliable computes them; 2,000 resamples (rliable's
+# default is 50,000) keep a whole report's estimates to seconds, and move the intervals' third decimal at most
 CONFIDENCE = 0.95
 REPETITIONS = 2_000
 SEED = 0
