@@ -20,7 +20,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 # 95% percentile intervals of stratified bootstrap resamples, as rliable computes them; 2,000 resamples (rliable's
-# default is 50,000) keep a whole report's estimates to seconds, and move the intervals' third decimal at most
+# default is 50,000) keep a whole report's estimates to seconds; against 20,000 they moved the fourth edition's
+# success intervals by 0.002 at most
 CONFIDENCE = 0.95
 REPETITIONS = 2_000
 SEED = 0
