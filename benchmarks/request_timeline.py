@@ -21,7 +21,7 @@ import numpy as np
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
-from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
+from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
@@ -30,10 +30,7 @@ from sb3_recap.plots import first_crossing, plot_request_timeline
 
 def risk_threshold(model: RECAP, buffer: EpisodeBuffer) -> float:
     """Risk's theta as RECAP calibrates it: the target request rate on the robot's steps of the newest iteration."""
-    episode_of_step = buffer.episode_index()
-    newest = buffer.iterations[episode_of_step] == buffer.iterations.max()
-    robot = newest & (buffer.sources[episode_of_step] == SOURCE_ROLLOUT) & ~buffer.interventions & ~buffer.paused
-    risks = model.critics.failure_probability(buffer.observations[robot])
+    risks = model.critics.failure_probability(buffer.observations[model._recent_robot_steps(buffer)])
     return threshold_for_request_rate(risks, model.target_request_rate)
 
 

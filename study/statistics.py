@@ -19,6 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from sb3_recap.plots import save_figure  # noqa: E402
+
 # 95% percentile intervals of stratified bootstrap resamples, as rliable computes them; 2,000 resamples (rliable's
 # default is 50,000) keep a whole report's estimates to seconds; against 20,000 they moved the fourth edition's
 # success intervals by 0.002 at most
@@ -69,6 +71,12 @@ def score_matrix(records: list[dict[str, Any]], name: str) -> np.ndarray:
     return np.asarray(values, dtype=np.float64).reshape(-1, 1)
 
 
+def scored_rows(groups: dict[str, list[dict[str, Any]]], name: str) -> dict[str, np.ndarray]:
+    """Each row's score matrix of ``name``, for the rows with at least two runs (a bootstrap needs two)."""
+    scores = {method: score_matrix(records, name) for method, records in groups.items()}
+    return {method: matrix for method, matrix in scores.items() if len(matrix) >= 2}
+
+
 def interval_estimates(
     groups: dict[str, list[dict[str, Any]]], name: str, repetitions: int = REPETITIONS, seed: int = SEED
 ) -> dict[str, dict[str, float]]:
@@ -80,8 +88,7 @@ def interval_estimates(
     """
     from rliable import library, metrics
 
-    scores = {method: score_matrix(records, name) for method, records in groups.items()}
-    scores = {method: matrix for method, matrix in scores.items() if len(matrix) >= 2}
+    scores = scored_rows(groups, name)
     if not scores:
         return {}
 
@@ -146,8 +153,7 @@ def plot_performance_profiles(
     """
     from rliable import library, plot_utils
 
-    scores = {method: score_matrix(records, name) for method, records in groups.items()}
-    scores = {method: matrix for method, matrix in scores.items() if len(matrix) >= 2}
+    scores = scored_rows(groups, name)
     if not scores:
         raise ValueError(f"no method has two runs with {name!r}")
     thresholds = np.linspace(0.0, 1.0, 201)
@@ -164,9 +170,4 @@ def plot_performance_profiles(
     axis.legend(handles, list(scores), fontsize=7, loc="lower left")
     lowest = min(float(matrix.min()) for matrix in scores.values())
     axis.set_xlim(max(0.0, lowest - 0.05), 1.0)
-    output = pathlib.Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    figure_.tight_layout()
-    figure_.savefig(output, dpi=110)
-    plt.close(figure_)
-    return output
+    return save_figure(figure_, output)
