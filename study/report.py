@@ -72,6 +72,7 @@ HUMAN_IN_THE_LOOP = (
     "HG-DAgger",
     "SACfD",
     "SACfD (step-count reward)",
+    "SACfD with requests (step-count reward)",
     "BC",
     "RECAP+both, expert noise 0.3",
     "HG-DAgger, expert noise 0.3",

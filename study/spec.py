@@ -30,6 +30,7 @@ METHODS = {
     "BC": Method("recap", "recap_original.yml", (("n_iterations", 0),), minutes=0.3),  # demonstrations and their fit
     # the same information as RECAP: its step-count reward
     "SACfD (step-count reward)": Method("sacfd", "sacfd_step_count.yml", minutes=11),
+    "SACfD with requests (step-count reward)": Method("sacfd", "sacfd_requests.yml", minutes=11),
     "SAC (step-count reward)": Method("sac", "sac_step_count.yml", minutes=11),
     # more information than RECAP: the dense distance reward (DENSE_REWARD)
     "SACfD": Method("sacfd", "sacfd.yml", minutes=11),
@@ -51,6 +52,7 @@ COMPARISONS = (
     ("RECAP+AIR", "RECAP"),
     ("RECAP+both, expert noise 0.3", "HG-DAgger, expert noise 0.3"),
     ("RECAP+both", "SACfD (step-count reward)"),
+    ("SACfD with requests (step-count reward)", "SACfD (step-count reward)"),
     # the human it learnt from, on the same evaluation episodes (results.EXPERT_PEER + the noise)
     ("RECAP+both", "ReachExpert, noise 1"),
     ("RECAP", "ReachExpert, noise 1"),
