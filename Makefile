@@ -14,7 +14,7 @@ $(BIN)/python:
 # torch first, pinned: this version's CPU wheel is on disk here; a bare `torch` requirement would pull a CUDA build.
 $(STAMP): setup.cfg pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[tests,study]"
+	$(BIN)/pip install --quiet -e ".[tests,study,fleet]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -1,7 +1,8 @@
 """Train with rl-baselines3-zoo, RECAP included: ``python train.py --algo recap --env RecapReach-v0 [rl_zoo3 flags]``.
 
 Every rl_zoo3 flag works (``-n``, ``--seed``, ``-f``, ``--eval-freq``, ``-P``, ``-tb``, ``-params``, ``-optimize``,
-``--storage``, ``--vec-env subproc``...). Without ``-conf`` the file ``zoo_configs/<algo>.yml`` is used.
+``--storage``, ``--vec-env subproc``...), and ``--vec-env ray``: the robots in Ray actors, on the
+cluster of ``RAY_ADDRESS`` or a local Ray. Without ``-conf`` the file ``zoo_configs/<algo>.yml`` is used.
 """
 
 import pathlib

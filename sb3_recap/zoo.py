@@ -16,6 +16,7 @@ from rl_zoo3 import hyperparams_opt, utils
 from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.hg_dagger import HGDAgger
@@ -183,7 +184,27 @@ class RecapExperimentManager(ExperimentManager):
                 callback.save_replay_buffer = self.save_replay_buffer
 
 
-def register() -> None:
+class RayExperimentManager(RecapExperimentManager):
+    """``--vec-env ray``: the training envs in Ray actors (:class:`~sb3_recap.common.ray_vec_env.RayVecEnv`, on the
+    cluster of ``RAY_ADDRESS`` or a local Ray); the evaluation env stays in this process."""
+
+    @property
+    def default_vec_env_cls(self) -> type:  # type: ignore[override]
+        from sb3_recap.common.ray_vec_env import RayVecEnv
+
+        return RayVecEnv
+
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False):  # type: ignore[no-untyped-def]
+        if not eval_env:
+            return super().create_envs(n_envs, eval_env, no_log)
+        ray_class, self.vec_env_class = self.vec_env_class, DummyVecEnv
+        try:
+            return super().create_envs(n_envs, eval_env, no_log)
+        finally:
+            self.vec_env_class = ray_class
+
+
+def register(vec_env: str = "dummy") -> None:
     """
     Make ``recap``, ``hg_dagger`` (the imitation peer) and ``sacfd`` (SAC with demonstrations and corrections)
     algorithms of rl_zoo3's train, exp_manager and enjoy (they share ``rl_zoo3.utils.ALGOS``); ``sacfd`` is tuned
@@ -192,7 +213,8 @@ def register() -> None:
     utils.ALGOS["recap"] = RECAP
     utils.ALGOS["sacfd"] = SACfD
     utils.ALGOS["hg_dagger"] = HGDAgger
-    rl_zoo3.train.ExperimentManager = RecapExperimentManager  # what rl_zoo3.train.train() builds
+    # what rl_zoo3.train.train() builds
+    rl_zoo3.train.ExperimentManager = RayExperimentManager if vec_env == "ray" else RecapExperimentManager
     hyperparams_opt.HYPERPARAMS_SAMPLER["recap"] = sample_recap_params
     hyperparams_opt.HYPERPARAMS_CONVERTER["recap"] = convert_recap_params
     hyperparams_opt.HYPERPARAMS_SAMPLER["hg_dagger"] = sample_hg_dagger_params
@@ -217,8 +239,8 @@ def _command_line_hyperparams(arguments: list[str]) -> dict[str, Any]:
 
 def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Path | None = None) -> list[str]:
     """
-    Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf <config_folder>/<algo>.yml``, and
-    check the env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits
+    Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf <config_folder>/<algo>.yml``, take
+    ``--vec-env ray`` (the robots in Ray actors, :class:`RayExperimentManager`), and check the env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits
     with one line naming what is wrong.
 
     :param arguments: rl_zoo3 command-line arguments.
@@ -230,8 +252,17 @@ def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Pat
 
     import sb3_recap  # noqa: F401  (registers RecapReach-v0)
 
-    register()
     arguments = list(arguments)
+    vec_env = _flag_value(arguments, ("--vec-env",), "dummy")
+    if vec_env == "ray":  # not one of rl_zoo3's choices: its manager gets the Ray VecEnv, its parser "dummy"
+        from sb3_recap.common.ray_vec_env import import_ray
+
+        try:
+            import_ray()
+        except ImportError as error:
+            raise SystemExit(f"train.py: error: --vec-env ray: {error}") from None
+        arguments[arguments.index("--vec-env") + 1] = "dummy"
+    register(vec_env)
     algo = _flag_value(arguments, ("--algo",), "ppo")
     env_id = _flag_value(arguments, ("--env",), "CartPole-v1")
     if "--gym-packages" not in arguments:

@@ -30,6 +30,7 @@ from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episo
 from sb3_recap.common.effort import human_effort
 from sb3_recap.common.files import atomic_path
 from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, NEGATIVE, POSITIVE, IndicatorConditionedPolicy
+from sb3_recap.common.ray_vec_env import record_fleet_faults
 from sb3_recap.common.utils import (
     check_bool,
     check_choice,
@@ -518,7 +519,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 busy = bool(info.get("paused", False) or info.get("intervention", False))
                 self._human_busy[index] = busy and not info.get("human_released", False) and not dones[index]
                 record["distances"].append(info.get("distance", np.nan))
-                if dones[index]:
+                if dones[index] and info.get("lost_episode", False):
+                    # its robot's actor died (RayVecEnv): the episode was cut short by the fault, not by the task
+                    self._in_progress[index] = self._new_episode_record()
+                elif dones[index]:
                     finished += 1
                     self._finish_episode(index, info, SOURCE_DEMONSTRATION if demonstration else SOURCE_ROLLOUT)
                 if index in truncation_resets:
@@ -722,6 +726,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.logger.record("human/request_rate", request_rate)
         self.logger.record("recap/human_steps_total", int(buffer.interventions.sum()))
         self.logger.record("recap/iteration", self.iteration)
+        record_fleet_faults(self.logger, self.env)
 
     def dump_logs(self) -> None:
         """Write the iteration's figures, SB3-style."""

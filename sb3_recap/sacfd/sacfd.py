@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.common.callbacks import HumanEffortCallback
+from sb3_recap.common.ray_vec_env import record_fleet_faults
 from sb3_recap.common.utils import check_episode_successes, check_fraction, check_int
 from sb3_recap.common.wrappers import InterventionWrapper
 
@@ -228,6 +229,10 @@ class SACfD(SAC):
             callback.update_locals({"demonstration": False})  # callbacks keep the locals they were given last
         self.demonstrations_collected = True
         return True
+
+    def dump_logs(self) -> None:
+        record_fleet_faults(self.logger, self.env)
+        super().dump_logs()
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
         check_episode_successes(infos, dones)  # SB3 keeps them for rollout/success_rate: a string fails only at the log dump

@@ -1,0 +1,331 @@
+"""Robots past one machine: an SB3 VecEnv whose envs live in Ray actors, restarted when they die."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import cloudpickle
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from sb3_recap.common.utils import check_int
+
+logger = logging.getLogger(__name__)
+
+INSTALL_HINT = "RayVecEnv needs Ray: pip install 'sb3-recap[fleet]' (or pip install 'ray>=2.40')"
+
+
+def import_ray() -> Any:
+    """Ray, or an ImportError that says how to install it (it is an optional extra)."""
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError(INSTALL_HINT) from error
+    return ray
+
+
+def record_fleet_faults(logger: Any, env: VecEnv | None) -> None:
+    """Log ``fleet/lost_episodes`` and ``fleet/actor_restarts`` when ``env`` (or the VecEnv it wraps) is a RayVecEnv."""
+    inner = None if env is None else env.unwrapped
+    if isinstance(inner, RayVecEnv):
+        logger.record("fleet/lost_episodes", inner.lost_episodes)
+        logger.record("fleet/actor_restarts", inner.restarts)
+
+
+def _pickled_answer(method: Callable) -> Callable:
+    """An actor method's answer as ``cloudpickle`` bytes, as SubprocVecEnv's pipes carry it: Ray's own
+    deserialisation gives read-only numpy arrays (spaces' bounds, observations), which torch and MuJoCo warn on."""
+
+    @functools.wraps(method)
+    def answer(*args: Any, **kwargs: Any) -> bytes:
+        return cloudpickle.dumps(method(*args, **kwargs))
+
+    return answer
+
+
+class RobotGroup:
+    """
+    The envs of one Ray actor, stepped as SB3's SubprocVecEnv worker steps its env: ``done = terminated or
+    truncated``, ``info["TimeLimit.truncated"]``, ``info["terminal_observation"]`` and the automatic reset.
+
+    :param pickled_env_fns: ``cloudpickle.dumps`` of one function per env that builds it (the human's
+        ``InterventionWrapper`` included). Pickled by hand, as SubprocVecEnv does: Ray's own deserialisation gives
+        read-only numpy arrays, which MuJoCo (an expert's Jacobian buffers) refuses to write into; the answers
+        travel pickled the same way.
+    """
+
+    def __init__(self, pickled_env_fns: bytes):
+        from stable_baselines3.common.vec_env.patch_gym import _patch_env
+
+        self.envs = [_patch_env(env_fn()) for env_fn in cloudpickle.loads(pickled_env_fns)]
+
+    @_pickled_answer
+    def spaces(self) -> tuple[gym.Space, gym.Space, str | None]:
+        return self.envs[0].observation_space, self.envs[0].action_space, self.envs[0].render_mode
+
+    @_pickled_answer
+    def step(self, actions: np.ndarray) -> list[tuple[Any, float, bool, dict, dict]]:
+        results = []
+        for env, action in zip(self.envs, np.array(actions), strict=True):  # a copy: Ray's arrays are read-only
+            observation, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            info["TimeLimit.truncated"] = truncated and not terminated
+            reset_info: dict[str, Any] = {}
+            if done:
+                info["terminal_observation"] = observation
+                observation, reset_info = env.reset()
+            results.append((observation, reward, done, info, reset_info))
+        return results
+
+    @_pickled_answer
+    def reset(self, seeds: list[int | None], options: list[dict]) -> list[tuple[Any, dict]]:
+        return [
+            env.reset(seed=seed, **({"options": option} if option else {}))
+            for env, seed, option in zip(self.envs, seeds, options, strict=True)
+        ]
+
+    @_pickled_answer
+    def env_method(self, local_indices: list[int], name: str, args: tuple, kwargs: dict) -> list[Any]:
+        return [self.envs[local].get_wrapper_attr(name)(*args, **kwargs) for local in local_indices]
+
+    @_pickled_answer
+    def get_attr(self, local_indices: list[int], name: str) -> list[Any]:
+        return [self.envs[local].get_wrapper_attr(name) for local in local_indices]
+
+    def has_attr(self, name: str) -> bool:
+        try:
+            self.envs[0].get_wrapper_attr(name)
+        except AttributeError:
+            return False
+        return True
+
+    def set_attr(self, local_indices: list[int], name: str, value: Any) -> None:
+        for local in local_indices:
+            setattr(self.envs[local], name, value)
+
+    @_pickled_answer
+    def env_is_wrapped(self, local_indices: list[int], wrapper_class: type[gym.Wrapper]) -> list[bool]:
+        from stable_baselines3.common.env_util import is_wrapped
+
+        return [is_wrapped(self.envs[local], wrapper_class) for local in local_indices]
+
+    @_pickled_answer
+    def render(self) -> list[Any]:
+        return [env.render() for env in self.envs]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class RayVecEnv(VecEnv):
+    """
+    A VecEnv whose envs live in Ray actors, ``envs_per_actor`` each (the last may hold fewer), on this machine or a
+    cluster: the drop-in for SubprocVecEnv once the robots outgrow one machine. A step is one call per actor, all
+    in flight together. ``env_method``, ``get_attr``, ``set_attr``, ``env_is_wrapped``, ``seed``, ``reset``,
+    ``render`` and ``close`` behave as SubprocVecEnv's, so :class:`~sb3_recap.common.fleet.Fleet` and every algorithm
+    run on it unchanged.
+
+    Faults: an actor that dies (killed, its node lost, or its env raising) or does not answer a step within
+    ``step_timeout`` seconds is replaced by a fresh one built from the same env functions, and its envs are reset.
+    Each of its envs ends that step with ``done=True`` and ``info["lost_episode"] = True`` (and
+    ``TimeLimit.truncated``, so SB3's off-policy algorithms bootstrap instead of learning a failure): the episode in
+    flight is dropped by RECAP and HG-DAgger, never stored, and counted in :attr:`lost_episodes` (logged as
+    ``fleet/lost_episodes``). An episode that ended is never lost. Past ``max_restarts`` replacements in all, the
+    step raises.
+
+    :param env_fns: one function per env, as for SubprocVecEnv (``make_vec_env(..., vec_env_cls=RayVecEnv)``).
+    :param envs_per_actor: envs in each actor, >= 1: more envs share one call's cost.
+    :param address: the Ray cluster to join (``"auto"``, ``"ray://head:10001"``...); None: ``RAY_ADDRESS`` if set,
+        else a local Ray started here. Ignored when Ray is already initialised.
+    :param actor_options: Ray options of each actor (``num_cpus``, ``resources``...); by default one CPU each. A
+        fleet with more actors than the cluster has CPUs needs ``{"num_cpus": <fraction>}``.
+    :param step_timeout: seconds an actor may take for one step before it is replaced (and for any other call
+        before the VecEnv stops with an error).
+    :param start_timeout: seconds an actor may take to start (a new worker process imports torch, MuJoCo...).
+    :param max_restarts: most actor replacements over this VecEnv's life before the run stops with an error.
+    """
+
+    def __init__(
+        self,
+        env_fns: list[Callable[[], gym.Env]],
+        envs_per_actor: int = 8,
+        address: str | None = None,
+        actor_options: dict[str, Any] | None = None,
+        step_timeout: float = 60.0,
+        start_timeout: float = 600.0,
+        max_restarts: int = 100,
+    ):
+        check_int("envs_per_actor", envs_per_actor)
+        check_int("max_restarts", max_restarts, minimum=0)
+        if not len(env_fns):
+            raise ValueError("RayVecEnv needs at least one env function")
+        for name, seconds in (("step_timeout", step_timeout), ("start_timeout", start_timeout)):
+            if isinstance(seconds, bool) or not (isinstance(seconds, (int, float)) and seconds > 0 and math.isfinite(seconds)):
+                raise ValueError(f"{name} must be a number of seconds > 0, got {seconds!r}")
+        ray = import_ray()
+        if not ray.is_initialized():
+            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
+        self._ray = ray
+        self._actor_class = ray.remote(RobotGroup).options(**{"num_cpus": 1, **(actor_options or {})})
+        self.envs_per_actor = int(envs_per_actor)
+        self.step_timeout = float(step_timeout)
+        self.start_timeout = float(start_timeout)
+        self.max_restarts = int(max_restarts)
+        starts = range(0, len(env_fns), self.envs_per_actor)
+        self._groups = [list(range(start, min(start + self.envs_per_actor, len(env_fns)))) for start in starts]
+        self._pickled_env_fns = [cloudpickle.dumps(list(env_fns[group[0] : group[-1] + 1])) for group in self._groups]
+        self.actors = [self._actor_class.remote(pickled) for pickled in self._pickled_env_fns]
+        self.lost_episodes = 0
+        self.restarts = 0
+        self.closed = False
+        self._pending: list[Any] | None = None
+        self._last_observations: list[Any] | None = None
+        observation_space, action_space, self.render_mode = self._call(0, "spaces", timeout=self.start_timeout)
+        super().__init__(len(env_fns), observation_space, action_space)
+
+    # -- where each env lives --------------------------------------------------------------------------------------
+
+    def _locate(self, indices: VecEnvIndices) -> dict[int, list[int]]:
+        """Actor -> the local indices of the wanted envs in it."""
+        located: dict[int, list[int]] = {}
+        for index in self._get_indices(indices):
+            located.setdefault(index // self.envs_per_actor, []).append(index % self.envs_per_actor)
+        return located
+
+    def _describe(self, actor: int) -> str:
+        group = self._groups[actor]
+        return f"{group[0]}-{group[-1]}" if len(group) > 1 else str(group[0])
+
+    def _get(self, ref: Any, timeout: float | None = None) -> Any:
+        return cloudpickle.loads(self._ray.get(ref, timeout=timeout))
+
+    def _call(self, actor: int, method: str, *args: Any, timeout: float | None = None) -> Any:
+        """One method of one actor, waited for (a dead actor's error names it)."""
+        try:
+            return self._get(getattr(self.actors[actor], method).remote(*args), timeout=timeout or self.step_timeout)
+        except self._ray.exceptions.RayActorError as error:
+            envs = self._describe(actor)
+            raise RuntimeError(f"RayVecEnv actor {actor} (envs {envs}) died during {method}: {error}") from error
+
+    def _call_each(self, indices: VecEnvIndices, method: str, *args: Any) -> list[Any]:
+        """``method(local indices, *args)`` on every actor holding one of ``indices``; the answers in ``indices`` order."""
+        located = self._locate(indices)
+        refs = {actor: getattr(self.actors[actor], method).remote(local, *args) for actor, local in located.items()}
+        try:
+            answers = {actor: iter(self._get(ref, timeout=self.step_timeout)) for actor, ref in refs.items()}
+        except self._ray.exceptions.RayActorError as error:
+            raise RuntimeError(f"a RayVecEnv actor died during {method}: {error}") from error
+        return [next(answers[index // self.envs_per_actor]) for index in self._get_indices(indices)]
+
+    # -- stepping and faults ---------------------------------------------------------------------------------------
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        groups = zip(self.actors, self._groups, strict=True)
+        self._pending = [actor.step.remote(actions[group[0] : group[-1] + 1]) for actor, group in groups]
+
+    def step_wait(self) -> VecEnvStepReturn:
+        assert self._pending is not None, "step_wait without step_async"
+        pending, self._pending = self._pending, None
+        ready = set(self._ray.wait(pending, num_returns=len(pending), timeout=self.step_timeout)[0])
+        results: list[tuple[Any, float, bool, dict, dict]] = []
+        for actor, ref in enumerate(pending):
+            if ref not in ready:
+                failure = f"did not answer a step within step_timeout={self.step_timeout:g} s"
+            else:
+                try:
+                    results += self._get(ref)
+                    continue
+                except self._ray.exceptions.RayActorError as error:
+                    failure = f"died ({type(error).__name__})"
+                except self._ray.exceptions.RayTaskError as error:
+                    failure = f"failed: its env raised {type(error.cause).__name__}: {error.cause}"
+            results += self._replace(actor, failure)
+        observations, rewards, dones, infos, self.reset_infos = zip(*results, strict=True)
+        self._last_observations = list(observations)
+        return np.stack(observations), np.stack(rewards), np.stack(dones), list(infos)  # type: ignore[return-value]
+
+    def _replace(self, actor: int, failure: str) -> list[tuple[Any, float, bool, dict, dict]]:
+        """A fresh actor for a failed one; its envs' episodes in flight end as lost."""
+        envs = self._describe(actor)
+        if self.restarts >= self.max_restarts:
+            raise RuntimeError(
+                f"RayVecEnv actor {actor} (envs {envs}) {failure}, and max_restarts={self.max_restarts} actors have "
+                "been replaced already: stopping"
+            )
+        group = self._groups[actor]
+        lost = len(group)
+        logger.warning("RayVecEnv actor %d (envs %s) %s: replaced; %d episodes in flight lost", actor, envs, failure, lost)
+        self._ray.kill(self.actors[actor], no_restart=True)
+        started = time.perf_counter()
+        self.actors[actor] = self._actor_class.remote(self._pickled_env_fns[actor])
+        self.restarts += 1
+        self.lost_episodes += len(group)
+        fresh = self._call(actor, "reset", [None] * len(group), [{}] * len(group), timeout=self.start_timeout)
+        logger.info("RayVecEnv actor %d back after %.1f s", actor, time.perf_counter() - started)
+        results = []
+        for index, (observation, reset_info) in zip(group, fresh, strict=True):
+            last = observation if self._last_observations is None else self._last_observations[index]
+            info = {"lost_episode": True, "TimeLimit.truncated": True, "terminal_observation": last}
+            results.append((observation, 0.0, True, info, reset_info))
+        return results
+
+    def reset(self) -> VecEnvObs:
+        groups = zip(self.actors, self._groups, strict=True)
+        refs = [
+            actor.reset.remote([self._seeds[index] for index in group], [self._options[index] for index in group])
+            for actor, group in groups
+        ]
+        results = [answer for ref in refs for answer in self._get(ref, timeout=self.step_timeout)]
+        observations, self.reset_infos = zip(*results, strict=True)
+        self._last_observations = list(observations)
+        self._reset_seeds()
+        self._reset_options()
+        return np.stack(observations)
+
+    # -- SubprocVecEnv's other methods -----------------------------------------------------------------------------
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list:
+        return self._call_each(indices, "env_method", method_name, method_args, method_kwargs)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return self._call_each(indices, "get_attr", attr_name)
+
+    def has_attr(self, attr_name: str) -> bool:
+        return all(self._ray.get([actor.has_attr.remote(attr_name) for actor in self.actors], timeout=self.step_timeout))
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        located = self._locate(indices)
+        refs = [self.actors[actor].set_attr.remote(local, attr_name, value) for actor, local in located.items()]
+        self._ray.get(refs, timeout=self.step_timeout)
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return self._call_each(indices, "env_is_wrapped", wrapper_class)
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        if self.render_mode != "rgb_array":
+            return [None] * self.num_envs
+        refs = [actor.render.remote() for actor in self.actors]
+        return [image for ref in refs for image in self._get(ref, timeout=self.step_timeout)]
+
+    def close(self) -> None:
+        """Close every env and end the actors (a step in flight, e.g. at Ctrl-C, is abandoned)."""
+        if self.closed:
+            return
+        self.closed = True
+        self._pending = None
+        closing = [actor.close.remote() for actor in self.actors]
+        self._ray.wait(closing, num_returns=len(closing), timeout=min(self.step_timeout, 10.0))
+        for actor in self.actors:
+            self._ray.kill(actor, no_restart=True)
+
+    def statistics(self) -> dict[str, int]:
+        """Actors, actor replacements and the episodes they lost."""
+        return {"actors": len(self.actors), "restarts": self.restarts, "lost_episodes": self.lost_episodes}
