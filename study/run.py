@@ -7,9 +7,13 @@ the run records (:mod:`study.report`).
     python -m study.run                  # the full study (make study)
     python -m study.run --quick -f /tmp/study --docs /tmp/docs   # minutes: the same pipeline, tiny runs
     python -m study.run --report-only    # rewrite the report from the finished runs
+    python -m study.run --ray auto -f /shared/study   # the runs as Ray tasks on a cluster (pip install 'sb3-recap[fleet]')
 
 Runs are independent processes (``--jobs``, default 2, one torch thread each). A finished run leaves
 ``record.json`` in its folder and is not redone; an interrupted one is started again from scratch.
+With ``--ray ADDRESS`` each run is a Ray task of one CPU (still a ``train.py`` subprocess writing the same record),
+so the cluster's CPUs bound the parallelism; every node needs this checkout at the same path, and the folder must be
+one they all see (a shared filesystem).
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import dataclasses
+import functools
+import importlib
 import json
 import os
 import pathlib
@@ -25,6 +31,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from sb3_recap.common.callbacks import LearningCurveCallback
@@ -214,23 +221,63 @@ def execute(run: Run, study_folder: pathlib.Path, settings: Settings) -> tuple[R
     return run, f"{time.perf_counter() - started:.0f} s, success {record['success']:.2f}"
 
 
-def run_study(study_folder: pathlib.Path, settings: Settings, jobs: int = 2, **plan_kwargs: Any) -> float:
-    """Run (or resume) every run of the study in ``jobs`` parallel processes; returns the wall-clock seconds."""
+def run_study(
+    study_folder: pathlib.Path, settings: Settings, jobs: int = 2, ray_address: str | None = None, **plan_kwargs: Any
+) -> float:
+    """
+    Run (or resume) every run of the study without a record: in ``jobs`` parallel processes, or as Ray tasks on
+    the cluster at ``ray_address`` (``local``: a new one on this machine); returns the wall-clock seconds.
+    """
     runs = plan(settings, **plan_kwargs)
+    todo = [run for run in runs if not (study_folder / run.folder_name / "record.json").exists()]
+    print(f"study: {len(todo)} of {len(runs)} runs to do", flush=True)
     started = time.perf_counter()
     failures = []
-    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(execute, run, study_folder, settings) for run in runs]
-        for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
-            try:
-                run, outcome = future.result()
-                print(f"[{done}/{len(runs)}] {run.name} seed {run.seed}: {outcome}", flush=True)
-            except RuntimeError as error:
-                failures.append(str(error))
-                print(f"[{done}/{len(runs)}] {error}", flush=True)
+    if ray_address:
+        results = ray_tasks(todo, study_folder, settings, ray_address)
+    else:
+        results = threads(todo, study_folder, settings, jobs)
+    for done, result in enumerate(results, 1):
+        try:
+            run, outcome = result()
+            print(f"[{done}/{len(todo)}] {run.name} seed {run.seed}: {outcome}", flush=True)
+        except RuntimeError as error:
+            failures.append(str(getattr(error, "cause", error)))  # a Ray task's error carries the run's own
+            print(f"[{done}/{len(todo)}] {failures[-1]}", flush=True)
     if failures:
         raise SystemExit("some runs failed:\n" + "\n".join(failures))
     return time.perf_counter() - started
+
+
+def threads(runs: list[Run], study_folder: pathlib.Path, settings: Settings, jobs: int) -> Iterator[Callable]:
+    """The runs in ``jobs`` threads, each waiting on its ``train.py``: their results, as they finish."""
+    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(execute, run, study_folder, settings) for run in runs]
+        for future in concurrent.futures.as_completed(futures):
+            yield future.result
+
+
+def ray_tasks(runs: list[Run], study_folder: pathlib.Path, settings: Settings, address: str) -> Iterator[Callable]:
+    """The runs as Ray tasks of one CPU on the cluster at ``address``: their results, as they finish."""
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit("--ray needs Ray: pip install 'sb3-recap[fleet]' (or pip install 'ray>=2.40')") from None
+    if not runs:
+        return
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, logging_level="ERROR")
+    # study.run's execute, by reference even when this is __main__ (python -m study.run): each worker imports it
+    execute_there = ray.remote(num_cpus=1)(importlib.import_module("study.run").execute)
+    try:
+        pending = [execute_there.remote(run, study_folder.resolve(), settings) for run in runs]
+        while pending:
+            [ready], pending = ray.wait(pending)
+            yield functools.partial(ray.get, ready)
+    finally:
+        if started_here:
+            ray.shutdown()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -240,7 +287,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("-f", "--folder", default="logs/study", help="where the runs go")
     parser.add_argument("--docs", default="docs", help="where results.md and images/ go")
     parser.add_argument("--quick", action="store_true", help="tiny runs, one seed: the pipeline end to end in minutes")
-    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel")
+    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (without --ray)")
+    parser.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="the runs as Ray tasks on this cluster (auto, ray://host:10001, or local: a new one here); "
+        "the folder must be on a filesystem every node sees",
+    )
     parser.add_argument("--seeds", type=int, nargs="+", help="seeds of the main runs (default 0 1 2; --quick: 0)")
     parser.add_argument("--ablation-seeds", type=int, nargs="+", help="seeds of the ablation runs (default 0)")
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), help="only these methods")
@@ -263,10 +316,11 @@ def main(argv: list[str] | None = None) -> None:
     study_folder.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python -m study.run", *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
     if not args.report_only:
-        seconds = run_study(study_folder, settings, args.jobs, methods=args.methods, ablations=not args.no_ablations)
+        seconds = run_study(study_folder, settings, args.jobs, args.ray, methods=args.methods, ablations=not args.no_ablations)
         history = study_folder / "study_runs.jsonl"
         with open(history, "a") as file:  # every invocation's wall-clock, resumed ones included
-            file.write(json.dumps({"command": command, "seconds": round(seconds, 1), "jobs": args.jobs}) + "\n")
+            entry = {"command": command, "seconds": round(seconds, 1), "jobs": args.jobs, "ray": args.ray}
+            file.write(json.dumps(entry) + "\n")
         print(f"study: {seconds / 60:.1f} min")
 
     readme = None if args.no_readme else args.readme or (None if args.quick else str(ROOT / "README.md"))

@@ -9,6 +9,7 @@ import stat
 import subprocess
 import sys
 import time
+from importlib.util import find_spec
 from types import SimpleNamespace
 
 import gymnasium as gym
@@ -38,6 +39,9 @@ SMALL = {
 }
 
 
+NEEDS_RAY = pytest.mark.skipif(find_spec("ray") is None, reason="needs the [fleet] extra")
+
+
 def small_model(seed: int = 0, env=None, **kwargs) -> RECAP:
     env = env or "RecapReach-v0"
     return RECAP("MlpPolicy", env, expert=ReachExpert(noise=1.0, seed=seed), seed=seed, **{**SMALL, **kwargs})
@@ -52,12 +56,22 @@ def monitor_episodes(folder: pathlib.Path) -> int:
     return sum(max(len(path.read_text().splitlines()) - 2, 0) for path in files)
 
 
-@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
-def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop_signal):
+@pytest.mark.parametrize(
+    "stop_signal, vec_env",
+    [
+        (signal.SIGTERM, "dummy"),
+        (signal.SIGINT, "dummy"),
+        # the robots in Ray actors (the run starts its own local Ray): the actors end, the files are the same
+        pytest.param(signal.SIGTERM, "ray", marks=[pytest.mark.slow, NEEDS_RAY]),
+        pytest.param(signal.SIGINT, "ray", marks=[pytest.mark.slow, NEEDS_RAY]),
+    ],
+)
+def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop_signal, vec_env):
     """Stop a zoo run mid-iteration; the model and episodes on disk load, and learning continues from them."""
     params = [f"{key}:{value}" for key, value in {**SMALL, "policy_gradient_steps": 200, "critic_gradient_steps": 200}.items()]
     command = [sys.executable, str(ROOT / "train.py"), "--algo", "recap", "--env", "RecapReach-v0", "-n", "1000000"]
-    command += ["-f", str(tmp_path), "--seed", "0", "--eval-freq", "-1", "--save-replay-buffer", "-params", *params]
+    command += ["-f", str(tmp_path), "--seed", "0", "--eval-freq", "-1", "--save-replay-buffer", "--vec-env", vec_env]
+    command += ["-params", *params]
     # a shell that starts jobs in the background hands them SIGINT ignored, and Python then keeps it ignored:
     # give the run the default disposition, as a terminal's Ctrl-C or a job scheduler would find it
     process = subprocess.Popen(
@@ -67,7 +81,7 @@ def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop
         stderr=subprocess.STDOUT,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # only a bound on waiting: a slow start (a busy machine, Ray's) just waits longer
     while monitor_episodes(tmp_path) < 12 and time.monotonic() < deadline and process.poll() is None:
         time.sleep(0.2)
     assert process.poll() is None, process.stdout.read().decode()[-2000:]

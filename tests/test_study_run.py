@@ -3,6 +3,7 @@
 import json
 import pathlib
 import re
+import sys
 
 import numpy as np
 import pytest
@@ -154,6 +155,38 @@ def test_a_failing_run_is_reported(tmp_path):
 def test_bad_arguments(argv):
     with pytest.raises(SystemExit):
         runner.main(argv)
+
+
+@pytest.mark.slow
+def test_the_quick_study_as_ray_tasks_on_a_local_ray_and_resumed(tmp_path, capsys):
+    """--ray local: every run a Ray task (still train.py, the same record); a second invocation redoes only what
+    lacks a record."""
+    pytest.importorskip("ray", reason="--ray needs the [fleet] extra (make install installs it)")
+    folder = tmp_path / "study"
+    argv = ["--quick", "--ray", "local", "-f", str(folder), "--docs", str(tmp_path / "docs")]
+    runner.main(argv)
+    planned = runner.plan(spec.Settings.quick_settings())
+    assert f"study: {len(planned)} of {len(planned)} runs to do" in capsys.readouterr().out
+    records = {run: folder / run.folder_name / "record.json" for run in planned}
+    for run, path in records.items():
+        record = json.loads(path.read_text())
+        assert (record["name"], record["seed"]) == (run.name, run.seed)
+        assert record["command"][1].endswith("train.py")
+    assert json.loads((folder / "study_runs.jsonl").read_text())["ray"] == "local"
+    bc = next(run for run in planned if run.name == "BC")
+    records.pop(bc).unlink()  # an interrupted run: only it is submitted again
+    before = {run: path.stat().st_mtime_ns for run, path in records.items()}
+    runner.main(argv)
+    assert f"study: 1 of {len(planned)} runs to do" in capsys.readouterr().out
+    assert json.loads((folder / bc.folder_name / "record.json").read_text())["name"] == "BC"
+    assert {run: path.stat().st_mtime_ns for run, path in records.items()} == before
+
+
+def test_ray_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    with pytest.raises(SystemExit, match=re.escape("pip install 'sb3-recap[fleet]'")):
+        runner.main(["--quick", "--ray", "local", "-f", str(tmp_path / "study"), "--docs", str(tmp_path / "docs")])
+    assert not list((tmp_path / "study").iterdir())  # no run started
 
 
 def test_report_needs_runs(tmp_path):
