@@ -240,8 +240,9 @@ def _command_line_hyperparams(arguments: list[str]) -> dict[str, Any]:
 def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Path | None = None) -> list[str]:
     """
     Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf <config_folder>/<algo>.yml``, take
-    ``--vec-env ray`` (the robots in Ray actors, :class:`RayExperimentManager`), and check the env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits
-    with one line naming what is wrong.
+    ``--vec-env ray`` (the robots in Ray actors, :class:`RayExperimentManager`), and check the env id and (for
+    RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits with one line naming what
+    is wrong.
 
     :param arguments: rl_zoo3 command-line arguments.
     :param config_folder: where the default configs are (``train.py`` passes the ``zoo_configs`` beside it); None:

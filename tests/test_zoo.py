@@ -189,3 +189,50 @@ def test_check_recap_config_accepts_the_shipped_configs():
     check_recap_config(hg_dagger, source="hg_dagger.yml", algorithm=HGDAgger)
     with pytest.raises(ValueError, match="unknown HGDAgger hyperparameter 'positive_fraction'"):
         check_recap_config({**hg_dagger, "positive_fraction": 0.3}, algorithm=HGDAgger)
+
+
+def test_vec_env_ray_gives_rl_zoo3_the_ray_manager_and_its_parser_a_choice_it_knows():
+    import rl_zoo3.train
+
+    from sb3_recap.zoo import RayExperimentManager, RecapExperimentManager, register
+
+    pytest.importorskip("ray", reason="needs the [fleet] extra")
+    try:
+        arguments = prepare_zoo_arguments(
+            ["--algo", "recap", "--env", "RecapReach-v0", "--vec-env", "ray"], ROOT / "zoo_configs"
+        )
+        assert arguments[arguments.index("--vec-env") + 1] == "dummy"
+        assert rl_zoo3.train.ExperimentManager is RayExperimentManager
+        prepare_zoo_arguments(["--algo", "recap", "--env", "RecapReach-v0"], ROOT / "zoo_configs")
+        assert rl_zoo3.train.ExperimentManager is RecapExperimentManager
+    finally:
+        register()
+
+
+def test_vec_env_ray_without_ray_says_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(SystemExit, match=r"--vec-env ray: RayVecEnv needs Ray: pip install 'sb3-recap\[fleet\]'"):
+        prepare_zoo_arguments(["--algo", "recap", "--env", "RecapReach-v0", "--vec-env", "ray"], ROOT / "zoo_configs")
+
+
+@pytest.mark.slow
+def test_recap_trains_from_the_zoo_on_ray_and_reloads(tmp_path):
+    pytest.importorskip("ray", reason="needs the [fleet] extra")
+    run_train(
+        tmp_path,
+        "--algo",
+        "recap",
+        "-n",
+        "1200",
+        "--seed",
+        "1",
+        "--vec-env",
+        "ray",
+        "-params",
+        *FAST_RECAP.split(),
+        "n_envs:4",
+    )
+    run = tmp_path / "logs" / "recap" / "RecapReach-v0_1"
+    model = RECAP.load(run / "RecapReach-v0.zip")
+    assert model.num_timesteps >= 1200 and model.n_envs == 4
+    assert len(list(run.glob("*.monitor.csv"))) == 4  # the remote robots' Monitors wrote here (one machine)
