@@ -1,0 +1,141 @@
+"""RayVecEnv against SubprocVecEnv and DummyVecEnv, measured in one run on this machine: RecapReach-v0 env steps per
+second with random actions and with RECAP collecting (its requests included), and the Ray call's overhead per step
+as ``envs_per_actor`` grows.
+
+    python benchmarks/bench_ray.py --envs 16 --envs-per-actor 1 2 4 8 16 --output benchmarks/results/bench_ray.jsonl
+
+SubprocVecEnv runs one env per process (SB3 has no several-envs-per-process mode); RayVecEnv with 2 actors x 8 envs
+is the issue's comparison. The local Ray has this machine's CPUs; every actor asks for a fraction of one so that any
+``envs_per_actor`` fits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+import torch as th
+from reporting import report  # benchmarks/reporting.py, next to this script
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from sb3_recap.common.ray_vec_env import RayVecEnv
+from sb3_recap.common.wrappers import InterventionWrapper
+from sb3_recap.envs import ReachExpert
+from sb3_recap.recap import RECAP
+
+
+def make(kind: str, n_envs: int, envs_per_actor: int) -> VecEnv:
+    """RecapReach-v0 robots, each with its own human (an import string: one expert per env, whatever the VecEnv)."""
+    vec_env_cls, vec_env_kwargs = {
+        "dummy": (DummyVecEnv, {}),
+        "subproc": (SubprocVecEnv, {}),
+        "ray": (RayVecEnv, {"envs_per_actor": envs_per_actor, "actor_options": {"num_cpus": 0.01}}),
+    }[kind]
+    human = dict(expert="sb3_recap.envs:ReachExpert", expert_kwargs={"noise": 1.0}, trigger="requests")
+    return make_vec_env(
+        "RecapReach-v0",
+        n_envs=n_envs,
+        seed=0,
+        vec_env_cls=vec_env_cls,
+        vec_env_kwargs=vec_env_kwargs,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs=human,
+    )
+
+
+def random_steps_per_second(venv: VecEnv, steps: int) -> float:
+    generator = np.random.default_rng(0)
+    actions = generator.uniform(-1, 1, size=(steps, venv.num_envs, *venv.action_space.shape)).astype(np.float32)
+    venv.reset()
+    for action in actions[:20]:  # warm-up: first calls pay the imports and connections
+        venv.step(action)
+    started = time.perf_counter()
+    for action in actions:
+        venv.step(action)
+    return steps * venv.num_envs / (time.perf_counter() - started)
+
+
+class Timer(BaseCallback):
+    """Wall-clock of the collection alone (the first env step after the demonstrations starts it)."""
+
+    def __init__(self):
+        super().__init__()
+        self.started, self.steps = None, 0
+
+    def _on_rollout_start(self) -> None:
+        self.started, self.steps = time.perf_counter(), 0
+
+    def _on_step(self) -> bool:
+        self.steps += self.training_env.num_envs
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.seconds = time.perf_counter() - self.started
+
+
+def recap_collection_steps_per_second(venv: VecEnv, steps: int) -> float:
+    """RECAP (requests, failure points) collecting ``steps`` env steps after a tiny pre-training: steps per second."""
+    model = RECAP(
+        "MlpPolicy",
+        venv,
+        expert=ReachExpert(noise=1.0),
+        intervention="requests",
+        labeling="failure_point",
+        n_steps=steps,
+        n_demo_episodes=venv.num_envs,
+        pretrain_gradient_steps=10,
+        n_iterations=1,
+        seed=0,
+    )
+    model.train = lambda *args, **kwargs: {}  # the collection is measured, not the fit
+    timer = Timer()
+    model.learn(10**9, callback=timer)
+    return timer.steps / timer.seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", type=int, default=16)
+    parser.add_argument("--envs-per-actor", type=int, nargs="+", default=[1, 2, 4, 8, 16])
+    parser.add_argument("--steps", type=int, default=300, help="vectorised steps per random-action measurement")
+    parser.add_argument("--recap-steps", type=int, default=4000, help="env steps of RECAP's collection per measurement")
+    parser.add_argument("--output")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    import ray
+
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
+    row = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs", "envs": args.envs}
+    kinds = [("dummy", 1), ("subproc", 1)] + [("ray", per) for per in args.envs_per_actor]
+    random, collecting = {}, {}
+    for kind, per in kinds:
+        name = kind if kind != "ray" else f"ray_{per}_per_actor"
+        venv = make(kind, args.envs, per)
+        try:
+            random[name] = random_steps_per_second(venv, args.steps)
+            if kind != "ray" or per == 8:
+                collecting[name] = recap_collection_steps_per_second(venv, args.recap_steps)
+        finally:
+            venv.close()
+        recap = collecting.get(name, float("nan"))
+        print(name, f"{random[name]:.0f} random steps/s, {recap:.0f} RECAP steps/s", flush=True)
+    row["random_steps_per_second"] = {name: round(value) for name, value in random.items()}
+    row["recap_collection_steps_per_second"] = {name: round(value) for name, value in collecting.items()}
+    row["ray_2x8_vs_subproc_random"] = round(random["ray_8_per_actor"] / random["subproc"], 3)
+    row["ray_2x8_vs_subproc_recap"] = round(collecting["ray_8_per_actor"] / collecting["subproc"], 3)
+    # the Ray call's cost, per env step: the time of an env step on Ray minus on DummyVecEnv (same envs, same process work)
+    dummy_seconds = 1 / random["dummy"]
+    row["ray_overhead_us_per_env_step"] = {
+        per: round(1e6 * (1 / random[f"ray_{per}_per_actor"] - dummy_seconds), 1) for per in args.envs_per_actor
+    }
+    report(row, args.output)
+
+
+if __name__ == "__main__":
+    main()
