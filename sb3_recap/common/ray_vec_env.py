@@ -155,6 +155,10 @@ class RayVecEnv(VecEnv):
     ``fleet/lost_episodes``). An episode that ended is never lost. Past ``max_restarts`` replacements in all, the
     step raises.
 
+    Each actor unpickles its own copy of the env functions, as each SubprocVecEnv process does: an expert object
+    passed in ``wrapper_kwargs`` is then one expert per actor, shared by its envs, so its noise (and the numbers)
+    depend on the grouping. An import string (``expert="sb3_recap.envs:ReachExpert"``) gives every env its own.
+
     :param env_fns: one function per env, as for SubprocVecEnv (``make_vec_env(..., vec_env_cls=RayVecEnv)``).
     :param envs_per_actor: envs in each actor, >= 1: more envs share one call's cost.
     :param address: the Ray cluster to join (``"auto"``, ``"ray://head:10001"``...); None: ``RAY_ADDRESS`` if set,
