@@ -54,6 +54,7 @@ HEADLINE_COLUMNS = (
     "Seeds",
     "Reward",
     "Success",
+    "Success IQM [95% CI]",
     "Success length",
     "Successes / 1k steps",
     "Human steps",
@@ -127,6 +128,7 @@ def run_figures(record: dict[str, Any]) -> dict[str, float | None]:
     return {
         "Reward": "dense (more information)" if record["name"] in DENSE_REWARD else "success and time only",
         "Success": record["success"],
+        "Success IQM [95% CI]": None,  # a figure of the seeds together (update_readme fills it in)
         "Success length": speed.get("mean_success_length"),
         "Successes / 1k steps": speed.get("successes_per_1000_steps"),
         "Label precision": _label(record, "negative_precision"),
@@ -415,15 +417,42 @@ def timing_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
     return rows
 
 
+COMPUTE_COLUMNS = ("Method", "Runs", "Training [s]", "× PPO's", "Runs' wall-clock [min]")
+
+
+def compute_rows(groups: dict[str, list[dict[str, Any]]]) -> tuple[list[list[str]], float]:
+    """
+    Per method: its runs, mean training seconds, that mean over PPO's (when PPO ran), and its runs' summed wall-clock
+    (training and evaluation). Each run is one process with one torch thread, so the sum over every run bounds the
+    study's CPU time from above (a run waiting for a core still counts). Returns the rows and that sum in seconds.
+    """
+    ppo = [record["training_seconds"] for record in groups.get("PPO", [])]
+    rows, total = [], 0.0
+    for name, runs in groups.items():
+        training = float(np.mean([record["training_seconds"] for record in runs]))
+        wall = float(sum(record.get("wall_seconds", record["training_seconds"]) for record in runs))
+        total += wall
+        ratio = f"{training / np.mean(ppo):.1f}" if ppo else "—"
+        rows.append([name, str(len(runs)), f"{training:,.0f}", ratio, f"{wall / 60:,.1f}"])
+    return rows, total
+
+
 def update_readme(readme: pathlib.Path, main: dict[str, list[dict[str, Any]]], order: list[str], plot: str | None) -> None:
     """Replace the README's generated block (between the study markers) with the headline table and one plot."""
     text = readme.read_text()
     if README_START not in text or README_END not in text:
         raise ValueError(f"{readme} has no {README_START} ... {README_END} block for the study's headline")
+    iqm = statistics.interval_estimates(main, "success")
+    rows = table_rows(main, HEADLINE_COLUMNS, order)
+    for row in rows:  # a group figure, not a per-run one: rliable's IQM with its stratified bootstrap interval
+        row[HEADLINE_COLUMNS.index("Success IQM [95% CI]")] = interval_cell(iqm.get(row[0]), "iqm")
     block = [
         README_START,
         "",
-        markdown_table(HEADLINE_COLUMNS, table_rows(main, HEADLINE_COLUMNS, order)),
+        markdown_table(HEADLINE_COLUMNS, rows),
+        "",
+        "Success IQM: rliable's interquartile mean over the seeds with its 95% stratified bootstrap interval; the rest "
+        "mean ± std. Every row, paired comparisons and the reading: [docs/results.md](docs/results.md).",
         "",
         *([f"![Success vs env steps](docs/images/{plot})", ""] if plot else []),
         README_END,
@@ -654,6 +683,17 @@ def write_report(
             markdown_table(("Method", "Guidance β", "Seeds", "Success"), rows),
             "",
         ]
+    compute, total = compute_rows({**main, **ablation})
+    lines += [
+        "## Compute",
+        "",
+        "Training seconds per run (mean over its runs; two runs shared the two cores), that mean over PPO's, and the",
+        "method's runs' wall-clock summed (training and evaluation). Each run is one process with one torch thread, so",
+        f"the sum, **{total / 3600:.1f} h** over {len(records)} runs, bounds the study's CPU time from above.",
+        "",
+        markdown_table(COMPUTE_COLUMNS, compute),
+        "",
+    ]
     reading = docs / "results_reading.md"
     if reading.exists():
         lines += ["## Reading", "", reading.read_text().strip(), ""]

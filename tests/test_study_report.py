@@ -138,3 +138,18 @@ def test_comparison_against_the_scripted_human_on_the_same_episodes():
     assert rows["Success length"][5] == "23.0" and rows["Success length"][6].startswith("-2.0 [")
     assert rows["Success length"][7] == "1/2" and rows["Success"][7] == "0/2"
     assert report.comparison_rows({"A": records}, (("A", report.EXPERT_PEER + "0.3"),)) == []  # not measured
+
+
+def test_compute_rows_follow_the_records():
+    groups = {
+        "PPO": [{**record("PPO", 0, 0.9), "training_seconds": 20.0, "wall_seconds": 30.0}],
+        "RECAP": [
+            {**record("RECAP", seed, 0.9), "training_seconds": seconds, "wall_seconds": seconds + 10}
+            for seed, seconds in ((0, 50.0), (1, 70.0))
+        ],
+    }
+    rows, total = report.compute_rows(groups)
+    assert rows == [["PPO", "1", "20", "1.0", "0.5"], ["RECAP", "2", "60", "3.0", "2.3"]]
+    assert total == 30.0 + 60.0 + 80.0
+    rows, _ = report.compute_rows({"RECAP": groups["RECAP"]})
+    assert rows[0][3] == "—"  # no PPO run: no ratio

@@ -26,8 +26,21 @@ def written(tmp_path_factory):
     folder, docs = tmp_path_factory.mktemp("records"), tmp_path_factory.mktemp("docs")
     for row in ("RECAP_both", "HG-DAgger", "RECAP", "RECAP_AIR"):
         shutil.copytree(RECORDS / "main" / row, folder / "main" / row)
-    report.write_report(folder, docs)
+    (docs / "README.md").write_text(f"# x\n\n{report.README_START}\n{report.README_END}\n")
+    report.write_report(folder, docs, readme=docs / "README.md")
     return docs
+
+
+def table_row(text: str, section: str, name: str) -> list[str]:
+    row = next(line for line in text[text.index(section) :].splitlines() if line.startswith(f"| {name} | "))
+    return [cell.strip() for cell in row.strip("|").split("|")]
+
+
+def test_the_readme_headline_shows_the_iqm_and_its_interval(written):
+    headline = table_row((written / "README.md").read_text(), report.README_START, "RECAP+both")
+    intervals = table_row((written / "results.md").read_text(), "## Interval estimates (rliable)", "RECAP+both")
+    assert headline[report.HEADLINE_COLUMNS.index("Success IQM [95% CI]")] == intervals[2]
+    assert re.fullmatch(r"0\.\d{3} \[0\.\d{3}, [01]\.\d{3}\]", intervals[2])
 
 
 def test_one_iqm_cell_recomputed_with_rliable_matches_the_table(written):
