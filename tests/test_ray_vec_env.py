@@ -2,6 +2,7 @@
 
 import os
 import pathlib
+import subprocess
 import sys
 
 import cloudpickle
@@ -305,3 +306,25 @@ def test_without_ray_the_error_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(ImportError, match=r"pip install 'sb3-recap\[fleet\]'"):
         RayVecEnv([reach()])
+
+
+@pytest.mark.parametrize("how", ["address", "RAY_ADDRESS"])
+def test_it_joins_an_existing_cluster(how):
+    # another driver process joins this test's local Ray, by the address argument or by the environment variable
+    address = ray.get_runtime_context().gcs_address
+    script = (
+        "import numpy as np, ray, sb3_recap\n"
+        "from sb3_recap.common.ray_vec_env import RayVecEnv\n"
+        "from stable_baselines3.common.env_util import make_vec_env\n"
+        f"kwargs = {{'address': {address!r}}} if {how == 'address'} else {{}}\n"
+        "venv = make_vec_env('RecapReach-v0', n_envs=2, vec_env_cls=RayVecEnv, vec_env_kwargs=kwargs)\n"
+        "venv.reset(); venv.step(np.zeros((2, 7), dtype=np.float32))\n"
+        "print('joined', ray.get_runtime_context().gcs_address)\n"
+        "venv.close()\n"
+    )
+    environment = {key: value for key, value in os.environ.items() if key != "RAY_ADDRESS"}
+    if how == "RAY_ADDRESS":
+        environment["RAY_ADDRESS"] = address
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=environment, timeout=3600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"joined {address}" in result.stdout
