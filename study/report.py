@@ -89,7 +89,7 @@ COMPARISON_COLUMNS = (
     "Difference [95% CI]",
     "Method ahead",
 )
-COMPARED_FIGURES = ("Success", "Success length", "Successes / 1k steps")
+COMPARED_FIGURES = ("Success", "Success length", "Successes / 1k steps", "Label precision")  # precision: where both label
 
 
 def load_records(folder: str | pathlib.Path) -> list[dict[str, Any]]:
@@ -253,7 +253,7 @@ def comparison_rows(groups: dict[str, list[dict[str, Any]]], comparisons: tuple[
             paired = [
                 (ours[figure], theirs[figure])
                 for ours, theirs in pairs
-                if ours[figure] is not None and theirs[figure] is not None
+                if ours.get(figure) is not None and theirs.get(figure) is not None  # the scripted human has no labels
             ]
             paired = [(a, b) for a, b in paired if np.isfinite(a) and np.isfinite(b)]
             if not paired:
@@ -261,7 +261,7 @@ def comparison_rows(groups: dict[str, list[dict[str, Any]]], comparisons: tuple[
             differences = [a - b for a, b in paired]
             mean, low, high = paired_difference(differences)
             ahead = sum((d < 0) if figure == "Success length" else (d > 0) for d in differences)
-            decimals = 2 if figure == "Success" else 1
+            decimals = 2 if figure in ("Success", "Label precision") else 1
             interval = f"[{low:+.{decimals}f}, {high:+.{decimals}f}]" if np.isfinite(low) else "(one seed)"
             rows.append(
                 [

@@ -50,6 +50,7 @@ COMPARISONS = (
     ("RECAP+both", "RECAP"),
     ("RECAP+FPD", "RECAP"),
     ("RECAP+AIR", "RECAP"),
+    ("RECAP+both", "RECAP+AIR"),  # failure points, with requests
     ("RECAP+both, expert noise 0.3", "HG-DAgger, expert noise 0.3"),
     ("RECAP+both", "SACfD (step-count reward)"),
     ("SACfD with requests (step-count reward)", "SACfD (step-count reward)"),
