@@ -295,6 +295,8 @@ def main(argv: list[str] | None = None) -> None:
         "the folder must be on a filesystem every node sees",
     )
     parser.add_argument("--seeds", type=int, nargs="+", help="seeds of the main runs (default 0 1 2; --quick: 0)")
+    parser.add_argument("--budget", type=int, help="env steps per run (default 20,000; a longer-horizon study elsewhere)")
+    parser.add_argument("--eval-freq", type=int, help="env steps between learning-curve points (default 2,000)")
     parser.add_argument("--ablation-seeds", type=int, nargs="+", help="seeds of the ablation runs (default 0)")
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), help="only these methods")
     parser.add_argument("--no-ablations", action="store_true")
@@ -306,6 +308,14 @@ def main(argv: list[str] | None = None) -> None:
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     settings = Settings.quick_settings() if args.quick else Settings()
+    for name in ("budget", "eval_freq"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.budget:
+        settings = dataclasses.replace(settings, budget=args.budget)
+    if args.eval_freq:
+        settings = dataclasses.replace(settings, eval_freq=args.eval_freq)
     if args.seeds:
         settings = dataclasses.replace(settings, seeds=tuple(args.seeds))
     if args.ablation_seeds:

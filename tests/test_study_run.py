@@ -151,7 +151,7 @@ def test_a_failing_run_is_reported(tmp_path):
     assert (tmp_path / run.folder_name / "train.log").exists()
 
 
-@pytest.mark.parametrize("argv", [["--jobs", "0"], ["--methods", "TRPO"]])
+@pytest.mark.parametrize("argv", [["--jobs", "0"], ["--methods", "TRPO"], ["--budget", "0"], ["--eval-freq", "-5"]])
 def test_bad_arguments(argv):
     with pytest.raises(SystemExit):
         runner.main(argv)
