@@ -254,7 +254,22 @@ class RayVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         assert self._pending is not None, "step_wait without step_async"
         pending, self._pending = self._pending, None
-        ready = set(self._ray.wait(pending, num_returns=len(pending), timeout=self.step_timeout)[0])
+        started = time.perf_counter()
+        try:  # the usual case, every actor answering, in one call
+            answers = self._ray.get(pending, timeout=self.step_timeout)
+        except self._ray.exceptions.RayError:  # a timeout, a dead actor or a failed env: sorted out actor by actor
+            answers = None
+        if answers is not None:
+            results = [result for answer in answers for result in cloudpickle.loads(answer)]
+        else:
+            results = self._step_results_after_a_fault(pending, self.step_timeout - (time.perf_counter() - started))
+        observations, rewards, dones, infos, self.reset_infos = zip(*results, strict=True)
+        self._last_observations = list(observations)
+        return np.stack(observations), np.stack(rewards), np.stack(dones), list(infos)  # type: ignore[return-value]
+
+    def _step_results_after_a_fault(self, pending: list[Any], time_left: float) -> list[tuple[Any, float, bool, dict, dict]]:
+        """Each actor's step: its answer, or, for an actor that failed or is still silent, its replacement's."""
+        ready = set(self._ray.wait(pending, num_returns=len(pending), timeout=max(time_left, 0.0))[0])
         results: list[tuple[Any, float, bool, dict, dict]] = []
         for actor, ref in enumerate(pending):
             if ref not in ready:
@@ -268,9 +283,7 @@ class RayVecEnv(VecEnv):
                 except self._ray.exceptions.RayTaskError as error:
                     failure = f"failed: its env raised {type(error.cause).__name__}: {error.cause}"
             results += self._replace(actor, failure)
-        observations, rewards, dones, infos, self.reset_infos = zip(*results, strict=True)
-        self._last_observations = list(observations)
-        return np.stack(observations), np.stack(rewards), np.stack(dones), list(infos)  # type: ignore[return-value]
+        return results
 
     def _replace(self, actor: int, failure: str) -> list[tuple[Any, float, bool, dict, dict]]:
         """A fresh actor for a failed one; its envs' episodes in flight end as lost."""
