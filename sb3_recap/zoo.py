@@ -19,6 +19,7 @@ from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_recap.common.evaluation import evaluate_success_rate
+from sb3_recap.common.ray_vec_env import RayVecEnv, import_ray
 from sb3_recap.hg_dagger import HGDAgger
 from sb3_recap.recap import RECAP
 from sb3_recap.sacfd import SACfD
@@ -188,11 +189,7 @@ class RayExperimentManager(RecapExperimentManager):
     """``--vec-env ray``: the training envs in Ray actors (:class:`~sb3_recap.common.ray_vec_env.RayVecEnv`, on the
     cluster of ``RAY_ADDRESS`` or a local Ray); the evaluation env stays in this process."""
 
-    @property
-    def default_vec_env_cls(self) -> type:  # type: ignore[override]
-        from sb3_recap.common.ray_vec_env import RayVecEnv
-
-        return RayVecEnv
+    default_vec_env_cls = RayVecEnv  # rl_zoo3's hook: it replaces the --vec-env choice (Ray is imported only when built)
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False):  # type: ignore[no-untyped-def]
         if not eval_env:
@@ -256,8 +253,6 @@ def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Pat
     arguments = list(arguments)
     vec_env = _flag_value(arguments, ("--vec-env",), "dummy")
     if vec_env == "ray":  # not one of rl_zoo3's choices: its manager gets the Ray VecEnv, its parser "dummy"
-        from sb3_recap.common.ray_vec_env import import_ray
-
         try:
             import_ray()
         except ImportError as error:

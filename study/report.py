@@ -437,15 +437,20 @@ def compute_rows(groups: dict[str, list[dict[str, Any]]]) -> tuple[list[list[str
     return rows, total
 
 
-def update_readme(readme: pathlib.Path, main: dict[str, list[dict[str, Any]]], order: list[str], plot: str | None) -> None:
+def update_readme(
+    readme: pathlib.Path,
+    main: dict[str, list[dict[str, Any]]],
+    order: list[str],
+    plot: str | None,
+    success: dict[str, dict[str, float]],
+) -> None:
     """Replace the README's generated block (between the study markers) with the headline table and one plot."""
     text = readme.read_text()
     if README_START not in text or README_END not in text:
         raise ValueError(f"{readme} has no {README_START} ... {README_END} block for the study's headline")
-    iqm = statistics.interval_estimates(main, "success")
     rows = table_rows(main, HEADLINE_COLUMNS, order)
     for row in rows:  # a group figure, not a per-run one: rliable's IQM with its stratified bootstrap interval
-        row[HEADLINE_COLUMNS.index("Success IQM [95% CI]")] = interval_cell(iqm.get(row[0]), "iqm")
+        row[HEADLINE_COLUMNS.index("Success IQM [95% CI]")] = interval_cell(success.get(row[0]), "iqm")
     block = [
         README_START,
         "",
@@ -475,9 +480,13 @@ def interval_cell(estimate: dict[str, float] | None, kind: str, digits: int = 3)
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-def interval_lines(main: dict[str, list[dict[str, Any]]], images: pathlib.Path, plots_written: dict[str, str]) -> list[str]:
+def interval_lines(
+    main: dict[str, list[dict[str, Any]]],
+    success: dict[str, dict[str, float]],
+    images: pathlib.Path,
+    plots_written: dict[str, str],
+) -> list[str]:
     """The rliable section: IQM and mean with stratified bootstrap intervals, probabilities of improvement, profiles."""
-    success = statistics.interval_estimates(main, "success")
     speed = statistics.interval_estimates(main, "successes_per_1000_steps")
     if not success:
         return []
@@ -620,7 +629,8 @@ def write_report(
             markdown_table(COMPARISON_COLUMNS, comparisons),
             "",
         ]
-    lines += interval_lines(main, images, plots_written)
+    success = statistics.interval_estimates(main, "success")  # the intervals section and the README's headline
+    lines += interval_lines(main, success, images, plots_written)
     experts = expert_rows([record for runs in main.values() for record in runs])
     if experts:
         lines += [
@@ -700,5 +710,5 @@ def write_report(
     output = docs / "results.md"
     output.write_text("\n".join(lines))
     if readme is not None:
-        update_readme(pathlib.Path(readme), main, list(METHODS), plots_written.get("curve_env"))
+        update_readme(pathlib.Path(readme), main, list(METHODS), plots_written.get("curve_env"), success)
     return output

@@ -37,6 +37,7 @@ from typing import Any
 from sb3_recap.common.callbacks import LearningCurveCallback
 from sb3_recap.common.evaluation import episode_outcomes, success_rate, throughput
 from sb3_recap.common.files import atomic_path
+from sb3_recap.common.ray_vec_env import import_ray
 from sb3_recap.envs import ReachExpert
 from study.report import write_report
 from study.spec import (
@@ -260,9 +261,9 @@ def threads(runs: list[Run], study_folder: pathlib.Path, settings: Settings, job
 def ray_tasks(runs: list[Run], study_folder: pathlib.Path, settings: Settings, address: str) -> Iterator[Callable]:
     """The runs as Ray tasks of one CPU on the cluster at ``address``: their results, as they finish."""
     try:
-        import ray
-    except ImportError:
-        raise SystemExit("--ray needs Ray: pip install 'sb3-recap[fleet]' (or pip install 'ray>=2.40')") from None
+        ray = import_ray()
+    except ImportError as error:
+        raise SystemExit(f"--ray: {error}") from None
     if not runs:
         return
     started_here = not ray.is_initialized()

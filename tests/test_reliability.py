@@ -24,6 +24,7 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.episodic import _dead_worker_error
+from sb3_recap.common.utils import sigterm_as_keyboard_interrupt
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 
@@ -142,6 +143,32 @@ def test_sigterm_during_learn_raises_keyboard_interrupt():
         model.learn(5000, callback=SendSigterm())
     assert model.episode_buffer.n_episodes > 0
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def ray_style_sigterm_handler(signal_number, _frame):
+    raise SystemExit(signal_number)  # what ray.init installs: sys.exit, which skips the zoo's save on Ctrl-C
+
+
+ray_style_sigterm_handler.__module__ = "ray._private.worker"
+
+
+def callers_own_sigterm_handler(signal_number, _frame):
+    pass
+
+
+@pytest.mark.parametrize("handler, taken_over", [(ray_style_sigterm_handler, True), (callers_own_sigterm_handler, False)])
+def test_sigterm_over_rays_handler_still_interrupts_and_the_handler_comes_back(handler, taken_over):
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        with sigterm_as_keyboard_interrupt():
+            if taken_over:
+                with pytest.raises(KeyboardInterrupt):
+                    os.kill(os.getpid(), signal.SIGTERM)
+            else:
+                assert signal.getsignal(signal.SIGTERM) is handler  # the caller's own: left alone
+        assert signal.getsignal(signal.SIGTERM) is handler
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class KillWorker(BaseCallback):

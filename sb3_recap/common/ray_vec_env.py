@@ -5,8 +5,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import signal
-import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -38,19 +36,6 @@ def record_fleet_faults(logger: Any, env: VecEnv | None) -> None:
     if isinstance(inner, RayVecEnv):
         logger.record("fleet/lost_episodes", inner.lost_episodes)
         logger.record("fleet/actor_restarts", inner.restarts)
-
-
-def _release_ray_sigterm_handler() -> None:
-    """
-    ``ray.init`` makes SIGTERM ``sys.exit`` the driver, which nothing that saves on Ctrl-C catches. Give SIGTERM back
-    its default, so that learning turns it into KeyboardInterrupt (``sigterm_as_keyboard_interrupt``) and the zoo
-    saves the model and episodes, as on one machine.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        return
-    handler = signal.getsignal(signal.SIGTERM)
-    if getattr(handler, "__module__", "").startswith("ray."):
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _pickled_answer(method: Callable) -> Callable:
@@ -115,7 +100,8 @@ class RobotGroup:
 
     def has_attr(self, name: str) -> bool:
         try:
-            self.envs[0].get_wrapper_attr(name)
+            for env in self.envs:
+                env.get_wrapper_attr(name)
         except AttributeError:
             return False
         return True
@@ -191,7 +177,6 @@ class RayVecEnv(VecEnv):
         ray = import_ray()
         if not ray.is_initialized():
             ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
-        _release_ray_sigterm_handler()
         self._ray = ray
         self._actor_class = ray.remote(RobotGroup).options(**{"num_cpus": 1, **(actor_options or {})})
         self.envs_per_actor = int(envs_per_actor)

@@ -92,8 +92,12 @@ def sigterm_as_keyboard_interrupt() -> Iterator[None]:
     """
     While learning (main thread), SIGTERM raises KeyboardInterrupt like Ctrl-C, so whatever saves on Ctrl-C (the
     zoo saves the model, and the episodes with --save-replay-buffer) also saves when a job scheduler stops the run.
+    The handler that was there comes back afterwards. A handler of the caller's own is left alone, except Ray's:
+    ``ray.init`` makes SIGTERM ``sys.exit``, which would skip that save.
     """
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+    previous = signal.getsignal(signal.SIGTERM)
+    replaceable = previous == signal.SIG_DFL or getattr(previous, "__module__", "").startswith("ray.")
+    if threading.current_thread() is not threading.main_thread() or not replaceable:
         yield  # someone else handles SIGTERM: leave it to them
         return
 
@@ -104,7 +108,7 @@ def sigterm_as_keyboard_interrupt() -> Iterator[None]:
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, previous)
 
 
 def is_wrapped(env: gym.Env, wrapper_class: type[gym.Wrapper]) -> bool:
