@@ -124,10 +124,11 @@ def test_keyboard_interrupt_in_learn_keeps_finished_episodes(monkeypatch):
         return original(*args, **kwargs)
 
     monkeypatch.setattr(model, "train", interrupted_train)
+    before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(KeyboardInterrupt):
         model.learn(5000)
     assert model.episode_buffer.n_episodes == calls[-1] > 0
-    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # learn puts the default handler back
+    assert signal.getsignal(signal.SIGTERM) == before  # learn puts the handler it found back
 
 
 def test_sigterm_during_learn_raises_keyboard_interrupt():
@@ -139,10 +140,11 @@ def test_sigterm_during_learn_raises_keyboard_interrupt():
                 os.kill(os.getpid(), signal.SIGTERM)
             return True
 
+    before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(KeyboardInterrupt):
         model.learn(5000, callback=SendSigterm())
     assert model.episode_buffer.n_episodes > 0
-    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) == before
 
 
 def ray_style_sigterm_handler(signal_number, _frame):
