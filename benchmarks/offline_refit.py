@@ -81,12 +81,25 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--only", nargs="*", help="only these labellings")
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--output", help="append one JSON line per labelling here")
+    parser.add_argument(
+        "--critic-steps",
+        type=int,
+        default=0,
+        help="fit the run's value ensemble this many more minibatch steps on the whole buffer before labelling",
+    )
+    parser.add_argument("--fresh-critics", action="store_true", help="refit the value ensemble from fresh weights")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     run = pathlib.Path(args.run)
     model = RECAP.load(run / "model.zip")
     buffer = EpisodeBuffer.load(run / "episodes.npz")
     model.episode_buffer = buffer
+    if args.fresh_critics:
+        model._setup_model()
+    if args.critic_steps:
+        model.set_random_seed(args.seed)
+        loss = model._fit_critics(args.critic_steps)
+        print(f"value ensemble fitted {args.critic_steps} more steps (fresh: {args.fresh_critics}), loss {loss:.4f}")
     for name, labels in labellings(model, buffer, args.positive_fraction, args.n_steps).items():
         if args.only and name not in args.only:
             continue
@@ -94,7 +107,14 @@ def main(argv: list[str] | None = None) -> None:
         fresh = RECAP("MlpPolicy", model.env or "RecapReach-v0", seed=args.seed, intervention="none", expert=None)
         fresh.fit_policy(labels, buffer, gradient_steps=args.gradient_steps)
         figures = throughput(*evaluate_outcomes(fresh, "RecapReach-v0", args.eval_episodes, 10_000 + args.seed))
-        row = {"run": str(run), "labels": name, "positive": float(np.mean(labels == labeling_module.POSITIVE)), **figures}
+        row = {
+            "run": str(run),
+            "labels": name,
+            "critic_steps": args.critic_steps,
+            "fresh_critics": args.fresh_critics,
+            "positive": float(np.mean(labels == labeling_module.POSITIVE)),
+            **figures,
+        }
         print(
             f"{name:10s} success {figures['success_rate']:.2f}  success length {figures['mean_success_length']:5.1f}  "
             f"successes/1k {figures['successes_per_1000_steps']:5.1f}  positive {row['positive']:.2f}  "

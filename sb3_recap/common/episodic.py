@@ -22,7 +22,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import safe_mean, update_learning_rate
+from stable_baselines3.common.utils import polyak_update, safe_mean, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_recap.common import chunking
@@ -70,6 +70,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         older ones, whole episodes, up to this many steps. None: every stored step every iteration.
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
+    :param policy_ema_decay: decay in [0, 1) of an exponential moving average of the policy's weights over each fit
+        (warmed up as ``min(decay, (1 + t) / (10 + t))`` at minibatch t); the average is the fitted policy, so the
+        policy does not depend on where the last minibatches happened to leave it. 0: the last iterate.
     :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
@@ -115,6 +118,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         relabel_steps: int | None,
         pretrain_gradient_steps: int,
         indicator_dropout: float,
+        policy_ema_decay: float,
         guidance: float,
         action_chunk: int,
         chunk_execution: str,
@@ -150,6 +154,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if n_iterations is not None:
             check_int("n_iterations", n_iterations, minimum=0)
         check_fraction("indicator_dropout", indicator_dropout, low_open=False)
+        check_fraction("policy_ema_decay", policy_ema_decay, low_open=False)
         check_guidance(guidance)
         check_int("action_chunk", action_chunk)
         check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
@@ -195,6 +200,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.relabel_steps = relabel_steps
         self.pretrain_gradient_steps = pretrain_gradient_steps
         self.indicator_dropout = indicator_dropout
+        self.policy_ema_decay = float(policy_ema_decay)
         self.guidance = float(guidance)
         self.action_chunk = action_chunk
         self.chunk_execution = chunk_execution
@@ -657,7 +663,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if getattr(self, "_logger", None) is not None:  # outside learn() there is no logger yet
             self.logger.record("train/learning_rate", learning_rate)
         losses = []
-        for _ in range(steps):
+        parameters = list(self.policy.parameters())
+        average = [parameter.detach().clone() for parameter in parameters] if self.policy_ema_decay > 0 else None
+        for step in range(steps):
             batch_steps = self._rng.choice(usable, size=self.batch_size)
             chunks, valid = chunking.chunk_targets(buffer.actions, batch_steps, episode_ends, self.action_chunk, buffer.paused)
             batch = th.as_tensor(batch_steps, device=self.device)
@@ -670,6 +678,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
             loss.backward()
             self.policy.optimizer.step()
             losses.append(loss.item())
+            if average is not None:
+                polyak_update(parameters, average, 1.0 - min(self.policy_ema_decay, (1 + step) / (10 + step)))
+        if average is not None:
+            with th.no_grad():
+                for parameter, averaged in zip(parameters, average, strict=True):
+                    parameter.copy_(averaged)
         self.policy.set_training_mode(False)
         self._n_updates += steps
         return float(np.mean(losses))

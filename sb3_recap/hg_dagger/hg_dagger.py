@@ -54,6 +54,8 @@ class HGDAgger(EpisodicAlgorithm):
     :param policy_reset: fit each iteration's policy from freshly initialised weights.
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
     :param relabel_steps: most stored steps fitted on per iteration (see :class:`EpisodicAlgorithm`).
+    :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
+        fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
     :param action_chunk: future actions the actor predicts per observation.
     :param chunk_execution: ``"open_loop"`` or ``"temporal_ensemble"``.
     :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``.
@@ -91,6 +93,7 @@ class HGDAgger(EpisodicAlgorithm):
         policy_reset: bool = True,
         pretrain_gradient_steps: int = 500,
         relabel_steps: int | None = 50_000,
+        policy_ema_decay: float = 0.0,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
         temporal_ensemble_decay: float = 0.01,
@@ -128,6 +131,7 @@ class HGDAgger(EpisodicAlgorithm):
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
             indicator_dropout=0.0,  # every step is positive: there is no unconditional model to learn
+            policy_ema_decay=policy_ema_decay,
             guidance=1.0,
             action_chunk=action_chunk,
             chunk_execution=chunk_execution,

@@ -73,6 +73,8 @@ class RECAP(EpisodicAlgorithm):
     :param critic_net_arch: hidden layers of each critic.
     :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
+    :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
+        fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
     :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
@@ -166,6 +168,7 @@ class RECAP(EpisodicAlgorithm):
         critic_net_arch: list[int] | None = None,
         positive_fraction: float = 0.4,
         indicator_dropout: float = 0.2,
+        policy_ema_decay: float = 0.0,
         guidance: float = 1.0,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
@@ -252,6 +255,7 @@ class RECAP(EpisodicAlgorithm):
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
             indicator_dropout=indicator_dropout,
+            policy_ema_decay=policy_ema_decay,
             guidance=guidance,
             action_chunk=action_chunk,
             chunk_execution=chunk_execution,
