@@ -99,6 +99,7 @@ def sample_policy_fit_params(trial: optuna.Trial) -> dict[str, Any]:
         "policy_epochs": trial.suggest_categorical("policy_epochs", [10, 20, 40]),
         "policy_reset": trial.suggest_categorical("policy_reset", [False, True]),
         "pretrain_gradient_steps": trial.suggest_categorical("pretrain_gradient_steps", [500, 2000]),
+        "policy_ema_decay": trial.suggest_categorical("policy_ema_decay", [0.0, 0.99, 0.995, 0.999]),
     }
 
 

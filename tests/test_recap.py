@@ -20,6 +20,7 @@ from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.common.policies import FlowMatchingPolicy
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
+from sb3_recap.hg_dagger import HGDAgger
 
 FAST = dict(
     n_steps=200,
@@ -191,6 +192,42 @@ def test_fit_policy_bad_input(shared, labels, weights, message):
     weights = {None: None, "negative": -np.ones(buffer.n_steps), "nan": np.full(buffer.n_steps, np.nan)}[weights]
     with pytest.raises(ValueError, match=message):
         fast_model().fit_policy(labels, buffer, weights, gradient_steps=1)
+
+
+@pytest.mark.parametrize("decay", [0.0, 0.9])
+def test_fit_policy_ends_at_the_moving_average_of_its_iterates(shared, decay):
+    """The fitted weights are the warmed-up moving average of the weights after each minibatch (0: the last ones)."""
+    buffer = shared.episode_buffer
+    model = fast_model(policy_ema_decay=decay)
+    parameters = list(model.policy.parameters())
+    iterates = [[parameter.detach().clone() for parameter in parameters]]
+    optimizer_step = model.policy.optimizer.step
+
+    def recording_step(*args, **kwargs):
+        result = optimizer_step(*args, **kwargs)
+        iterates.append([parameter.detach().clone() for parameter in parameters])
+        return result
+
+    model.policy.optimizer.step = recording_step
+    model.fit_policy(np.full(buffer.n_steps, labeling.POSITIVE, dtype=np.int8), buffer, gradient_steps=30)
+    expected = iterates[0] if decay > 0 else iterates[-1]
+    for step, weights in enumerate(iterates[1:] if decay > 0 else []):
+        kept = min(decay, (1 + step) / (10 + step))
+        expected = [kept * average + (1 - kept) * new for average, new in zip(expected, weights, strict=True)]
+    for parameter, average, last in zip(parameters, expected, iterates[-1], strict=True):
+        th.testing.assert_close(parameter.detach(), average, rtol=1e-5, atol=1e-6)
+        if decay > 0 and parameter.numel() > 1:
+            assert not th.allclose(parameter.detach(), last)  # the average, not the last iterate
+
+
+@pytest.mark.parametrize("decay", [-0.1, 1.0, float("nan"), "0.9", True])
+@pytest.mark.parametrize("algorithm", ["recap", "hg_dagger"])
+def test_bad_policy_ema_decay(decay, algorithm):
+    with pytest.raises(ValueError, match="policy_ema_decay"):
+        if algorithm == "recap":
+            fast_model(policy_ema_decay=decay)
+        else:
+            HGDAgger("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), policy_ema_decay=decay)
 
 
 @pytest.mark.parametrize("epochs, usable, expected", [(None, 1000, 20), (1, 640, 10), (2.5, 640, 25), (1, 10, 1)])

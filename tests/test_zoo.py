@@ -126,6 +126,7 @@ def test_samplers_give_keywords_the_algorithms_accept(sampler):
             "policy_epochs": 20,
             "policy_reset": True,
             "pretrain_gradient_steps": 500,
+            "policy_ema_decay": 0.995,
             "advantage_n_steps": None,
             "positive_fraction": 0.4,
             "correction_labels": "advantage",
@@ -135,7 +136,7 @@ def test_samplers_give_keywords_the_algorithms_accept(sampler):
         }
     )
     params = sampler(trial, 7, 1, {})
-    assert {"learning_rate", "policy_epochs", "policy_reset", "pretrain_gradient_steps"} <= set(params)
+    assert {"learning_rate", "policy_epochs", "policy_reset", "pretrain_gradient_steps", "policy_ema_decay"} <= set(params)
     check_recap_config(params, algorithm=algorithm)
     model = algorithm("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **params)
     assert all(getattr(model, key) == value for key, value in params.items())

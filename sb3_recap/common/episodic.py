@@ -154,6 +154,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if n_iterations is not None:
             check_int("n_iterations", n_iterations, minimum=0)
         check_fraction("indicator_dropout", indicator_dropout, low_open=False)
+        if isinstance(policy_ema_decay, bool) or not isinstance(policy_ema_decay, (int, float)):
+            raise ValueError(f"policy_ema_decay must be a number in [0, 1), got {policy_ema_decay!r}")
         check_fraction("policy_ema_decay", policy_ema_decay, low_open=False)
         check_guidance(guidance)
         check_int("action_chunk", action_chunk)
