@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> None:
         for decay in args.decays:
             outcomes = []
             for seed in range(args.policy_seeds):
-                fresh = RECAP("MlpPolicy", "RecapReach-v0", seed=seed, intervention="none", expert=None, policy_ema_decay=decay)
+                fresh = RECAP(
+                    "MlpPolicy", "RecapReach-v0", seed=seed, intervention="none", expert=None, policy_ema_decay=decay
+                )
                 fresh.fit_policy(labels, buffer, weights, gradient_steps=args.gradient_steps)
                 outcomes.append(throughput(*evaluate_outcomes(fresh, "RecapReach-v0", args.eval_episodes, args.eval_seed)))
             success = [outcome["success_rate"] for outcome in outcomes]
