@@ -1,0 +1,76 @@
+"""
+The averaged policy fit (``policy_ema_decay``) on the study seeds, paired: each method's new runs against the same
+seeds' fourth-edition runs (the last-iterate fit), and RECAP+both against HG-DAgger within each fit. Differences
+are per-seed pairs with scipy's 95% percentile bootstrap (``study.report.paired_difference``). Only seeds both sides
+have are paired.
+
+    python benchmarks/averaged_fit_comparison.py --new docs/study_records_averaged_fit --old docs/study_records
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from study.report import group_records, load_records, paired_difference  # noqa: E402
+
+FIGURES = {
+    "success": lambda record: record["success"],
+    "success length": lambda record: record["throughput"]["mean_success_length"],
+    "successes / 1k steps": lambda record: record["throughput"]["successes_per_1000_steps"],
+    "human steps": lambda record: record["effort"]["human_steps"],
+}
+
+
+def by_seed(records: list[dict]) -> dict[int, dict]:
+    return {record["seed"]: record for record in records}
+
+
+def comparison(left: dict[int, dict], right: dict[int, dict], left_name: str, right_name: str) -> list[str]:
+    """Markdown rows: each figure's paired difference left - right over the seeds both have."""
+    seeds = sorted(set(left) & set(right))
+    rows = []
+    for figure, read in FIGURES.items():
+        differences = [read(left[seed]) - read(right[seed]) for seed in seeds]
+        if len(differences) == 0 or not np.all(np.isfinite(differences)):
+            continue
+        mean, low, high = paired_difference(differences)
+        wins = sum(difference > 0 for difference in differences)
+        rows.append(
+            f"| {left_name} − {right_name} | {figure} | {len(seeds)} ({', '.join(map(str, seeds))}) | "
+            f"{np.mean([read(left[seed]) for seed in seeds]):.3g} vs {np.mean([read(right[seed]) for seed in seeds]):.3g} | "
+            f"{mean:+.3g} [{low:+.3g}, {high:+.3g}] | {wins} of {len(seeds)} |"
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--new", required=True, help="records of the runs with the averaged fit")
+    parser.add_argument("--old", required=True, help="the fourth edition's records (the last-iterate fit)")
+    parser.add_argument("--methods", nargs="+", default=["RECAP+both", "HG-DAgger"])
+    args = parser.parse_args(argv)
+    new, old = group_records(load_records(args.new), "main"), group_records(load_records(args.old), "main")
+    print("| comparison | figure | seeds | means | paired difference [95% CI] | seeds with difference > 0 |")
+    print("|---|---|---|---|---|---|")
+    rows = []
+    if all(method in new for method in args.methods[:2]):
+        first, second = args.methods[:2]
+        rows += comparison(by_seed(new[first]), by_seed(new[second]), f"{first} (averaged)", f"{second} (averaged)")
+        # the last-iterate pair on the same seeds as the averaged one, so that both rows see the same episodes
+        paired = set(by_seed(new[first])) & set(by_seed(new[second]))
+        old_first = {seed: record for seed, record in by_seed(old[first]).items() if seed in paired}
+        old_second = {seed: record for seed, record in by_seed(old[second]).items() if seed in paired}
+        rows += comparison(old_first, old_second, f"{first} (last iterate)", f"{second} (last iterate)")
+    for method in args.methods:
+        if method in new and method in old:
+            rows += comparison(by_seed(new[method]), by_seed(old[method]), f"{method} averaged", "last iterate")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
