@@ -2,7 +2,8 @@
 The averaged policy fit (``policy_ema_decay``) on the study seeds, paired: each method's new runs against the same
 seeds' fourth-edition runs (the last-iterate fit), and RECAP+both against HG-DAgger within each fit. Differences
 are per-seed pairs with scipy's 95% percentile bootstrap (``study.report.paired_difference``). Only seeds both sides
-have are paired.
+have are paired. Where the new records hold the ablation ``policy_ema_decay=0`` (RECAP+both with the last iterate,
+run beside them), RECAP+both is also compared with it: the same machine and library versions.
 
     python benchmarks/averaged_fit_comparison.py --new docs/study_records_averaged_fit --old docs/study_records
 """
@@ -69,6 +70,10 @@ def main(argv: list[str] | None = None) -> None:
     for method in args.methods:
         if method in new and method in old:
             rows += comparison(by_seed(new[method]), by_seed(old[method]), f"{method} averaged", "last iterate")
+    # the same machine and code: RECAP+both against its own ablation with the last iterate
+    same_machine = group_records(load_records(args.new), "ablation").get("policy_ema_decay=0")
+    if same_machine and "RECAP+both" in new:
+        rows += comparison(by_seed(new["RECAP+both"]), by_seed(same_machine), "RECAP+both averaged", "policy_ema_decay=0")
     print("\n".join(rows))
 
 
