@@ -28,7 +28,8 @@ def test_a_zip_saved_by_version_0_1_loads_and_acts_the_same(name, algorithm, pol
     assert isinstance(model.policy, policy_class)
     observations = np.linspace(-1, 1, 24 * 3).reshape(3, 24).astype(np.float32)
     actions, _ = model.predict(observations, deterministic=True)
-    np.testing.assert_array_equal(actions, np.load(DATA / f"{name}_0.1.0_actions.npy"))
+    # float32 sums differ in the last bits between CPUs' BLAS kernels (Intel vs AMD); a wrong weight is far larger
+    np.testing.assert_allclose(actions, np.load(DATA / f"{name}_0.1.0_actions.npy"), rtol=0, atol=1e-6)
     model.set_env(gym.make("RecapReach-v0"))  # its expert was saved as an import string and is rebuilt
     model.learn(200, reset_num_timesteps=False)  # and it trains on
     assert model.num_timesteps >= 500
