@@ -79,8 +79,8 @@ ABLATIONS = {
     "expert noise 0.3, demonstration_labels=positive": Method(
         "recap", "recap_mild_expert.yml", (("demonstration_labels", "positive"),)
     ),
-    # the policy fit before the moving average of its weights: the last iterate
-    "policy_ema_decay=0": Method("recap", "recap.yml", (("policy_ema_decay", 0.0),)),
+    # the policy fit as the moving average of its weights (benchmarks/results/policy_ema_tuning.md; undecided online)
+    "policy_ema_decay=0.99": Method("recap", "recap.yml", (("policy_ema_decay", 0.99),)),
 }
 # Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
 GUIDANCE_VALUES = (1.5, 2.5)

@@ -94,7 +94,7 @@ class HGDAgger(EpisodicAlgorithm):
         policy_reset: bool = True,
         pretrain_gradient_steps: int = 500,
         relabel_steps: int | None = 50_000,
-        policy_ema_decay: float = 0.995,
+        policy_ema_decay: float = 0.0,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
         temporal_ensemble_decay: float = 0.01,

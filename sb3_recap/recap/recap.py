@@ -39,8 +39,9 @@ class RECAP(EpisodicAlgorithm):
 
     The defaults of the policy fit and the labelling (``learning_rate``, ``policy_epochs``, ``policy_reset``,
     ``pretrain_gradient_steps``, ``advantage_n_steps``, ``positive_fraction``, ``indicator_dropout``) come from an
-    rl_zoo3 ``-optimize`` search on RecapReach-v0 (tuning seeds 1000/1001; benchmarks/results/search_recap.md),
-    ``policy_ema_decay`` from runs on tuning seeds 1000-1003 (benchmarks/results/policy_ema_tuning.md).
+    rl_zoo3 ``-optimize`` search on RecapReach-v0 (tuning seeds 1000/1001; benchmarks/results/search_recap.md).
+    ``policy_ema_decay`` stays 0 (the last iterate): 0.99 won on tuning seeds but was not confirmed on the study's
+    seeds (benchmarks/results/policy_ema_tuning.md).
 
     Each iteration collects ``n_steps`` env steps with the policy conditioned on "positive" (a human expert may take
     over, see ``intervention``), fits an ensemble of distributional value functions of the normalised step-count
@@ -169,7 +170,7 @@ class RECAP(EpisodicAlgorithm):
         critic_net_arch: list[int] | None = None,
         positive_fraction: float = 0.4,
         indicator_dropout: float = 0.2,
-        policy_ema_decay: float = 0.99,
+        policy_ema_decay: float = 0.0,
         guidance: float = 1.0,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
