@@ -10,7 +10,7 @@ the run records (:mod:`study.report`).
     python -m study.run --ray auto -f /shared/study   # the runs as Ray tasks on a cluster (pip install 'sb3-recap[fleet]')
 
 Runs are independent processes (``--jobs``, default 2, one torch thread each). A finished run leaves
-``record.json`` in its folder and is not redone; an interrupted one is started again from scratch.
+``record.json`` (with the runner's ``wall_seconds``) in its folder and is not redone; an interrupted one is started again from scratch.
 With ``--ray ADDRESS`` each run is a Ray task of one CPU (still a ``train.py`` subprocess writing the same record),
 so the cluster's CPUs bound the parallelism; every node needs this checkout at the same path, and the folder must be
 one they all see (a shared filesystem).
@@ -200,10 +200,25 @@ def plan(settings: Settings, methods: list[str] | None = None, ablations: bool =
     return sorted(runs, key=lambda run: -run.method.minutes)
 
 
+def finished(folder: pathlib.Path) -> bool:
+    """
+    Whether the run in ``folder`` is complete: its record exists and carries the runner's ``wall_seconds``, written
+    after ``train.py`` exited cleanly. A ``train.py`` stopped by a signal still writes its callback's record (of a
+    model trained on part of the budget), so the record alone does not say that the run finished.
+    """
+    path = folder / "record.json"
+    if not path.exists():
+        return False
+    try:
+        return "wall_seconds" in json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return False
+
+
 def execute(run: Run, study_folder: pathlib.Path, settings: Settings) -> tuple[Run, str]:
-    """Train and measure one run unless its record exists; a half-finished run is wiped and started again."""
+    """Train and measure one run unless it finished before; a half-finished run is wiped and started again."""
     folder = study_folder / run.folder_name
-    if (folder / "record.json").exists():
+    if finished(folder):
         return run, "done before"
     if folder.exists():
         shutil.rmtree(folder)
@@ -230,7 +245,7 @@ def run_study(
     the cluster at ``ray_address`` (``local``: a new one on this machine); returns the wall-clock seconds.
     """
     runs = plan(settings, **plan_kwargs)
-    todo = [run for run in runs if not (study_folder / run.folder_name / "record.json").exists()]
+    todo = [run for run in runs if not finished(study_folder / run.folder_name)]
     print(f"study: {len(todo)} of {len(runs)} runs to do", flush=True)
     started = time.perf_counter()
     failures = []

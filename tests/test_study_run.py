@@ -201,3 +201,18 @@ def test_run_command_is_a_zoo_command():
     assert command[command.index("-conf") + 1].endswith("zoo_configs/recap_fpd.yml")
     assert command[command.index("-n") + 1] == "20000" and command[command.index("--seed") + 1] == "2"
     assert any(argument.startswith("callback:") for argument in command)
+
+
+@pytest.mark.parametrize(
+    "content, expected",
+    [
+        (None, False),  # never started, or wiped
+        ('{"success": 0.4, "env_steps": 4000}', False),  # train.py stopped by a signal: its callback's record only
+        ('{"success": 0.4', False),  # cut off mid-write
+        ('{"success": 0.9, "env_steps": 20000, "wall_seconds": 150.0}', True),  # the runner's own field: it finished
+    ],
+)
+def test_a_run_counts_as_finished_only_with_the_runners_record(tmp_path, content, expected):
+    if content is not None:
+        (tmp_path / "record.json").write_text(content)
+    assert runner.finished(tmp_path) is expected
