@@ -10,7 +10,8 @@ the run records (:mod:`study.report`).
     python -m study.run --ray auto -f /shared/study   # the runs as Ray tasks on a cluster (pip install 'sb3-recap[fleet]')
 
 Runs are independent processes (``--jobs``, default 2, one torch thread each). A finished run leaves
-``record.json`` (with the runner's ``wall_seconds``) in its folder and is not redone; an interrupted one is started again from scratch.
+``record.json`` (with the runner's ``wall_seconds``) in its folder and is not redone; an interrupted one is started
+again from scratch.
 With ``--ray ADDRESS`` each run is a Ray task of one CPU (still a ``train.py`` subprocess writing the same record),
 so the cluster's CPUs bound the parallelism; every node needs this checkout at the same path, and the folder must be
 one they all see (a shared filesystem).
