@@ -40,8 +40,8 @@ class HGDAgger(EpisodicAlgorithm):
     :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`); it has no value function and no labelling, so RECAP's
     value, labelling and request arguments do not exist here. The defaults of its fit
     (``learning_rate``, ``policy_epochs``, ``policy_reset``, ``pretrain_gradient_steps``, ``batch_size``, ``n_steps``)
-    come from a search of the same size as RECAP's (benchmarks/results/search_hg_dagger.md), ``policy_ema_decay`` from
-    runs on the tuning seeds (benchmarks/results/policy_ema_tuning.md). The human is passive (it
+    come from a search of the same size as RECAP's (benchmarks/results/search_hg_dagger.md); ``policy_ema_decay`` stays
+    0, the last iterate, as RECAP's (benchmarks/results/policy_ema_tuning.md). The human is passive (it
     watches every step and takes over by its own judgement, the "human-gated" of the name) or absent (``"none"``:
     behaviour cloning of the demonstrations, refitted every iteration).
 
