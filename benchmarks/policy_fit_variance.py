@@ -11,11 +11,11 @@ human's steps only). Each ``--decays`` entry is a ``policy_ema_decay`` (0: the l
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 
 import numpy as np
 import torch as th
+from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -67,14 +67,7 @@ def main(argv: list[str] | None = None) -> None:
                 "std": float(np.std(success)),
                 "mean_success_length": float(np.mean([outcome["mean_success_length"] for outcome in outcomes])),
             }
-            print(
-                f"{name:9s} decay {decay:<6g} success {row['mean']:.3f} ± {row['std']:.3f} {success}  "
-                f"length {row['mean_success_length']:.1f}",
-                flush=True,
-            )
-            if args.output:
-                with open(args.output, "a") as file:
-                    file.write(json.dumps(row) + "\n")
+            report(row, args.output)
 
 
 if __name__ == "__main__":
