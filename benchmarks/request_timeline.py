@@ -44,7 +44,7 @@ def play(model: RECAP, seed: int, n_episodes: int) -> list[dict[str, np.ndarray]
         rows: dict[str, list] = {"distance": [], "novelty": [], "risk": [], "passive": []}
         done = False
         while not done:
-            novelty, risk = model.critics.request_scores_numpy(observation[None])
+            novelty, risk, _ = model.critics.request_scores_numpy(observation[None])
             action, _ = model.predict(observation, deterministic=True)
             observation, _, terminated, truncated, info = env.step(action)
             rows["distance"].append(info["distance"])

@@ -81,6 +81,8 @@ ABLATIONS = {
     ),
     # the policy fit as the moving average of its weights (benchmarks/results/policy_ema_tuning.md; undecided online)
     "policy_ema_decay=0.99": Method("recap", "recap.yml", (("policy_ema_decay", 0.99),)),
+    # requests when the value says the robot stopped gaining (window 8, threshold 4: chosen offline on tuning seeds)
+    "request_on=progress": Method("recap", "recap.yml", (("request_on", "progress"),)),
 }
 # Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
 GUIDANCE_VALUES = (1.5, 2.5)

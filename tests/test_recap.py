@@ -726,9 +726,10 @@ class HelpReasons(BaseCallback):
         return True
 
 
-@pytest.mark.parametrize("request_on", ["novelty", "risk", "either"])
+@pytest.mark.parametrize("request_on", ["novelty", "risk", "either", "progress"])
 def test_request_on_asks_on_its_signal_with_its_own_threshold(request_on, tmp_path):
-    model = fast_model(intervention="requests", request_on=request_on, target_request_rate=0.1)
+    # progress: a low fixed threshold, so that the short run's young value asks at all
+    model = fast_model(intervention="requests", request_on=request_on, target_request_rate=0.1, progress_threshold=1.0)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     reasons = HelpReasons()
     model.learn(1000, callback=reasons)
@@ -738,10 +739,34 @@ def test_request_on_asks_on_its_signal_with_its_own_threshold(request_on, tmp_pa
     assert 0.0 <= model.failure_risk_threshold <= 1.0 or not risk_used
     assert reasons.reasons, "no request was made"
     kinds = {reason.split(":")[0] for reason in reasons.reasons}
-    allowed = {kind for kind, used in (("value ensemble disagrees", novelty_used), ("failure risk", risk_used)) if used}
+    signals = {"value ensemble disagrees": novelty_used, "failure risk": risk_used, "no progress": request_on == "progress"}
+    allowed = {kind for kind, used in signals.items() if used}
     assert kinds <= allowed, kinds
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     assert "human/risk_threshold" in header and "human/risk_auroc" in header
+
+
+def test_steps_lost_counts_the_robots_own_recent_steps():
+    """Steps lost over the window, per env: NaN until a full window; restarted by a new episode and by the human."""
+    model = fast_model(intervention="requests", request_on="progress", progress_window=2, progress_threshold=1.0)
+    assert model.max_episode_steps == 100
+
+    def lost(steps_to_success, starts=(False, False), busy=(False, False)):
+        model._last_episode_starts, model._human_busy = np.array(starts), np.array(busy)
+        return model.steps_lost(-np.array(steps_to_success, dtype=float) / 100)
+
+    assert np.isnan(lost([50, 50], starts=(True, True))).all()
+    assert np.isnan(lost([49, 50])).all()
+    np.testing.assert_allclose(lost([48, 50]), [0.0, 2.0], atol=1e-9)  # env 0 gains a step a step; env 1 stands still
+    result = lost([30, 52], starts=(True, False))  # env 0 starts a new episode; env 1 drifts away
+    assert np.isnan(result[0]) and result[1] == pytest.approx(2 - (50 - 52))
+    assert np.isnan(lost([29, 52], busy=(False, True))).all()  # env 0's window refills; env 1 is the human's
+    assert lost([28, 52])[0] == pytest.approx(0.0, abs=1e-9) and np.isnan(lost([27, 52])[1])
+    np.testing.assert_allclose(lost([26, 52]), [0.0, 2.0], atol=1e-9)
+    model.learn(300)
+    model._progress_history = np.zeros((1, 3))
+    model.train()  # a refit of the value starts every window afresh: the old value's steps are not the new one's
+    assert model._progress_history is None
 
 
 @pytest.mark.parametrize(("risk_threshold", "asks"), [(1.0, False), (0.0, True)])
@@ -775,6 +800,14 @@ def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
         ({"risk_threshold": -0.1}, "risk_threshold"),
         ({"risk_threshold": "often"}, "risk_threshold"),
         ({"risk_threshold": True}, "risk_threshold"),
+        ({"progress_window": 0}, "progress_window"),
+        ({"progress_window": 2.5}, "progress_window"),
+        ({"progress_threshold": 0.0}, "progress_threshold"),
+        ({"progress_threshold": -1.0}, "progress_threshold"),
+        ({"progress_threshold": float("nan")}, "progress_threshold"),
+        ({"progress_threshold": float("inf")}, "progress_threshold"),
+        ({"progress_threshold": True}, "progress_threshold"),
+        ({"progress_threshold": "4"}, "progress_threshold"),
     ],
 )
 def test_bad_request_arguments(kwargs, message):

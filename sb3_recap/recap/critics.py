@@ -110,20 +110,22 @@ class ValueEnsemble(nn.Module):
         """``u(s) = Var_i V_i(s)`` of a few observations: :meth:`request_scores_numpy`'s novelty."""
         return self.request_scores_numpy(observations)[0]
 
-    def request_scores_numpy(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def request_scores_numpy(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
-        The two request signals of a few observations, evaluated in numpy: the collection step's hot path, where
-        torch's per-operation overhead is several times the arithmetic. The weights are copied once after each change
-        (``fit``, ``load_state_dict``).
+        What the request signals read from a few observations, evaluated in numpy: the collection step's hot path,
+        where torch's per-operation overhead is several times the arithmetic. The weights are copied once after each
+        change (``fit``, ``load_state_dict``).
 
         - novelty ``u(s) = Var_i V_i(s)``, equal to :meth:`values`' variance up to float32 rounding;
-        - risk: the members' mean probability of the lowest bin, :meth:`failure_probability`.
+        - risk: the members' mean probability of the lowest bin, :meth:`failure_probability`;
+        - the value ``mean_i V_i(s)``, :meth:`values`' mean (the progress signal follows it along an episode).
 
         :param observations: shape (n, observation_dim).
-        :return: ``(novelty, risk)``, each shape (n,).
+        :return: ``(novelty, risk, value)``, each shape (n,).
         """
         if not isinstance(self.activation, nn.ReLU) or self.prior_scale > 0:
-            return self.values(observations)[1], self.failure_probability(observations)
+            mean, variance, _ = self.values(observations)
+            return variance, self.failure_probability(observations), mean
         if self._numpy_weights is None:
             self._numpy_weights = [
                 (weight.detach().cpu().numpy().copy(), bias.detach().cpu().numpy().copy())
@@ -139,7 +141,7 @@ class ValueEnsemble(nn.Module):
         np.exp(hidden, out=hidden)
         totals = hidden.sum(axis=-1)
         members = (hidden @ self._bin_values_numpy) / totals
-        return members.var(axis=0), (hidden[..., 0] / totals).mean(axis=0)
+        return members.var(axis=0), (hidden[..., 0] / totals).mean(axis=0), members.mean(axis=0)
 
     def failure_probability(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> np.ndarray:
         """

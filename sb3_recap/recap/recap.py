@@ -22,8 +22,9 @@ from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
 
 THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
-# what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), or either
-REQUEST_SIGNALS = ("novelty", "risk", "either")
+# what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), either of
+# the two, or the value's own account of the robot's last steps (progress: it has stopped getting closer)
+REQUEST_SIGNALS = ("novelty", "risk", "either", "progress")
 FAILURE_MARGINS = ("hard", "soft")
 VALUE_TRAINING_DATA = ("all", "success")
 HUMAN_LABELS = ("advantage", "positive")
@@ -107,10 +108,18 @@ class RECAP(EpisodicAlgorithm):
     :param request_on: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
         value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
         members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
-        (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate.
+        (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate; or
+        ``"progress"``, the steps the value says the robot has lost over its last ``progress_window`` steps: the
+        predicted steps-to-success should fall by one a step, and the robot asks when it fell short of that by more
+        than ``progress_threshold`` steps (minus the sum of the advantages of its last actions, in steps). A stall
+        or a drift shows there before the distance tells a watching human.
     :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks
         where ``u(s)`` exceeds it.
     :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
+    :param progress_window: ``request_on="progress"``: robot-controlled steps the progress is measured over; the
+        count restarts with each episode, after each human hand-back and after each refit of the value.
+    :param progress_threshold: ``request_on="progress"``: steps lost over the window above which the robot asks
+        (fixed; > 0).
     :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
         robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
         ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
@@ -189,6 +198,8 @@ class RECAP(EpisodicAlgorithm):
         request_on: str = "novelty",
         threshold: float | str = "auto",
         risk_threshold: float | str = "auto",
+        progress_window: int = 8,
+        progress_threshold: float = 4.0,
         threshold_calibration: str = "request_rate",
         target_request_rate: float = 0.02,
         target_false_negative_rate: float = 0.2,
@@ -235,6 +246,11 @@ class RECAP(EpisodicAlgorithm):
             isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
         ):
             raise ValueError(f"risk_threshold must be 'auto' or a probability in [0, 1], got {risk_threshold!r}")
+        check_int("progress_window", progress_window)
+        if isinstance(progress_threshold, bool) or not (
+            isinstance(progress_threshold, (int, float)) and 0 < progress_threshold < np.inf
+        ):
+            raise ValueError(f"progress_threshold must be a finite number of steps > 0, got {progress_threshold!r}")
         check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
         check_fraction("target_request_rate", target_request_rate)
         check_fraction("target_false_negative_rate", target_false_negative_rate)
@@ -294,6 +310,10 @@ class RECAP(EpisodicAlgorithm):
         self.request_on = request_on
         self.threshold = threshold
         self.risk_threshold = risk_threshold
+        self.progress_window = progress_window
+        self.progress_threshold = float(progress_threshold)
+        # the predicted steps-to-success of each env's last progress_window + 1 robot steps (NaN: none yet)
+        self._progress_history: np.ndarray | None = None
         self.threshold_calibration = threshold_calibration
         self.target_request_rate = target_request_rate
         self.target_false_negative_rate = target_false_negative_rate
@@ -319,7 +339,7 @@ class RECAP(EpisodicAlgorithm):
         ).to(self.device)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "critics"]
+        return [*super()._excluded_save_params(), "critics", "_progress_history"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer", "critics", "critics.optimizer"], []
@@ -336,7 +356,7 @@ class RECAP(EpisodicAlgorithm):
         if self.intervention == "requests" and self.corrections_enabled:
             self._request_help(env, *self.critics.request_scores_numpy(observations))
 
-    def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray) -> None:
+    def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> None:
         """
         Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
         names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
@@ -347,6 +367,9 @@ class RECAP(EpisodicAlgorithm):
             fired.append(("value ensemble disagrees: u", novelty, self.uncertainty_threshold))
         if self.request_on in ("risk", "either"):
             fired.append(("failure risk: P(fail)", risk, self.failure_risk_threshold))
+        if self.request_on == "progress":
+            name = f"no progress: steps lost over {self.progress_window}"
+            fired.append((name, self.steps_lost(value), self.progress_threshold))
         for index in np.flatnonzero(~self._human_busy):
             above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
             above = [entry for entry in above if entry[2] > entry[3]]
@@ -356,6 +379,26 @@ class RECAP(EpisodicAlgorithm):
             reason = f"{name}={score:.4f} > θ={theta:.4f}"
             env.env_method("request_help", reason, priority=float(ratio), indices=[int(index)])
             self._human_busy[index] = True
+
+    def steps_lost(self, value: np.ndarray) -> np.ndarray:
+        """
+        Record each env's predicted steps-to-success ``-V(s) * max_episode_steps`` (the value of this step's
+        observation) and return the steps lost over the last ``progress_window`` robot steps:
+        ``window - (T(s_{t-window}) - T(s_t))``, NaN until an env has a full window. An env's count restarts at a new
+        episode and while the human has it (paused or in control), so it measures the robot alone.
+
+        :param value: the value ensemble's mean of each env's observation, shape (n_envs,).
+        :return: shape (n_envs,).
+        """
+        n_envs, window = len(value), self.progress_window
+        if self._progress_history is None or self._progress_history.shape[0] != n_envs:
+            self._progress_history = np.full((n_envs, window + 1), np.nan)
+        history = self._progress_history
+        history[np.asarray(self._last_episode_starts, dtype=bool)] = np.nan
+        history[:, :-1] = history[:, 1:]
+        history[:, -1] = -np.asarray(value, dtype=np.float64) * self.max_episode_steps
+        history[self._human_busy] = np.nan
+        return window - (history[:, 0] - history[:, -1])
 
     # -- training -------------------------------------------------------------------------------------------------
 
@@ -462,6 +505,7 @@ class RECAP(EpisodicAlgorithm):
         if self.episode_buffer is None or self.episode_buffer.n_steps == 0:
             raise RuntimeError("RECAP.train() needs collected episodes; the episode buffer is empty")
         value_loss = self._fit_critics(critic_gradient_steps)
+        self._progress_history = None  # the refitted value's steps are not the old one's
         relabelled, buffer = self._relabel_set()
         values, uncertainties, _ = self.critics.values(buffer.observations)
         risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
