@@ -112,7 +112,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, help="first evaluation episode's seed (default 10,000 + the run's seed)")
     parser.add_argument("--progress-window", type=int, help="default: the model's own progress_window")
-    parser.add_argument("--progress-threshold", type=float, help="default: the model's own progress_threshold")
+    parser.add_argument("--progress-threshold", type=float, help="default: the threshold in force in the model")
     parser.add_argument("--sweep", action="store_true", help="the progress signal over a grid of windows and thresholds")
     parser.add_argument("-o", "--output", help="plot the first failed episode where every signal and the human act")
     args = parser.parse_args()
@@ -125,8 +125,10 @@ def main() -> None:
         thresholds = {
             "novelty": model.uncertainty_threshold,
             "risk": risk_threshold(model, buffer),
-            "progress": args.progress_threshold or model.progress_threshold,
+            "progress": args.progress_threshold or model.steps_lost_threshold,
         }
+        if not np.isfinite(thresholds["progress"]):
+            parser.error(f"{folder}'s model has no calibrated progress threshold: give --progress-threshold")
         seed = args.seed if args.seed is not None else 10_000 + int(folder.name.rsplit("_", 1)[-1])
         played = play(model, seed, args.episodes)
         for episode in played:

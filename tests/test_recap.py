@@ -728,8 +728,7 @@ class HelpReasons(BaseCallback):
 
 @pytest.mark.parametrize("request_on", ["novelty", "risk", "either", "progress"])
 def test_request_on_asks_on_its_signal_with_its_own_threshold(request_on, tmp_path):
-    # progress: a low fixed threshold, so that the short run's young value asks at all
-    model = fast_model(intervention="requests", request_on=request_on, target_request_rate=0.1, progress_threshold=1.0)
+    model = fast_model(intervention="requests", request_on=request_on, target_request_rate=0.1)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     reasons = HelpReasons()
     model.learn(1000, callback=reasons)
@@ -737,13 +736,14 @@ def test_request_on_asks_on_its_signal_with_its_own_threshold(request_on, tmp_pa
     assert np.isfinite(model.uncertainty_threshold) == novelty_used
     assert np.isfinite(model.failure_risk_threshold) == risk_used
     assert 0.0 <= model.failure_risk_threshold <= 1.0 or not risk_used
+    assert np.isfinite(model.steps_lost_threshold) == (request_on == "progress")
     assert reasons.reasons, "no request was made"
     kinds = {reason.split(":")[0] for reason in reasons.reasons}
     signals = {"value ensemble disagrees": novelty_used, "failure risk": risk_used, "no progress": request_on == "progress"}
     allowed = {kind for kind, used in signals.items() if used}
     assert kinds <= allowed, kinds
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
-    assert "human/risk_threshold" in header and "human/risk_auroc" in header
+    assert "human/risk_threshold" in header and "human/risk_auroc" in header and "human/progress_threshold" in header
 
 
 def test_steps_lost_counts_the_robots_own_recent_steps():
@@ -764,9 +764,40 @@ def test_steps_lost_counts_the_robots_own_recent_steps():
     assert lost([28, 52])[0] == pytest.approx(0.0, abs=1e-9) and np.isnan(lost([27, 52])[1])
     np.testing.assert_allclose(lost([26, 52]), [0.0, 2.0], atol=1e-9)
     model.learn(300)
+    assert model.steps_lost_threshold == 1.0  # fixed: never recalibrated
     model._progress_history = np.zeros((1, 3))
     model.train()  # a refit of the value starts every window afresh: the old value's steps are not the new one's
     assert model._progress_history is None
+
+
+def test_stored_steps_lost_follow_the_online_rule():
+    """metrics.steps_lost_over_window over stored episodes gives what RECAP.steps_lost said step by step."""
+    model = fast_model(intervention="requests", request_on="progress", progress_window=3)
+    model.learn(400)
+    buffer = model.episode_buffer
+    generator = np.random.default_rng(0)
+    steps_to_success = generator.uniform(0, 100, buffer.n_steps)
+    robot = generator.random(buffer.n_steps) < 0.8
+    stored = metrics.steps_lost_over_window(buffer, steps_to_success, robot, 3)
+    _, position, _ = labeling.episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    model._progress_history = None
+    online = np.empty(buffer.n_steps)
+    for step in range(buffer.n_steps):
+        model._last_episode_starts, model._human_busy = np.array([position[step] == 0]), np.array([not robot[step]])
+        online[step] = model.steps_lost(np.array([-steps_to_success[step] / model.max_episode_steps]))[0]
+    np.testing.assert_allclose(stored, online, atol=1e-9)  # NaN where the other is NaN too
+    assert np.isfinite(stored).sum() > buffer.n_steps // 4
+
+
+def test_calibrated_progress_threshold_asks_at_the_target_rate():
+    model = fast_model(intervention="requests", request_on="progress", target_request_rate=0.1, n_steps=800)
+    model.learn(800)
+    buffer = model.episode_buffer
+    recent = model._recent_robot_steps()
+    values, _, _ = model.critics.values(buffer.observations)
+    lost = metrics.steps_lost_over_window(buffer, -values * model.max_episode_steps, recent, model.progress_window)
+    asking = np.nan_to_num(lost[recent], nan=-np.inf) > model.steps_lost_threshold
+    assert 0.0 < asking.mean() <= 0.1
 
 
 @pytest.mark.parametrize(("risk_threshold", "asks"), [(1.0, False), (0.0, True)])
@@ -808,6 +839,7 @@ def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
         ({"progress_threshold": float("inf")}, "progress_threshold"),
         ({"progress_threshold": True}, "progress_threshold"),
         ({"progress_threshold": "4"}, "progress_threshold"),
+        ({"request_on": "progress", "threshold_calibration": "false_negative_rate"}, "request rate only"),
     ],
 )
 def test_bad_request_arguments(kwargs, message):

@@ -101,6 +101,28 @@ def fails_within(buffer: EpisodeBuffer, k: int) -> np.ndarray:
     return ~buffer.successes[episode_of_step] & (steps_left <= k)
 
 
+def steps_lost_over_window(buffer: EpisodeBuffer, steps_to_success: np.ndarray, robot: np.ndarray, window: int) -> np.ndarray:
+    """
+    The progress signal at every stored step, as :meth:`RECAP.steps_lost` computes it online: at step t,
+    ``window - (T[t - window] - T[t])`` when steps t - window .. t are all ``robot`` steps of t's episode; NaN otherwise
+    (the window restarts at each episode and after each human step).
+
+    :param steps_to_success: the value's predicted steps-to-success T of every step's observation.
+    :param robot: per step, the robot controlled it (the human neither paused nor controlled it).
+    :param window: the window in steps, >= 1.
+    :return: shape (n_steps,).
+    """
+    _, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    robot = np.asarray(robot, dtype=bool)
+    run = np.zeros(len(robot), dtype=np.int64)  # consecutive robot steps of the episode ending at each step
+    for step in np.flatnonzero(robot):
+        run[step] = 1 + (run[step - 1] if position[step] > 0 else 0)
+    lost = np.full(len(robot), np.nan)
+    full = np.flatnonzero(run > window)
+    lost[full] = window - (steps_to_success[full - window] - steps_to_success[full])
+    return lost
+
+
 def auroc(scores: np.ndarray, positives: np.ndarray) -> float:
     """Area under the ROC curve of ``scores`` for ``positives`` (Mann-Whitney, ties counted half); NaN if one class."""
     scores, positives = np.asarray(scores, dtype=np.float64), np.asarray(positives, dtype=bool)

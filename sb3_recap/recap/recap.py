@@ -118,8 +118,9 @@ class RECAP(EpisodicAlgorithm):
     :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
     :param progress_window: ``request_on="progress"``: robot-controlled steps the progress is measured over; the
         count restarts with each episode, after each human hand-back and after each refit of the value.
-    :param progress_threshold: ``request_on="progress"``: steps lost over the window above which the robot asks
-        (fixed; > 0).
+    :param progress_threshold: ``request_on="progress"``: ``"auto"`` (recalibrated every iteration to ask on
+        ``target_request_rate`` of the robot's steps, as the other signals are; ``threshold_calibration`` must then be
+        ``"request_rate"``) or a fixed number of steps lost over the window, > 0.
     :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
         robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
         ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
@@ -199,7 +200,7 @@ class RECAP(EpisodicAlgorithm):
         threshold: float | str = "auto",
         risk_threshold: float | str = "auto",
         progress_window: int = 8,
-        progress_threshold: float = 4.0,
+        progress_threshold: float | str = "auto",
         threshold_calibration: str = "request_rate",
         target_request_rate: float = 0.02,
         target_false_negative_rate: float = 0.2,
@@ -247,10 +248,16 @@ class RECAP(EpisodicAlgorithm):
         ):
             raise ValueError(f"risk_threshold must be 'auto' or a probability in [0, 1], got {risk_threshold!r}")
         check_int("progress_window", progress_window)
-        if isinstance(progress_threshold, bool) or not (
-            isinstance(progress_threshold, (int, float)) and 0 < progress_threshold < np.inf
+        if progress_threshold != "auto" and (
+            isinstance(progress_threshold, bool)
+            or not (isinstance(progress_threshold, (int, float)) and 0 < progress_threshold < np.inf)
         ):
-            raise ValueError(f"progress_threshold must be a finite number of steps > 0, got {progress_threshold!r}")
+            raise ValueError(f"progress_threshold must be 'auto' or a finite number of steps > 0, got {progress_threshold!r}")
+        if request_on == "progress" and progress_threshold == "auto" and threshold_calibration != "request_rate":
+            raise ValueError(
+                "progress_threshold='auto' is calibrated by request rate only: use threshold_calibration='request_rate' "
+                f"or a fixed progress_threshold (got threshold_calibration={threshold_calibration!r})"
+            )
         check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
         check_fraction("target_request_rate", target_request_rate)
         check_fraction("target_false_negative_rate", target_false_negative_rate)
@@ -311,7 +318,7 @@ class RECAP(EpisodicAlgorithm):
         self.threshold = threshold
         self.risk_threshold = risk_threshold
         self.progress_window = progress_window
-        self.progress_threshold = float(progress_threshold)
+        self.progress_threshold = progress_threshold
         # the predicted steps-to-success of each env's last progress_window + 1 robot steps (NaN: none yet)
         self._progress_history: np.ndarray | None = None
         self.threshold_calibration = threshold_calibration
@@ -321,6 +328,7 @@ class RECAP(EpisodicAlgorithm):
         # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
         self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
         self.failure_risk_threshold = float("inf") if risk_threshold == "auto" else float(risk_threshold)
+        self.steps_lost_threshold = float("inf") if progress_threshold == "auto" else float(progress_threshold)
         self.demonstration_labels = demonstration_labels
         self.correction_labels = correction_labels
         self.human_weight = float(human_weight)
@@ -369,7 +377,7 @@ class RECAP(EpisodicAlgorithm):
             fired.append(("failure risk: P(fail)", risk, self.failure_risk_threshold))
         if self.request_on == "progress":
             name = f"no progress: steps lost over {self.progress_window}"
-            fired.append((name, self.steps_lost(value), self.progress_threshold))
+            fired.append((name, self.steps_lost(value), self.steps_lost_threshold))
         for index in np.flatnonzero(~self._human_busy):
             above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
             above = [entry for entry in above if entry[2] > entry[3]]
@@ -509,7 +517,7 @@ class RECAP(EpisodicAlgorithm):
         relabelled, buffer = self._relabel_set()
         values, uncertainties, _ = self.critics.values(buffer.observations)
         risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
-        self._calibrate_request_rate(buffer, uncertainties, risks)
+        self._calibrate_request_rate(buffer, uncertainties, risks, values)
         _, labels, threshold = self.compute_labels(values, self.value_targets(buffer), buffer)
         if self.iteration == 0:
             labels = np.full_like(labels, labeling_module.POSITIVE)
@@ -535,9 +543,11 @@ class RECAP(EpisodicAlgorithm):
         return self.critics.fit(observations, targets, steps, self.batch_size, self._rng)
 
     def _calibrating(self) -> bool:
-        return self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold)
+        return self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold, self.progress_threshold)
 
-    def _calibrate_request_rate(self, buffer: EpisodeBuffer, uncertainties: np.ndarray, risks: np.ndarray | None) -> None:
+    def _calibrate_request_rate(
+        self, buffer: EpisodeBuffer, uncertainties: np.ndarray, risks: np.ndarray | None, values: np.ndarray
+    ) -> None:
         """Set each ``"auto"`` theta of ``request_on`` to ask on ``target_request_rate`` of the newest robot steps."""
         if not (self._calibrating() and (self.threshold_calibration == "request_rate" or self.iteration == 0)):
             return
@@ -548,6 +558,12 @@ class RECAP(EpisodicAlgorithm):
             self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
         if self._calibrates("risk"):
             self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
+        if self._calibrates("progress"):
+            steps_to_success = -values * self.max_episode_steps
+            lost = metrics.steps_lost_over_window(buffer, steps_to_success, recent, self.progress_window)[recent]
+            # a step without a full window cannot ask: it counts as the lowest score possible
+            lost = np.nan_to_num(lost, nan=-float(self.max_episode_steps + self.progress_window + 1))
+            self.steps_lost_threshold = calibration.threshold_for_request_rate(lost, rate)
 
     def _log_training(
         self,
@@ -573,6 +589,7 @@ class RECAP(EpisodicAlgorithm):
             recent, fails_soon = self._recent_robot_steps(buffer), metrics.fails_within(buffer, self.failure_horizon)
             figures["human/threshold"] = self.uncertainty_threshold
             figures["human/risk_threshold"] = self.failure_risk_threshold
+            figures["human/progress_threshold"] = self.steps_lost_threshold
             figures["human/uncertainty_auroc"] = metrics.uncertainty_auroc(buffer, uncertainties, self.failure_horizon)
             figures["human/risk_auroc"] = metrics.uncertainty_auroc(buffer, risks, self.failure_horizon)
             figures["human/false_negative_rate"] = calibration.false_negative_rate(
@@ -599,8 +616,9 @@ class RECAP(EpisodicAlgorithm):
 
     def _calibrates(self, signal: str) -> bool:
         """Whether ``signal``'s theta is recalibrated: ``request_on`` uses it and its threshold is ``"auto"``."""
-        own = self.threshold if signal == "novelty" else self.risk_threshold
-        return self.request_on in (signal, "either") and own == "auto"
+        own = {"novelty": self.threshold, "risk": self.risk_threshold, "progress": self.progress_threshold}[signal]
+        used = self.request_on == "progress" if signal == "progress" else self.request_on in (signal, "either")
+        return used and own == "auto"
 
     def _calibrate_false_negative_rate(self) -> None:
         buffer = self.episode_buffer
