@@ -40,8 +40,9 @@ class HGDAgger(EpisodicAlgorithm):
     :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`); it has no value function and no labelling, so RECAP's
     value, labelling and request arguments do not exist here. The defaults of its fit
     (``learning_rate``, ``policy_epochs``, ``policy_reset``, ``pretrain_gradient_steps``, ``batch_size``, ``n_steps``)
-    come from a search of the same size as RECAP's (benchmarks/results/search_hg_dagger.md); ``policy_ema_decay`` stays
-    0, the last iterate, as RECAP's (benchmarks/results/policy_ema_tuning.md). The human is passive (it
+    come from a search of the same size as RECAP's (benchmarks/results/search_hg_dagger.md); ``policy_ema_decay`` is
+    0.995, the moving average of the weights over each fit: chosen on tuning seeds and confirmed on the study's seeds
+    against the last iterate, where RECAP's was not (benchmarks/results/policy_ema_tuning.md). The human is passive (it
     watches every step and takes over by its own judgement, the "human-gated" of the name) or absent (``"none"``:
     behaviour cloning of the demonstrations, refitted every iteration).
 
@@ -57,6 +58,7 @@ class HGDAgger(EpisodicAlgorithm):
     :param relabel_steps: most stored steps fitted on per iteration (see :class:`EpisodicAlgorithm`).
     :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
         fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
+        The default 0.995 is measured; RECAP's default is 0.
     :param action_chunk: future actions the actor predicts per observation.
     :param chunk_execution: ``"open_loop"`` or ``"temporal_ensemble"``.
     :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``.
@@ -94,7 +96,7 @@ class HGDAgger(EpisodicAlgorithm):
         policy_reset: bool = True,
         pretrain_gradient_steps: int = 500,
         relabel_steps: int | None = 50_000,
-        policy_ema_decay: float = 0.0,
+        policy_ema_decay: float = 0.995,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
         temporal_ensemble_decay: float = 0.01,
