@@ -27,6 +27,16 @@ FIGURES = {
 }
 
 
+def finished_records(folder: str) -> list[dict]:
+    """
+    The folder's records of runs that trained their whole budget. An interrupted ``train.py`` leaves a record of part
+    of it. The runner's ``wall_seconds`` marks a finished run, but a record whose ``env_steps`` reached the budget is
+    finished too: its runner was stopped after ``train.py`` wrote it (HG-DAgger seed 5 of the averaged fit).
+    """
+    records = load_records(folder)
+    return [record for record in records if "wall_seconds" in record or record["env_steps"] >= record["budget"]]
+
+
 def by_seed(records: list[dict]) -> dict[int, dict]:
     return {record["seed"]: record for record in records}
 
@@ -55,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--old", required=True, help="the fourth edition's records (the last-iterate fit)")
     parser.add_argument("--methods", nargs="+", default=["RECAP+both", "HG-DAgger"])
     args = parser.parse_args(argv)
-    new, old = group_records(load_records(args.new), "main"), group_records(load_records(args.old), "main")
+    new, old = group_records(finished_records(args.new), "main"), group_records(finished_records(args.old), "main")
     print("| comparison | figure | seeds | means | paired difference [95% CI] | seeds with difference > 0 |")
     print("|---|---|---|---|---|---|")
     rows = []
@@ -71,7 +81,7 @@ def main(argv: list[str] | None = None) -> None:
         if method in new and method in old:
             rows += comparison(by_seed(new[method]), by_seed(old[method]), f"{method} averaged", "last iterate")
     # the same machine and code: RECAP+both against its own ablation with the last iterate
-    same_machine = group_records(load_records(args.new), "ablation").get("policy_ema_decay=0")
+    same_machine = group_records(finished_records(args.new), "ablation").get("policy_ema_decay=0")
     if same_machine and "RECAP+both" in new:
         rows += comparison(by_seed(new["RECAP+both"]), by_seed(same_machine), "RECAP+both averaged", "policy_ema_decay=0")
     print("\n".join(rows))
