@@ -35,15 +35,16 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import numpy as np
+
 from sb3_recap.common.callbacks import LearningCurveCallback
-from sb3_recap.common.evaluation import episode_outcomes, success_rate, throughput
+from sb3_recap.common.evaluation import episode_outcomes, throughput
 from sb3_recap.common.files import atomic_path
 from sb3_recap.common.ray_vec_env import import_ray
 from sb3_recap.envs import ReachExpert
 from study.report import write_report
 from study.spec import (
     ABLATIONS,
-    GUIDANCE_METHODS,
     GUIDANCE_VALUES,
     METHODS,
     QUICK_OVERRIDES,
@@ -132,14 +133,17 @@ class StudyCallback(LearningCurveCallback):
         _, labels, _ = model.compute_labels(values, model.value_targets())
         model.save_episode_buffer(folder / "episodes.npz")
         model.save(folder / "model")
-        trained_guidance, guided = model.policy.guidance, {}
+        trained_guidance, guided, guided_throughput = model.policy.guidance, {}, {}
         for guidance in self.guidance_values:
             model.policy.guidance = guidance
             self.eval_env.seed(self.eval_seed)
-            guided[str(guidance)] = success_rate(model, self.eval_env, self.n_final_episodes)
+            outcomes = episode_outcomes(model, self.eval_env, self.n_final_episodes)
+            guided[str(guidance)] = float(np.mean(outcomes[0]))
+            guided_throughput[str(guidance)] = throughput(*outcomes)
         model.policy.guidance = trained_guidance
         return {
             "guidance_success": guided,
+            "guidance_throughput": guided_throughput,
             "labeling": model.labeling,
             "labels": label_accuracy(buffer, labels, values, smoothing=model.failure_point_smoothing),
             "uncertainty_auroc": uncertainty_auroc(buffer, uncertainties, model.failure_horizon),
@@ -182,7 +186,7 @@ def run_command(run: Run, folder: pathlib.Path, settings: Settings) -> list[str]
             "n_eval_episodes": settings.n_eval_episodes,
             "eval_seed": 10_000 + run.seed,
             "record": record,
-            "guidance_values": GUIDANCE_VALUES if run.name in GUIDANCE_METHODS else (),
+            "guidance_values": GUIDANCE_VALUES if method.algo == "recap" else (),
         }
     }
     command = [sys.executable, str(ROOT / "train.py"), "--algo", method.algo, "--env", ENV_ID]

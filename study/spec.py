@@ -84,8 +84,9 @@ ABLATIONS = {
     # requests when the value says the robot stopped gaining (window 8, threshold 4: chosen offline on tuning seeds)
     "request_on=progress": Method("recap", "recap.yml", (("request_on", "progress"),)),
 }
-# Guidance acts at inference only: these methods' trained models are evaluated again with these beta (no retraining).
-GUIDANCE_VALUES = (1.5, 2.5)
+# Guidance acts at inference only: every RECAP run's trained model (ablations and tuning runs included) is evaluated
+# again with these beta, no retraining; the report's guidance table shows these methods.
+GUIDANCE_VALUES = (1.25, 1.5, 2.0, 2.5)
 GUIDANCE_METHODS = ("RECAP+both", "RECAP+both (flow)")
 QUICK_ABLATIONS = ("n_critics=2", "failure_margin=soft")
 
