@@ -6,6 +6,9 @@ have are paired. Where the new records hold the ablation ``policy_ema_decay=0`` 
 run beside them), RECAP+both is also compared with it: the same machine and library versions.
 
     python benchmarks/averaged_fit_comparison.py --new docs/study_records_averaged_fit --old docs/study_records
+
+``--guidance BETA`` adds RECAP+both's averaged models evaluated with guidance BETA at inference (the records'
+``guidance_success``, same models and episodes) against the same models at 1 and against HG-DAgger (averaged).
 """
 
 from __future__ import annotations
@@ -41,6 +44,19 @@ def by_seed(records: list[dict]) -> dict[int, dict]:
     return {record["seed"]: record for record in records}
 
 
+def guided(records: dict[int, dict], beta: float) -> dict[int, dict]:
+    """The records as if their model had acted with guidance ``beta``: its success and throughput with that beta."""
+    key, views = str(beta), {}
+    for seed, record in records.items():
+        if key in record.get("guidance_success", {}):
+            throughput = record.get("guidance_throughput", {}).get(key)
+            view = {**record, "success": record["guidance_success"][key]}
+            # older records lack the guided throughput: a NaN drops those figures from the comparison, not the seed
+            nan = {"mean_success_length": float("nan"), "successes_per_1000_steps": float("nan")}
+            views[seed] = {**view, "throughput": throughput or nan}
+    return views
+
+
 def comparison(left: dict[int, dict], right: dict[int, dict], left_name: str, right_name: str) -> list[str]:
     """Markdown rows: each figure's paired difference left - right over the seeds both have."""
     seeds = sorted(set(left) & set(right))
@@ -64,6 +80,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--new", required=True, help="records of the runs with the averaged fit")
     parser.add_argument("--old", required=True, help="the fourth edition's records (the last-iterate fit)")
     parser.add_argument("--methods", nargs="+", default=["RECAP+both", "HG-DAgger"])
+    parser.add_argument("--guidance", type=float, help="also RECAP+both's averaged models acting with this beta")
     args = parser.parse_args(argv)
     new, old = group_records(finished_records(args.new), "main"), group_records(finished_records(args.old), "main")
     print("| comparison | figure | seeds | means | paired difference [95% CI] | seeds with difference > 0 |")
@@ -77,6 +94,12 @@ def main(argv: list[str] | None = None) -> None:
         old_first = {seed: record for seed, record in by_seed(old[first]).items() if seed in paired}
         old_second = {seed: record for seed, record in by_seed(old[second]).items() if seed in paired}
         rows += comparison(old_first, old_second, f"{first} (last iterate)", f"{second} (last iterate)")
+        # each algorithm with the fit it ships with: RECAP's last iterate against HG-DAgger's average
+        rows += comparison(old_first, by_seed(new[second]), f"{first} (last iterate)", f"{second} (averaged)")
+        if args.guidance is not None:
+            beta = f"{first} (averaged, guidance {args.guidance:g})"
+            rows += comparison(guided(by_seed(new[first]), args.guidance), by_seed(new[first]), beta, "guidance 1")
+            rows += comparison(guided(by_seed(new[first]), args.guidance), by_seed(new[second]), beta, f"{second} (averaged)")
     for method in args.methods:
         if method in new and method in old:
             rows += comparison(by_seed(new[method]), by_seed(old[method]), f"{method} averaged", "last iterate")
