@@ -100,6 +100,9 @@ def main(argv: list[str] | None = None) -> None:
             beta = f"{first} (averaged, guidance {args.guidance:g})"
             rows += comparison(guided(by_seed(new[first]), args.guidance), by_seed(new[first]), beta, "guidance 1")
             rows += comparison(guided(by_seed(new[first]), args.guidance), by_seed(new[second]), beta, f"{second} (averaged)")
+            rows += comparison(
+                guided(by_seed(new[first]), args.guidance), by_seed(old[first]), beta, f"{first} (last iterate)"
+            )
     for method in args.methods:
         if method in new and method in old:
             rows += comparison(by_seed(new[method]), by_seed(old[method]), f"{method} averaged", "last iterate")
