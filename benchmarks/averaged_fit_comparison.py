@@ -58,13 +58,16 @@ def guided(records: dict[int, dict], beta: float) -> dict[int, dict]:
 
 
 def comparison(left: dict[int, dict], right: dict[int, dict], left_name: str, right_name: str) -> list[str]:
-    """Markdown rows: each figure's paired difference left - right over the seeds both have."""
-    seeds = sorted(set(left) & set(right))
+    """
+    Markdown rows: each figure's paired difference left - right over the seeds both have where both sides have
+    the figure (older records lack the guided throughput, and a run with no success has no success length).
+    """
     rows = []
     for figure, read in FIGURES.items():
-        differences = [read(left[seed]) - read(right[seed]) for seed in seeds]
-        if len(differences) == 0 or not np.all(np.isfinite(differences)):
+        seeds = [seed for seed in sorted(set(left) & set(right)) if np.isfinite(read(left[seed]) - read(right[seed]))]
+        if not seeds:
             continue
+        differences = [read(left[seed]) - read(right[seed]) for seed in seeds]
         mean, low, high = paired_difference(differences)
         wins = sum(difference > 0 for difference in differences)
         rows.append(
@@ -81,8 +84,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--old", required=True, help="the fourth edition's records (the last-iterate fit)")
     parser.add_argument("--methods", nargs="+", default=["RECAP+both", "HG-DAgger"])
     parser.add_argument("--guidance", type=float, help="also RECAP+both's averaged models acting with this beta")
+    parser.add_argument("--seeds", type=int, nargs="+", help="only these seeds (default: every seed both sides have)")
     args = parser.parse_args(argv)
-    new, old = group_records(finished_records(args.new), "main"), group_records(finished_records(args.old), "main")
+    kept_new, kept_old = (
+        [record for record in finished_records(folder) if not args.seeds or record["seed"] in args.seeds]
+        for folder in (args.new, args.old)
+    )
+    new, old = group_records(kept_new, "main"), group_records(kept_old, "main")
     print("| comparison | figure | seeds | means | paired difference [95% CI] | seeds with difference > 0 |")
     print("|---|---|---|---|---|---|")
     rows = []
@@ -91,8 +99,8 @@ def main(argv: list[str] | None = None) -> None:
         rows += comparison(by_seed(new[first]), by_seed(new[second]), f"{first} (averaged)", f"{second} (averaged)")
         # the last-iterate pair on the same seeds as the averaged one, so that both rows see the same episodes
         paired = set(by_seed(new[first])) & set(by_seed(new[second]))
-        old_first = {seed: record for seed, record in by_seed(old[first]).items() if seed in paired}
-        old_second = {seed: record for seed, record in by_seed(old[second]).items() if seed in paired}
+        old_first = {seed: record for seed, record in by_seed(old.get(first, [])).items() if seed in paired}
+        old_second = {seed: record for seed, record in by_seed(old.get(second, [])).items() if seed in paired}
         rows += comparison(old_first, old_second, f"{first} (last iterate)", f"{second} (last iterate)")
         # each algorithm with the fit it ships with: RECAP's last iterate against HG-DAgger's average
         rows += comparison(old_first, by_seed(new[second]), f"{first} (last iterate)", f"{second} (averaged)")
@@ -107,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
         if method in new and method in old:
             rows += comparison(by_seed(new[method]), by_seed(old[method]), f"{method} averaged", "last iterate")
     # the same machine and code: RECAP+both against its own ablation with the last iterate
-    same_machine = group_records(finished_records(args.new), "ablation").get("policy_ema_decay=0")
+    same_machine = group_records(kept_new, "ablation").get("policy_ema_decay=0")
     if same_machine and "RECAP+both" in new:
         rows += comparison(by_seed(new["RECAP+both"]), by_seed(same_machine), "RECAP+both averaged", "policy_ema_decay=0")
     print("\n".join(rows))
