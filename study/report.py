@@ -188,9 +188,11 @@ def markdown_table(columns: tuple[str, ...], rows: list[list[str]]) -> str:
 
 
 def guidance_rows(records: list[dict[str, Any]]) -> list[list[str]]:
-    """Success of the same trained models with each guidance weight at inference (1: as trained)."""
+    """Success of the same trained models with each guidance weight at inference (first: the β they were run with)."""
     weights = sorted({float(beta) for record in records for beta in record.get("guidance_success", {})})
-    rows = [["1 (trained)", str(len(records)), format_cell("Success", [record["success"] for record in records])]]
+    deployed = sorted({float(record.get("deployed_guidance", 1.0)) for record in records})  # records before it: 1
+    label = f"{'/'.join(f'{beta:g}' for beta in deployed)} (as run)"
+    rows = [[label, str(len(records)), format_cell("Success", [record["success"] for record in records])]]
     for beta in weights:
         values = [record["guidance_success"].get(str(beta)) for record in records]
         rows.append([f"{beta:g}", str(sum(value is not None for value in values)), format_cell("Success", values)])
@@ -688,7 +690,7 @@ def write_report(
         rows = [[name, *row] for name in guided for row in guidance_rows(main[name])]
         lines += [
             f"Guidance β acts at inference only, so the trained models of {', '.join(guided)} (every seed) are",
-            "evaluated again with β > 1 on the same evaluation episodes:",
+            "evaluated again with other β on the same evaluation episodes:",
             "",
             markdown_table(("Method", "Guidance β", "Seeds", "Success"), rows),
             "",

@@ -142,6 +142,7 @@ class StudyCallback(LearningCurveCallback):
             guided_throughput[str(guidance)] = throughput(*outcomes)
         model.policy.guidance = trained_guidance
         return {
+            "deployed_guidance": trained_guidance,
             "guidance_success": guided,
             "guidance_throughput": guided_throughput,
             "labeling": model.labeling,

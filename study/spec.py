@@ -86,7 +86,7 @@ ABLATIONS = {
 }
 # Guidance acts at inference only: every RECAP run's trained model (ablations and tuning runs included) is evaluated
 # again with these beta, no retraining; the report's guidance table shows these methods.
-GUIDANCE_VALUES = (1.25, 1.5, 2.0, 2.5)
+GUIDANCE_VALUES = (1.0, 1.25, 1.5, 2.0, 2.5)
 GUIDANCE_METHODS = ("RECAP+both", "RECAP+both (flow)")
 QUICK_ABLATIONS = ("n_critics=2", "failure_margin=soft")
 

@@ -318,6 +318,36 @@ def test_predict_single_and_batched(shared):
     assert np.all(np.abs(stochastic) <= 1.0) and np.ptp(stochastic, axis=0).max() > 0
 
 
+@pytest.mark.parametrize("guidance, collection_guidance, collected_with", [(2.0, 1.0, 1.0), (2.0, None, 2.0), (1.0, 1.5, 1.5)])
+def test_collection_acts_with_collection_guidance_and_predict_with_guidance(
+    guidance, collection_guidance, collected_with, tmp_path, monkeypatch
+):
+    model = fast_model(guidance=guidance, collection_guidance=collection_guidance, n_iterations=2)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    collected, predicted = [], []
+    forward = type(model.policy).forward
+
+    def spy_forward(policy, obs, deterministic=False):
+        collected.append(policy.guidance)
+        return forward(policy, obs, deterministic)
+
+    monkeypatch.setattr(type(model.policy), "forward", spy_forward)
+    observation = gym.make("RecapReach-v0").reset(seed=0)[0]
+
+    class PredictEveryStep(BaseCallback):  # a callback's evaluation between collection steps sees the deployed policy
+        def _on_step(self) -> bool:
+            predicted.append(self.model.policy.guidance)
+            self.model.predict(observation, deterministic=True)
+            return True
+
+    model.learn(400, callback=PredictEveryStep())
+    assert collected and set(collected) == {collected_with}
+    assert predicted and set(predicted) == {guidance} and model.policy.guidance == guidance
+    model.save(tmp_path / "recap")
+    loaded = RECAP.load(tmp_path / "recap", expert=ReachExpert())
+    assert loaded.policy.guidance == guidance and loaded.collection_guidance == collection_guidance
+
+
 def test_save_load_identical_actions_and_values(shared, tmp_path):
     trained = shared
     observations = np.stack([gym.make("RecapReach-v0").reset(seed=seed)[0] for seed in range(8)])
@@ -552,6 +582,8 @@ class DictObservations(gym.Env):
         ({"positive_fraction": float("nan")}, "positive_fraction"),
         ({"indicator_dropout": 1.0}, "indicator_dropout"),
         ({"guidance": 0.5}, "guidance"),
+        ({"collection_guidance": 0.5}, "guidance"),
+        ({"collection_guidance": float("nan")}, "guidance"),
         ({"labeling": "by_vibes"}, "labeling"),
         ({"intervention": "telepathy"}, "intervention"),
         ({"n_steps": 0}, "n_steps"),

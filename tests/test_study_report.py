@@ -90,7 +90,9 @@ def test_guidance_rows():
         record("RECAP+both", 1, 0.7, guidance={"1.5": 0.8}),
     ]
     rows = report.guidance_rows(runs)
-    assert rows == [["1 (trained)", "2", "0.60 ± 0.10"], ["1.5", "2", "0.70 ± 0.10"], ["2.5", "1", "0.20"]]
+    assert rows == [["1 (as run)", "2", "0.60 ± 0.10"], ["1.5", "2", "0.70 ± 0.10"], ["2.5", "1", "0.20"]]
+    runs = [{**run, "deployed_guidance": 1.5} for run in runs]
+    assert report.guidance_rows(runs)[0] == ["1.5 (as run)", "2", "0.60 ± 0.10"]
 
 
 def test_paired_difference_interval():

@@ -73,7 +73,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param policy_ema_decay: decay in [0, 1) of an exponential moving average of the policy's weights over each fit
         (warmed up as ``min(decay, (1 + t) / (10 + t))`` at minibatch t); the average is the fitted policy, so the
         policy does not depend on where the last minibatches happened to leave it. 0: the last iterate.
-    :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
+    :param guidance: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
+        conditioning).
+    :param collection_guidance: beta >= 1 the robot acts with while collecting its episodes in ``learn``; None: the
+        same as ``guidance``.
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
         past the end or a pause); the step's label applies to the chunk.
@@ -120,6 +123,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         indicator_dropout: float,
         policy_ema_decay: float,
         guidance: float,
+        collection_guidance: float | None,
         action_chunk: int,
         chunk_execution: str,
         temporal_ensemble_decay: float,
@@ -158,6 +162,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
             raise ValueError(f"policy_ema_decay must be a number in [0, 1), got {policy_ema_decay!r}")
         check_fraction("policy_ema_decay", policy_ema_decay, low_open=False)
         check_guidance(guidance)
+        if collection_guidance is not None:
+            check_guidance(collection_guidance)
         check_int("action_chunk", action_chunk)
         check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
         if not (np.isfinite(temporal_ensemble_decay) and temporal_ensemble_decay >= 0):
@@ -204,6 +210,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.indicator_dropout = indicator_dropout
         self.policy_ema_decay = float(policy_ema_decay)
         self.guidance = float(guidance)
+        self.collection_guidance = None if collection_guidance is None else float(collection_guidance)
         self.action_chunk = action_chunk
         self.chunk_execution = chunk_execution
         self.temporal_ensemble_decay = float(temporal_ensemble_decay)
@@ -494,11 +501,17 @@ class EpisodicAlgorithm(BaseAlgorithm):
             else:
                 # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
                 observation_tensor = th.as_tensor(observations, dtype=th.float32, device=self.device)
-                if self.action_chunk == 1:
-                    with th.no_grad():
-                        actions = self.policy(observation_tensor).cpu().numpy()
-                else:
-                    actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
+                deployed_guidance = self.policy.guidance
+                if self.collection_guidance is not None:
+                    self.policy.guidance = self.collection_guidance
+                try:
+                    if self.action_chunk == 1:
+                        with th.no_grad():
+                            actions = self.policy(observation_tensor).cpu().numpy()
+                    else:
+                        actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
+                finally:  # predict() between steps (a callback's evaluation) acts as deployed
+                    self.policy.guidance = deployed_guidance
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
                 self._before_env_step(env, observations)
             # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)

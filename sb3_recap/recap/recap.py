@@ -41,8 +41,9 @@ class RECAP(EpisodicAlgorithm):
     The defaults of the policy fit and the labelling (``learning_rate``, ``policy_epochs``, ``policy_reset``,
     ``pretrain_gradient_steps``, ``advantage_n_steps``, ``positive_fraction``, ``indicator_dropout``) come from an
     rl_zoo3 ``-optimize`` search on RecapReach-v0 (tuning seeds 1000/1001; benchmarks/results/search_recap.md).
-    ``policy_ema_decay`` stays 0 (the last iterate): 0.99 won on tuning seeds but was not confirmed on the study's
-    seeds (benchmarks/results/policy_ema_tuning.md).
+    ``policy_ema_decay`` (0.99) and the deployed ``guidance`` (1.5, with ``collection_guidance`` 1: the robot collects
+    with plain conditioning) were chosen on seeds 1000-1003 and 0-9 and confirmed on seeds 100-105
+    (benchmarks/results/deployment_guidance.md).
 
     Each iteration collects ``n_steps`` env steps with the policy conditioned on "positive" (a human expert may take
     over, see ``intervention``), fits an ensemble of distributional value functions of the normalised step-count
@@ -78,7 +79,9 @@ class RECAP(EpisodicAlgorithm):
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
     :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
         fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
-    :param guidance: classifier-free guidance weight beta >= 1 at inference (1: plain conditioning).
+    :param guidance: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
+        conditioning).
+    :param collection_guidance: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance``.
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
         past the end or a pause); the step's label and advantage apply to the chunk.
@@ -180,8 +183,9 @@ class RECAP(EpisodicAlgorithm):
         critic_net_arch: list[int] | None = None,
         positive_fraction: float = 0.4,
         indicator_dropout: float = 0.2,
-        policy_ema_decay: float = 0.0,
-        guidance: float = 1.0,
+        policy_ema_decay: float = 0.99,
+        guidance: float = 1.5,
+        collection_guidance: float | None = 1.0,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
         temporal_ensemble_decay: float = 0.01,
@@ -282,6 +286,7 @@ class RECAP(EpisodicAlgorithm):
             indicator_dropout=indicator_dropout,
             policy_ema_decay=policy_ema_decay,
             guidance=guidance,
+            collection_guidance=collection_guidance,
             action_chunk=action_chunk,
             chunk_execution=chunk_execution,
             temporal_ensemble_decay=temporal_ensemble_decay,
