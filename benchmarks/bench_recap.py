@@ -38,6 +38,8 @@ FIRST_STUDY_SETTINGS = dict(
     advantage_n_steps=None,
     positive_fraction=0.3,
     indicator_dropout=0.3,
+    policy_ema_decay=0.0,  # the last iterate, and plain conditioning: the defaults then
+    guidance=1.0,
 )
 
 
