@@ -1,6 +1,8 @@
 """RECAP as an SB3 algorithm (sb3_recap/recap/recap.py): runs, save/load conformance, VecEnvs, bad input."""
 
 import inspect
+import json
+import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -346,6 +348,23 @@ def test_collection_acts_with_collection_guidance_and_predict_with_guidance(
     model.save(tmp_path / "recap")
     loaded = RECAP.load(tmp_path / "recap", expert=ReachExpert())
     assert loaded.policy.guidance == guidance and loaded.collection_guidance == collection_guidance
+
+
+@pytest.mark.parametrize("guidance", [1.0, 2.0])
+def test_a_zip_saved_before_collection_guidance_collects_with_guidance(guidance, tmp_path):
+    model = fast_model(guidance=guidance)
+    model.save(tmp_path / "new")
+    with zipfile.ZipFile(tmp_path / "new.zip") as archive:
+        parts = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(parts["data"])
+    del data["collection_guidance"]
+    with zipfile.ZipFile(tmp_path / "old.zip", "w") as archive:
+        for name, content in {**parts, "data": json.dumps(data).encode()}.items():
+            archive.writestr(name, content)
+    assert RECAP.load(tmp_path / "new", expert=ReachExpert()).collection_guidance == 1.0
+    old = RECAP.load(tmp_path / "old", expert=ReachExpert())
+    assert old.collection_guidance is None and old.policy.guidance == guidance
+    assert RECAP.load(tmp_path / "old", expert=ReachExpert(), collection_guidance=1.25).collection_guidance == 1.25
 
 
 def test_save_load_identical_actions_and_values(shared, tmp_path):

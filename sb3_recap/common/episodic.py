@@ -415,9 +415,15 @@ class EpisodicAlgorithm(BaseAlgorithm):
             found = next((candidate for candidate in candidates if candidate.is_file()), None)
             if found is None:
                 raise FileNotFoundError(f"no saved {cls.__name__} model at {path} (nor {path}.zip)")
-            _check_saved_model(found, cls.__name__, cls.saved_parts)
+            saved = _check_saved_model(found, cls.__name__, cls.saved_parts)
             path = found
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        else:
+            saved = None
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if saved is not None and "collection_guidance" not in saved and "collection_guidance" not in kwargs:
+            # saved before the argument existed, when the robot collected with ``guidance``: keep doing so
+            model.collection_guidance = None
+        return model
 
     # -- acting ---------------------------------------------------------------------------------------------------
 
@@ -881,8 +887,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         )
 
 
-def _check_saved_model(path: pathlib.Path, algorithm: str, parts: tuple[str, ...]) -> None:
-    """Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model with ``parts``."""
+def _check_saved_model(path: pathlib.Path, algorithm: str, parts: tuple[str, ...]) -> set[str]:
+    """
+    Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model with ``parts``.
+    Returns the names of the saved attributes.
+    """
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
@@ -896,6 +905,7 @@ def _check_saved_model(path: pathlib.Path, algorithm: str, parts: tuple[str, ...
             f"{path} is not a {algorithm} model: it has no {sorted(set(parts) - names)} "
             f"(its policy comes from {saved_by}); load it with its own algorithm"
         )
+    return set(data) if isinstance(data, dict) else set()
 
 
 def _dead_worker_error(env: VecEnv, error: Exception, buffer: EpisodeBuffer | None) -> RuntimeError | None:

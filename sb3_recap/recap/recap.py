@@ -81,7 +81,8 @@ class RECAP(EpisodicAlgorithm):
         fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
     :param guidance: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
         conditioning).
-    :param collection_guidance: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance``.
+    :param collection_guidance: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance``
+        (what a model saved before this argument existed loads with).
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
         past the end or a pause); the step's label and advantage apply to the chunk.
