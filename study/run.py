@@ -27,6 +27,7 @@ import importlib
 import json
 import os
 import pathlib
+import platform
 import shlex
 import shutil
 import subprocess
@@ -238,9 +239,33 @@ def execute(run: Run, study_folder: pathlib.Path, settings: Settings) -> tuple[R
         raise RuntimeError(f"{run.name} seed {run.seed} failed (exit {result.returncode}); see {folder / 'train.log'}")
     record = json.loads((folder / "record.json").read_text())
     record["command"] = command
+    record["machine"], record["commit"] = machine_name(), source_commit()
     record["wall_seconds"] = round(time.perf_counter() - started, 1)
     write_json_atomically(folder / "record.json", record)
     return run, f"{time.perf_counter() - started:.0f} s, success {record['success']:.2f}"
+
+
+def machine_name() -> str:
+    """The CPU this run trained on (its model name where Linux says it), so that records from two machines are told apart."""
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()}, {os.cpu_count()} CPUs"
+    except OSError:
+        pass
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs"
+
+
+def source_commit() -> str | None:
+    """The checkout's git commit, with ``+changes`` when it has uncommitted ones; None outside a git checkout."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit.stdout.strip() + ("+changes" if changed.stdout.strip() else "")
 
 
 def run_study(

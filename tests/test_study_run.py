@@ -44,6 +44,9 @@ def test_every_planned_run_left_a_record(quick_study):
         else:
             assert record["env_steps"] >= settings.budget
         assert record["command"][1].endswith("train.py")  # every run went through the zoo
+        assert record["machine"].endswith(" CPUs") and (
+            record["commit"] is None or re.fullmatch(r"[0-9a-f]{40}(\+changes)?", record["commit"])
+        )
         assert 0.0 <= record["success"] <= 1.0
         steps = [point[0] for point in record["curve"]]
         assert steps == sorted(steps) and all(point[1] <= point[0] for point in record["curve"])
