@@ -7,7 +7,11 @@ ensemble), ``bc`` (every step positive), ``n<N>`` (RECAP with N-step advantages 
 ranked too) and ``oracle`` (the top ``--positive-fraction`` of steps by how much the step brought the hand closer,
 an oracle RECAP never sees). Also prints how well each advantage tracks that oracle progress (Pearson r).
 
+``--weight-within RADIUS WEIGHT`` also fits each labelling with the steps taken within RADIUS metres of the target
+(an oracle distance RECAP never sees) weighted WEIGHT in the loss: whether the final approach is short of data.
+
     python benchmarks/offline_refit.py logs/study/main/RECAP_both/seed_0 --seed 0 --gradient-steps 6500
+    python benchmarks/offline_refit.py logs/study/main/RECAP/seed_0 --seed 0 --only hg_dagger --weight-within 0.12 4
 """
 
 from __future__ import annotations
@@ -88,7 +92,10 @@ def main(argv: list[str] | None = None) -> None:
         help="fit the run's value ensemble this many more minibatch steps on the whole buffer before labelling",
     )
     parser.add_argument("--fresh-critics", action="store_true", help="refit the value ensemble from fresh weights")
+    parser.add_argument("--weight-within", type=float, nargs=2, metavar=("RADIUS", "WEIGHT"), help="also weighted fits")
     args = parser.parse_args(argv)
+    if args.weight_within is not None and not (args.weight_within[0] > 0 and args.weight_within[1] >= 0):
+        parser.error(f"--weight-within needs a radius > 0 (metres) and a weight >= 0, got {args.weight_within}")
     th.set_num_threads(1)
     run = pathlib.Path(args.run)
     model = RECAP.load(run / "model.zip")
@@ -100,12 +107,20 @@ def main(argv: list[str] | None = None) -> None:
         model.set_random_seed(args.seed)
         loss = model._fit_critics(args.critic_steps)
         print(f"value ensemble fitted {args.critic_steps} more steps (fresh: {args.fresh_critics}), loss {loss:.4f}")
-    for name, labels in labellings(model, buffer, args.positive_fraction, args.n_steps).items():
-        if args.only and name not in args.only:
-            continue
+    weightings: dict[str, np.ndarray | None] = {"": None}
+    if args.weight_within is not None:
+        radius, weight = args.weight_within
+        weightings[f" x{weight:g} within {radius:g} m"] = np.where(distances_before(buffer) < radius, weight, 1.0)
+    fits = [
+        (name + suffix, labels, weights)
+        for name, labels in labellings(model, buffer, args.positive_fraction, args.n_steps).items()
+        if not args.only or name in args.only
+        for suffix, weights in weightings.items()
+    ]
+    for name, labels, weights in fits:
         started = time.perf_counter()
         fresh = RECAP("MlpPolicy", model.env or "RecapReach-v0", seed=args.seed, intervention="none", expert=None)
-        fresh.fit_policy(labels, buffer, gradient_steps=args.gradient_steps)
+        fresh.fit_policy(labels, buffer, weights=weights, gradient_steps=args.gradient_steps)
         figures = throughput(*evaluate_outcomes(fresh, "RecapReach-v0", args.eval_episodes, 10_000 + args.seed))
         row = {
             "run": str(run),
@@ -116,7 +131,7 @@ def main(argv: list[str] | None = None) -> None:
             **figures,
         }
         print(
-            f"{name:10s} success {figures['success_rate']:.2f}  success length {figures['mean_success_length']:5.1f}  "
+            f"{name:24s} success {figures['success_rate']:.2f}  success length {figures['mean_success_length']:5.1f}  "
             f"successes/1k {figures['successes_per_1000_steps']:5.1f}  positive {row['positive']:.2f}  "
             f"({time.perf_counter() - started:.0f} s)",
             flush=True,

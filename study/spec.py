@@ -83,6 +83,10 @@ ABLATIONS = {
     "policy_ema_decay=0.99": Method("recap", "recap.yml", (("policy_ema_decay", 0.99),)),
     # requests when the value says the robot stopped gaining (window 8, threshold 4: chosen offline on tuning seeds)
     "request_on=progress": Method("recap", "recap.yml", (("request_on", "progress"),)),
+    # a 4x longer last fit (80 epochs: about the offline refits' 6,500 minibatches at 20k steps), and the same 4x for
+    # the peer's 40 epochs, so that both get the same procedure (benchmarks/results/deployment_guidance.md)
+    "final_policy_epochs=80": Method("recap", "recap.yml", (("final_policy_epochs", 80.0),)),
+    "HG-DAgger, final_policy_epochs=160": Method("hg_dagger", "hg_dagger.yml", (("final_policy_epochs", 160.0),), minutes=1.5),
 }
 # Guidance acts at inference only: every RECAP run's trained model (ablations and tuning runs included) is evaluated
 # again with these beta, no retraining; the report's guidance table shows these methods.

@@ -250,6 +250,35 @@ def test_policy_epochs_grow_the_fit_with_the_data(tmp_path):
     assert increments[0] == 20 and np.all(np.diff(increments[1:]) > 0)
 
 
+@pytest.mark.parametrize("algorithm", ["recap", "hg_dagger"])
+@pytest.mark.parametrize("final_epochs", [None, 6.0])
+def test_final_policy_epochs_set_only_the_last_fit_of_learn(algorithm, final_epochs, monkeypatch):
+    settings = dict(policy_epochs=1.0, final_policy_epochs=final_epochs, n_demo_episodes=2)
+    if algorithm == "recap":
+        model = fast_model(**settings)
+    else:
+        peer = {key: value for key, value in FAST.items() if "critic" not in key}
+        model = HGDAgger("MlpPolicy", "RecapReach-v0", **{**peer, "expert": ReachExpert(noise=0.5, seed=0), **settings})
+    fits = []
+    fit_policy = type(model).fit_policy
+
+    def spy_fit_policy(self, labels, buffer=None, weights=None, gradient_steps=None):
+        drawn = np.asarray(labels) != labeling.DISCARDED
+        usable = int((drawn & (weights > 0) if weights is not None else drawn).sum())
+        if gradient_steps is None:  # an iteration's fit (the pre-training passes its own count)
+            fits.append((self.policy_fit_steps(usable), usable))
+        return fit_policy(self, labels, buffer, weights, gradient_steps)
+
+    monkeypatch.setattr(type(model), "fit_policy", spy_fit_policy)
+    model.learn(700)  # demonstrations, then iterations of 200 steps: the last collects what is left
+    iterations = [(steps, usable) for steps, usable in fits if usable]
+    assert len(iterations) >= 2
+    assert all(steps == int(np.ceil(usable / model.batch_size)) for steps, usable in iterations[:-1])
+    steps, usable = iterations[-1]
+    assert steps == int(np.ceil((final_epochs or 1.0) * usable / model.batch_size))
+    assert not model._final_fit and model.policy_fit_steps(640) == 10  # one epoch again after learn
+
+
 def test_policy_reset_refits_from_fresh_weights(monkeypatch):
     model = fast_model(policy_reset=True, n_iterations=0)
     model.learn(10_000)  # demonstrations and pre-training only
@@ -614,6 +643,8 @@ class DictObservations(gym.Env):
         ({"policy_epochs": 0}, "policy_epochs"),
         ({"policy_epochs": float("inf")}, "policy_epochs"),
         ({"policy_epochs": "10"}, "policy_epochs"),
+        ({"final_policy_epochs": 0}, "final_policy_epochs"),
+        ({"final_policy_epochs": float("nan")}, "final_policy_epochs"),
         ({"policy_reset": "yes"}, "policy_reset"),
         ({"n_iterations": -1}, "n_iterations"),
         ({"n_iterations": 1.5}, "n_iterations"),

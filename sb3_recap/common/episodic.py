@@ -63,6 +63,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
     :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
         grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
+    :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in :meth:`learn`, the policy that
+        ``learn`` returns (the fits before it only collect); None: the same as every iteration.
     :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) instead of
         continuing the last iteration's fit; the pre-trained policy collects the first iteration only.
     :param relabel_steps: most stored steps labelled (and fitted on) per iteration, so an iteration costs the same
@@ -117,6 +119,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         batch_size: int,
         policy_gradient_steps: int,
         policy_epochs: float | None,
+        final_policy_epochs: float | None,
         policy_reset: bool,
         relabel_steps: int | None,
         pretrain_gradient_steps: int,
@@ -144,13 +147,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         check_int("n_steps", n_steps)
         check_int("batch_size", batch_size)
         check_int("policy_gradient_steps", policy_gradient_steps, minimum=0)
-        if policy_epochs is not None and not (
-            isinstance(policy_epochs, (int, float))
-            and not isinstance(policy_epochs, bool)
-            and np.isfinite(policy_epochs)
-            and policy_epochs > 0
-        ):
-            raise ValueError(f"policy_epochs must be None or a finite number > 0, got {policy_epochs!r}")
+        for name, epochs in (("policy_epochs", policy_epochs), ("final_policy_epochs", final_policy_epochs)):
+            if epochs is not None and not (
+                isinstance(epochs, (int, float)) and not isinstance(epochs, bool) and np.isfinite(epochs) and epochs > 0
+            ):
+                raise ValueError(f"{name} must be None or a finite number > 0, got {epochs!r}")
         check_int("pretrain_gradient_steps", pretrain_gradient_steps, minimum=0)
         if relabel_steps is not None:
             check_int("relabel_steps", relabel_steps)
@@ -204,6 +205,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.batch_size = batch_size
         self.policy_gradient_steps = policy_gradient_steps
         self.policy_epochs = policy_epochs
+        self.final_policy_epochs = final_policy_epochs
+        self._final_fit = False  # True during the last iteration's train() in learn()
         self.policy_reset = bool(policy_reset)
         self.relabel_steps = relabel_steps
         self.pretrain_gradient_steps = pretrain_gradient_steps
@@ -337,6 +340,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             "last_relabelled",
             "_human_busy",
             "_chunk_state",
+            "_final_fit",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -634,11 +638,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
     def policy_fit_steps(self, n_usable: int) -> int:
         """
         Minibatch steps of one policy fit on ``n_usable`` labelled steps: ``policy_gradient_steps``, or with
-        ``policy_epochs`` that many passes over them (at least one minibatch), so the fit grows with the data.
+        ``policy_epochs`` that many passes over them (at least one minibatch), so the fit grows with the data. The last
+        iteration of :meth:`learn` passes ``final_policy_epochs`` times over them where that is set.
         """
-        if self.policy_epochs is None:
+        epochs = self.final_policy_epochs if self._final_fit and self.final_policy_epochs is not None else self.policy_epochs
+        if epochs is None:
             return self.policy_gradient_steps
-        return max(1, int(np.ceil(self.policy_epochs * n_usable / self.batch_size)))
+        return max(1, int(np.ceil(epochs * n_usable / self.batch_size)))
 
     def fit_policy(
         self,
@@ -872,7 +878,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             self._log_collection()
             if self.episode_buffer.n_steps > 0:
-                self.train()
+                last = self.num_timesteps >= total_timesteps or self.iteration == self.n_iterations
+                self._final_fit = last
+                try:
+                    self.train()
+                finally:
+                    self._final_fit = False
             if log_interval > 0 and self.iteration % log_interval == 0:
                 self.dump_logs()
         callback.on_training_end()

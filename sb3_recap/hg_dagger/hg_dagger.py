@@ -53,6 +53,8 @@ class HGDAgger(EpisodicAlgorithm):
     :param batch_size: minibatch size of the policy fit.
     :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
     :param policy_epochs: passes over the human's steps per iteration instead of a fixed step count.
+    :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in ``learn``, the policy ``learn``
+        returns; None: the same as every iteration.
     :param policy_reset: fit each iteration's policy from freshly initialised weights.
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
     :param relabel_steps: most stored steps fitted on per iteration (see :class:`EpisodicAlgorithm`).
@@ -93,6 +95,7 @@ class HGDAgger(EpisodicAlgorithm):
         batch_size: int = 256,
         policy_gradient_steps: int = 500,
         policy_epochs: float | None = 40.0,
+        final_policy_epochs: float | None = None,
         policy_reset: bool = True,
         pretrain_gradient_steps: int = 500,
         relabel_steps: int | None = 50_000,
@@ -130,6 +133,7 @@ class HGDAgger(EpisodicAlgorithm):
             batch_size=batch_size,
             policy_gradient_steps=policy_gradient_steps,
             policy_epochs=policy_epochs,
+            final_policy_epochs=final_policy_epochs,
             policy_reset=policy_reset,
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,

@@ -63,6 +63,8 @@ class RECAP(EpisodicAlgorithm):
     :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
     :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
         grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
+    :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in ``learn``, the policy ``learn``
+        returns; None: the same as every iteration.
     :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) on all its
         labelled steps (the demonstrations included) instead of continuing the last iteration's fit; the
         pre-trained policy collects the first iteration only.
@@ -175,6 +177,7 @@ class RECAP(EpisodicAlgorithm):
         batch_size: int = 256,
         policy_gradient_steps: int = 500,
         policy_epochs: float | None = 20.0,
+        final_policy_epochs: float | None = None,
         policy_reset: bool = True,
         critic_gradient_steps: int = 300,
         relabel_steps: int | None = 50_000,
@@ -281,6 +284,7 @@ class RECAP(EpisodicAlgorithm):
             batch_size=batch_size,
             policy_gradient_steps=policy_gradient_steps,
             policy_epochs=policy_epochs,
+            final_policy_epochs=final_policy_epochs,
             policy_reset=policy_reset,
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
