@@ -675,9 +675,9 @@ def write_report(
         lines += [
             "## Ablations",
             "",
-            "One change each to RECAP+both (`zoo_configs/recap.yml`: n_critics 5, positive_fraction 0.3, value on all",
-            "data, hard margin, guidance 1); the base rows are RECAP+both of the main table, all seeds and the ablation",
-            "seeds only (the like-for-like comparison).",
+            "One change each to RECAP+both (`zoo_configs/recap.yml` with RECAP's defaults), or to HG-DAgger where the",
+            "row's name says so; the base rows are RECAP+both of the main table, all seeds and the ablation seeds only",
+            "(the like-for-like comparison).",
             "",
             markdown_table(
                 ABLATION_COLUMNS,

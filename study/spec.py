@@ -63,7 +63,7 @@ COMPARISONS = (
 # the scripted human's own speed on the same evaluation episodes, for the throughput comparison
 REFERENCE_EXPERT_NOISES = (0.0, 0.3, 1.0)
 
-# One change each to RECAP+both (recap.yml); its main-study runs are the baseline row.
+# One change each to RECAP+both (recap.yml), or to HG-DAgger where the name says so; the main-study runs are the baselines.
 ABLATIONS = {
     "n_critics=2": Method("recap", "recap.yml", (("n_critics", 2),)),
     "n_critics=10": Method("recap", "recap.yml", (("n_critics", 10),)),
