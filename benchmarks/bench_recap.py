@@ -38,8 +38,9 @@ FIRST_STUDY_SETTINGS = dict(
     advantage_n_steps=None,
     positive_fraction=0.3,
     indicator_dropout=0.3,
-    policy_ema_decay=0.0,  # the last iterate, and plain conditioning: the defaults then
+    policy_ema_decay=0.0,  # the last iterate, plain conditioning and an ordinary last fit: the defaults then
     guidance=1.0,
+    final_policy_epochs=None,
 )
 
 

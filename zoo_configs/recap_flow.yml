@@ -4,10 +4,12 @@
 RecapReach-v0:
   n_timesteps: 20000
   policy: FlowMlpPolicy
-  # the flow row was measured with the last-iterate fit and plain conditioning; the Gaussian actor's defaults
-  # (policy_ema_decay 0.99, guidance 1.5 at deployment) were chosen for it and never run on the flow actor
+  # the flow row was measured with the last-iterate fit, plain conditioning and an ordinary last fit; the Gaussian
+  # actor's defaults (policy_ema_decay 0.99, guidance 1.5 at deployment, final_policy_epochs 80) were chosen for it
+  # and never run on the flow actor
   policy_ema_decay: 0.0
   guidance: 1.0
+  final_policy_epochs: null
   expert: sb3_recap.envs:ReachExpert
   expert_kwargs: {noise: 1.0}
   labeling: failure_point

@@ -43,7 +43,9 @@ class RECAP(EpisodicAlgorithm):
     rl_zoo3 ``-optimize`` search on RecapReach-v0 (tuning seeds 1000/1001; benchmarks/results/search_recap.md).
     ``policy_ema_decay`` (0.99) and the deployed ``guidance`` (1.5, with ``collection_guidance`` 1: the robot collects
     with plain conditioning) were chosen on seeds 1000-1003 and 0-9 and confirmed on seeds 100-105
-    (benchmarks/results/deployment_guidance.md).
+    (benchmarks/results/deployment_guidance.md). ``final_policy_epochs`` (80: the last fit, the policy ``learn``
+    returns, passes 4x as often over the labelled steps) came from offline refits on seeds 0-9 and was confirmed on
+    seeds 200-204 (the same file).
 
     Each iteration collects ``n_steps`` env steps with the policy conditioned on "positive" (a human expert may take
     over, see ``intervention``), fits an ensemble of distributional value functions of the normalised step-count
@@ -177,7 +179,7 @@ class RECAP(EpisodicAlgorithm):
         batch_size: int = 256,
         policy_gradient_steps: int = 500,
         policy_epochs: float | None = 20.0,
-        final_policy_epochs: float | None = None,
+        final_policy_epochs: float | None = 80.0,
         policy_reset: bool = True,
         critic_gradient_steps: int = 300,
         relabel_steps: int | None = 50_000,
