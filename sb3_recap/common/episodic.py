@@ -64,7 +64,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
         grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
     :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in :meth:`learn`, the policy that
-        ``learn`` returns (the fits before it only collect); None: the same as every iteration.
+        ``learn`` returns (the earlier fits' policies only collect episodes); None: the same as every iteration.
     :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) instead of
         continuing the last iteration's fit; the pre-trained policy collects the first iteration only.
     :param relabel_steps: most stored steps labelled (and fitted on) per iteration, so an iteration costs the same
