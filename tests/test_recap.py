@@ -276,7 +276,7 @@ def test_final_policy_epochs_set_only_the_last_fit_of_learn(algorithm, final_epo
     assert all(steps == int(np.ceil(usable / model.batch_size)) for steps, usable in iterations[:-1])
     steps, usable = iterations[-1]
     assert steps == int(np.ceil((final_epochs or 1.0) * usable / model.batch_size))
-    assert not model._final_fit and model.policy_fit_steps(640) == 10  # one epoch again after learn
+    assert model.policy_epochs == 1.0 and model.policy_fit_steps(640) == 10  # one epoch again after learn
 
 
 def test_policy_reset_refits_from_fresh_weights(monkeypatch):
@@ -395,6 +395,19 @@ def test_a_zip_saved_before_collection_guidance_collects_with_guidance(guidance,
     old = RECAP.load(tmp_path / "old", expert=ReachExpert())
     assert old.collection_guidance is None and old.policy.guidance == guidance
     assert RECAP.load(tmp_path / "old", expert=ReachExpert(), collection_guidance=1.25).collection_guidance == 1.25
+
+
+@pytest.mark.parametrize("name", sorted(RECAP.added_since_first_save))
+def test_a_zip_saved_before_an_argument_existed_loads_as_it_was_saved(name, tmp_path):
+    fast_model().save(tmp_path / "new")
+    with zipfile.ZipFile(tmp_path / "new.zip") as archive:
+        parts = {part: archive.read(part) for part in archive.namelist()}
+    data = json.loads(parts["data"])
+    del data[name]
+    with zipfile.ZipFile(tmp_path / "old.zip", "w") as archive:
+        for part, content in {**parts, "data": json.dumps(data).encode()}.items():
+            archive.writestr(part, content)
+    assert getattr(RECAP.load(tmp_path / "old", expert=ReachExpert()), name) == RECAP.added_since_first_save[name]
 
 
 def test_save_load_identical_actions_and_values(shared, tmp_path):

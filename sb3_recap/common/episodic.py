@@ -109,6 +109,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
     policy: IndicatorConditionedPolicy
     # the parts a saved zip of this algorithm holds, checked before unpickling anything
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth",)
+    # arguments added after models were first saved, and the value that keeps an older zip behaving as it was saved
+    added_since_first_save: ClassVar[dict[str, Any]] = {"collection_guidance": None, "final_policy_epochs": None}
 
     def __init__(
         self,
@@ -206,7 +208,6 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.policy_gradient_steps = policy_gradient_steps
         self.policy_epochs = policy_epochs
         self.final_policy_epochs = final_policy_epochs
-        self._final_fit = False  # True during the last iteration's train() in learn()
         self.policy_reset = bool(policy_reset)
         self.relabel_steps = relabel_steps
         self.pretrain_gradient_steps = pretrain_gradient_steps
@@ -340,7 +341,6 @@ class EpisodicAlgorithm(BaseAlgorithm):
             "last_relabelled",
             "_human_busy",
             "_chunk_state",
-            "_final_fit",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -424,9 +424,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         else:
             saved = None
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if saved is not None and "collection_guidance" not in saved and "collection_guidance" not in kwargs:
-            # saved before the argument existed, when the robot collected with ``guidance``: keep doing so
-            model.collection_guidance = None
+        for name, value in cls.added_since_first_save.items():
+            if saved is not None and name not in saved and name not in kwargs:
+                setattr(model, name, value)  # saved before the argument existed: not the new default
         return model
 
     # -- acting ---------------------------------------------------------------------------------------------------
@@ -641,10 +641,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         ``policy_epochs`` that many passes over them (at least one minibatch), so the fit grows with the data. The last
         iteration of :meth:`learn` passes ``final_policy_epochs`` times over them where that is set.
         """
-        epochs = self.final_policy_epochs if self._final_fit and self.final_policy_epochs is not None else self.policy_epochs
-        if epochs is None:
+        if self.policy_epochs is None:
             return self.policy_gradient_steps
-        return max(1, int(np.ceil(epochs * n_usable / self.batch_size)))
+        return max(1, int(np.ceil(self.policy_epochs * n_usable / self.batch_size)))
 
     def fit_policy(
         self,
@@ -879,11 +878,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._log_collection()
             if self.episode_buffer.n_steps > 0:
                 last = self.num_timesteps >= total_timesteps or self.iteration == self.n_iterations
-                self._final_fit = last
+                every_fit_epochs = self.policy_epochs
+                if last and self.final_policy_epochs is not None:
+                    self.policy_epochs = self.final_policy_epochs
                 try:
                     self.train()
                 finally:
-                    self._final_fit = False
+                    self.policy_epochs = every_fit_epochs
             if log_interval > 0 and self.iteration % log_interval == 0:
                 self.dump_logs()
         callback.on_training_end()
