@@ -305,6 +305,42 @@ def expert_rows(records: list[dict[str, Any]]) -> list[list[str]]:
     return rows
 
 
+NOT_RECORDED = "not recorded"
+
+
+def provenance_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
+    """
+    Where each method's runs ran: the machines and source commits their records name, with run counts. A report may
+    mix records carried from earlier invocations, so the report's own machine line does not say this.
+
+    :param groups: records per method, in the report's order.
+    :return: rows of method, seeds, machines (runs) and commits (runs); records older than these fields say so.
+    """
+    rows = []
+    for name, runs in groups.items():
+        machines: dict[str, int] = defaultdict(int)
+        commits: dict[str, int] = defaultdict(int)
+        for record in runs:
+            machines[record.get("machine") or NOT_RECORDED] += 1
+            commit = record.get("commit")
+            # a commit is 40 hex digits, possibly with "+changes"; 7 name it unambiguously here
+            commits[commit[:7] + commit[40:] if commit else NOT_RECORDED] += 1
+        seeds = ", ".join(str(seed) for seed in sorted(record["seed"] for record in runs))
+
+        def last_if_not_recorded(item: tuple[str, int]) -> tuple[bool, str]:
+            return item[0] == NOT_RECORDED, item[0]
+
+        rows.append(
+            [
+                name,
+                seeds,
+                "; ".join(f"{machine} ({count})" for machine, count in sorted(machines.items(), key=last_if_not_recorded)),
+                "; ".join(f"{commit} ({count})" for commit, count in sorted(commits.items(), key=last_if_not_recorded)),
+            ]
+        )
+    return rows
+
+
 def machine_description() -> str:
     """CPU model, cores and the versions that produced the numbers."""
     cpu = platform.processor() or platform.machine()
@@ -616,6 +652,16 @@ def write_report(
         "steps a human attended in the robot's episodes (passive: all of them). Human steps: expert-controlled steps,",
         "demonstrations included. Steps to X%: first learning-curve evaluation at or above X (seeds that got there);",
         "wall-clock: training only, evaluations excluded, two runs sharing the two cores.",
+        "",
+    ]
+    lines += [
+        "## Where the runs ran",
+        "",
+        "The machine and source commit each record names (runs in brackets). Runs of one seed are paired only within",
+        "one machine where it matters: the same seed and settings differ by up to 0.10 in success between two CPUs.",
+        f"Records written before 2026-12-17 carry neither ({NOT_RECORDED}).",
+        "",
+        markdown_table(("Method", "Seeds", "Machine", "Commit"), provenance_rows(main)),
         "",
     ]
     comparisons = comparison_rows(main, COMPARISONS)

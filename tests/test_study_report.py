@@ -155,3 +155,26 @@ def test_compute_rows_follow_the_records():
     assert total == 30.0 + 60.0 + 80.0
     rows, _ = report.compute_rows({"RECAP": groups["RECAP"]})
     assert rows[0][3] == "—"  # no PPO run: no ratio
+
+
+def test_provenance_rows_count_machines_and_commits_per_method():
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    groups = {
+        "RECAP": [
+            {**record("RECAP", 1, 0.9), "machine": "Xeon, 2 CPUs", "commit": commit},
+            {**record("RECAP", 0, 0.9), "machine": "Xeon, 2 CPUs", "commit": commit + "+changes"},
+            record("RECAP", 2, 0.9),  # an older record: neither field
+            {**record("RECAP", 3, 0.9), "machine": "AMD EPYC, 2 CPUs", "commit": None},
+        ],
+        "PPO": [{**record("PPO", 0, 0.9), "machine": "EPYC, 2 CPUs", "commit": commit}],
+    }
+    rows = report.provenance_rows(groups)
+    assert rows == [
+        [
+            "RECAP",
+            "0, 1, 2, 3",
+            "AMD EPYC, 2 CPUs (1); Xeon, 2 CPUs (2); not recorded (1)",
+            "0123456 (1); 0123456+changes (1); not recorded (2)",
+        ],
+        ["PPO", "0", "EPYC, 2 CPUs (1)", "0123456 (1)"],
+    ]
