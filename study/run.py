@@ -117,15 +117,15 @@ class StudyCallback(LearningCurveCallback):
         return figures
 
     def _recap_figures(self) -> dict[str, Any]:
-        from sb3_recap.hg_dagger import HGDAgger
+        from sb3_recap.common.episodic import EpisodicAlgorithm
         from sb3_recap.recap import RECAP
         from sb3_recap.recap.metrics import label_accuracy, uncertainty_auroc
 
         model = self.model
-        if not isinstance(model, RECAP) or model.episode_buffer is None or model.episode_buffer.n_steps == 0:
+        if not isinstance(model, EpisodicAlgorithm) or model.episode_buffer is None or model.episode_buffer.n_steps == 0:
             return {}
         folder = self.record_path.parent
-        if isinstance(model, HGDAgger):  # no value, no labels: keep the episodes and the model for offline refits
+        if not isinstance(model, RECAP):  # HG-DAgger: no value, no labels; keep the episodes and the model for refits
             model.save_episode_buffer(folder / "episodes.npz")
             model.save(folder / "model")
             return {}

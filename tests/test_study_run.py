@@ -48,6 +48,9 @@ def test_every_planned_run_left_a_record(quick_study):
             record["commit"] is None or re.fullmatch(r"[0-9a-f]{40}(\+changes)?", record["commit"])
         )
         assert 0.0 <= record["success"] <= 1.0
+        if record["algo"] in ("recap", "hg_dagger"):  # the collected episodes and the model, kept for offline refits
+            run = next(run for run in runner.plan(settings) if (run.name, run.seed) == (record["name"], record["seed"]))
+            assert {"episodes.npz", "model.zip"} <= {path.name for path in (folder / run.folder_name).iterdir()}
         steps = [point[0] for point in record["curve"]]
         assert steps == sorted(steps) and all(point[1] <= point[0] for point in record["curve"])
 
