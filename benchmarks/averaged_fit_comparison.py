@@ -5,7 +5,7 @@ are per-seed pairs with scipy's 95% percentile bootstrap (``study.report.paired_
 have are paired. Where the new records hold the ablation ``policy_ema_decay=0`` (RECAP+both with the last iterate,
 run beside them), RECAP+both is also compared with it: the same machine and library versions.
 
-    python benchmarks/averaged_fit_comparison.py --new docs/study_records_averaged_fit --old docs/study_records
+    python benchmarks/averaged_fit_comparison.py --new docs/study_records_averaged_fit --old docs/study_records_fourth_edition
 
 ``--guidance BETA`` adds RECAP+both's averaged models evaluated with guidance BETA at inference (the records'
 ``guidance_success``, same models and episodes) against the same models at 1 and against HG-DAgger (averaged).
