@@ -107,3 +107,12 @@ def test_the_report_has_the_claims_and_the_profile(written):
     assert "## Interval estimates (rliable)" in text and "| RECAP+both vs HG-DAgger | success" in text
     assert re.search(r"images/study_performance_profile\.png", text)
     assert (written / "images" / "study_performance_profile.png").stat().st_size > 0
+
+
+def test_the_report_names_the_folder_of_its_records(written):
+    header = (written / "results.md").read_text().split("## Main table")[0]
+    named = re.search(r"The records are in `([^`]+)/`", header).group(1)
+    assert f"--report-only -f {named} --docs" in header
+    # the fixture's folder, which holds these four rows only, not the committed study's
+    rows = {path.name for path in (pathlib.Path(named) / "main").iterdir()}
+    assert rows == {"RECAP_both", "HG-DAgger", "RECAP", "RECAP_AIR"}
