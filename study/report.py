@@ -326,19 +326,14 @@ def provenance_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
             # a commit is 40 hex digits, possibly with "+changes"; 7 name it unambiguously here
             commits[commit[:7] + commit[40:] if commit else NOT_RECORDED] += 1
         seeds = ", ".join(str(seed) for seed in sorted(record["seed"] for record in runs))
-
-        def last_if_not_recorded(item: tuple[str, int]) -> tuple[bool, str]:
-            return item[0] == NOT_RECORDED, item[0]
-
-        rows.append(
-            [
-                name,
-                seeds,
-                "; ".join(f"{machine} ({count})" for machine, count in sorted(machines.items(), key=last_if_not_recorded)),
-                "; ".join(f"{commit} ({count})" for commit, count in sorted(commits.items(), key=last_if_not_recorded)),
-            ]
-        )
+        rows.append([name, seeds, _counted(machines), _counted(commits)])
     return rows
+
+
+def _counted(counts: dict[str, int]) -> str:
+    """``"a (2); b (1)"`` in name order, with runs that recorded nothing last."""
+    ordered = sorted(counts.items(), key=lambda item: (item[0] == NOT_RECORDED, item[0]))
+    return "; ".join(f"{name} ({count})" for name, count in ordered)
 
 
 def machine_description() -> str:
