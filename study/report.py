@@ -17,7 +17,7 @@ import numpy as np
 
 from sb3_recap.plots import plot_saved_failure_points
 from study import plots, statistics
-from study.spec import ABLATIONS, COMPARISONS, DENSE_REWARD, GUIDANCE_METHODS, METHODS, Run
+from study.spec import ABLATIONS, COMPARISONS, DENSE_REWARD, GUIDANCE_METHODS, METHODS, ROOT, Run
 
 # Main table: (column, how the cell is made); see main_rows.
 MAIN_COLUMNS = (
@@ -358,9 +358,8 @@ def machine_description() -> str:
 
 def _repository_relative(folder: pathlib.Path) -> str:
     """``folder`` as a path from the repository root when it lies inside it (how the docs name committed records)."""
-    root = pathlib.Path(__file__).resolve().parents[1]
     try:
-        return folder.resolve().relative_to(root).as_posix()
+        return folder.resolve().relative_to(ROOT).as_posix()
     except ValueError:
         return folder.as_posix()
 

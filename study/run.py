@@ -50,11 +50,11 @@ from study.spec import (
     METHODS,
     QUICK_OVERRIDES,
     REFERENCE_EXPERT_NOISES,
+    ROOT,
     Run,
     Settings,
 )
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIG_FOLDER = ROOT / "zoo_configs"
 ENV_ID = "RecapReach-v0"
 

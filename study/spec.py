@@ -6,8 +6,12 @@ every run shares. Read by the runner (:mod:`study.run`) and the report (:mod:`st
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 import re
 from typing import Any
+
+# the repository's root: train.py, zoo_configs/ and the docs that name committed records are relative to it
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 @dataclasses.dataclass(frozen=True)

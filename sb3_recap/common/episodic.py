@@ -38,6 +38,7 @@ from sb3_recap.common.utils import (
     check_fraction,
     check_guidance,
     check_int,
+    check_optional_positive,
     is_wrapped,
     sigterm_as_keyboard_interrupt,
 )
@@ -149,11 +150,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         check_int("n_steps", n_steps)
         check_int("batch_size", batch_size)
         check_int("policy_gradient_steps", policy_gradient_steps, minimum=0)
-        for name, epochs in (("policy_epochs", policy_epochs), ("final_policy_epochs", final_policy_epochs)):
-            if epochs is not None and not (
-                isinstance(epochs, (int, float)) and not isinstance(epochs, bool) and np.isfinite(epochs) and epochs > 0
-            ):
-                raise ValueError(f"{name} must be None or a finite number > 0, got {epochs!r}")
+        check_optional_positive("policy_epochs", policy_epochs)
+        check_optional_positive("final_policy_epochs", final_policy_epochs)
         check_int("pretrain_gradient_steps", pretrain_gradient_steps, minimum=0)
         if relabel_steps is not None:
             check_int("relabel_steps", relabel_steps)

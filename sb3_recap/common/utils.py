@@ -23,6 +23,16 @@ def check_int(name: str, value: Any, minimum: int = 1) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
+def check_optional_positive(name: str, value: Any) -> None:
+    """
+    :raises ValueError: unless ``value`` is None or a finite number (not a bool) > 0.
+    """
+    if value is not None and not (
+        isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value) and value > 0
+    ):
+        raise ValueError(f"{name} must be None or a finite number > 0, got {value!r}")
+
+
 def check_bool(name: str, value: Any) -> None:
     """
     :raises ValueError: unless ``value`` is a bool or a numpy bool: ``bool("False")`` and ``bool(0.1)`` are True, so
