@@ -7,9 +7,17 @@ episodes, the AUROC of:
 - ``risk_value``: minus the ensemble's mean value, ``-mean_i V_i(s)`` (more steps to success, or failure);
 - ``risk_failure_bin``: the members' mean probability of the failure bin (normalised return -1: with RECAP's
   ``failure_cost`` of a whole time limit, every failure's target lands there);
+- ``progress``: the steps the value says the robot lost over the model's ``progress_window`` robot steps
+  (:func:`sb3_recap.recap.metrics.steps_lost_over_window`; -inf before a window is full, where it never asks online);
+- ``clock``: the step's position in its episode, not a signal (the observation has no clock) but the reference
+  that shows how much of an event is a question about time: the failures here are mostly time-outs;
 
-for three events: the episode fails within ``--horizon`` steps; the episode fails from here; the same on the
-first 30 steps of an episode (an early warning).
+for four events: the episode fails within ``--horizon`` steps; the episode fails from here; the same on the
+first 30 steps of an episode (an early warning); and a watching human would step in within ``--human-horizon``
+steps (by default its patience: the steps where its clock runs, in which a request would come first). That last is
+replayed from the stored distances with ``InterventionWrapper``'s patience rule
+(:func:`sb3_recap.recap.metrics.steps_until_watching_human`, ``--patience``, ``--progress-tolerance``). The pushes are
+not stored, so its drift rule is left out: the replay fires a little less often than the live judgement does.
 
     python benchmarks/request_signals.py logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
 """
@@ -27,9 +35,15 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
 from sb3_recap.recap.labeling import episode_layout
-from sb3_recap.recap.metrics import auroc, fails_within
+from sb3_recap.recap.metrics import auroc, fails_within, steps_lost_over_window, steps_until_watching_human
 
 EARLY_STEPS = 30
+
+
+def robot_steps(buffer: EpisodeBuffer) -> np.ndarray:
+    """Per step: the robot acted (no human paused or controlled it) in a rollout episode (not a demonstration)."""
+    episode_of_step, _, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    return ~buffer.interventions & ~buffer.paused & (buffer.sources[episode_of_step] == SOURCE_ROLLOUT)
 
 
 def signals(model: RECAP, buffer: EpisodeBuffer) -> dict[str, np.ndarray]:
@@ -38,22 +52,32 @@ def signals(model: RECAP, buffer: EpisodeBuffer) -> dict[str, np.ndarray]:
     with th.no_grad():
         probabilities = th.softmax(model.critics(observations), dim=-1).cpu().numpy()  # (members, steps, bins)
     members = probabilities @ model.critics.bin_values.cpu().numpy()
+    steps_to_success = -members.mean(axis=0) * model.max_episode_steps
+    lost = steps_lost_over_window(buffer, steps_to_success, robot_steps(buffer), model.progress_window)
     return {
         "novelty": members.var(axis=0),
         "risk_value": -members.mean(axis=0),
         "risk_failure_bin": probabilities[..., 0].mean(axis=0),
+        "progress": np.nan_to_num(lost, nan=-np.inf),
+        "clock": episode_layout(buffer.episode_starts, buffer.episode_lengths)[1].astype(np.float64),
     }
 
 
-def events(buffer: EpisodeBuffer, horizon: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def events(
+    buffer: EpisodeBuffer, horizon: int, human_horizon: int = 10, patience: int = 10, progress_tolerance: float = 0.01
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Each event as (steps it is judged on, whether it happens there), over every step of ``buffer``."""
     episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
-    robot = ~buffer.interventions & ~buffer.paused & (buffer.sources[episode_of_step] == SOURCE_ROLLOUT)
+    robot = robot_steps(buffer)
     fails = ~buffer.successes[episode_of_step]
     return {
         f"fails within {horizon} steps": (robot, fails_within(buffer, horizon)),
         "episode fails from here": (robot, fails),
         f"episode fails, first {EARLY_STEPS} steps": (robot & (position < EARLY_STEPS), fails),
+        f"a watching human steps in within {human_horizon} steps": (
+            robot,
+            steps_until_watching_human(buffer, patience, progress_tolerance) < human_horizon,
+        ),
     }
 
 
@@ -61,6 +85,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", help="study run folders (model.zip and episodes.npz)")
     parser.add_argument("--horizon", type=int, default=10)
+    parser.add_argument("--human-horizon", type=int, default=10, help="k of 'a watching human steps in within k steps'")
+    parser.add_argument("--patience", type=int, default=10, help="the watching human's (InterventionWrapper's default)")
+    parser.add_argument("--progress-tolerance", type=float, default=0.01, help="the watching human's, in metres")
     parser.add_argument("--output", help="append one JSON line per run here")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
@@ -70,7 +97,8 @@ def main(argv: list[str] | None = None) -> None:
         buffer = EpisodeBuffer.load(run / "episodes.npz")
         scores = signals(model, buffer)
         row = {"run": str(run)}
-        for event, (judged, happens) in events(buffer, args.horizon).items():
+        judged_events = events(buffer, args.horizon, args.human_horizon, args.patience, args.progress_tolerance)
+        for event, (judged, happens) in judged_events.items():
             for name, score in scores.items():
                 value = auroc(score[judged], happens[judged])
                 table.setdefault((name, event), []).append(value)

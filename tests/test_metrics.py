@@ -7,7 +7,13 @@ import pytest
 
 from sb3_recap.common.buffers import Episode, EpisodeBuffer
 from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, POSITIVE
-from sb3_recap.recap.metrics import closest_approach_steps, distances_before, label_accuracy, truly_bad_actions
+from sb3_recap.recap.metrics import (
+    closest_approach_steps,
+    distances_before,
+    label_accuracy,
+    steps_until_watching_human,
+    truly_bad_actions,
+)
 
 D, N, P = DISCARDED, NEGATIVE, POSITIVE
 
@@ -323,3 +329,74 @@ def test_missing_reset_distance_leaves_out_only_the_first_step():
             "bad_fraction": 2 / 3,
         },
     )
+
+
+def test_watching_human_replay_of_constant_distances():
+    """A robot that never gets closer is judged at its patience-th step, and afresh after a firing and a human step."""
+    human = np.zeros(30, dtype=bool)
+    human[22] = True
+    episode = Episode(
+        observations=np.zeros((30, 2)),
+        actions=np.zeros((30, 1)),
+        rewards=np.zeros(30),
+        interventions=human,
+        attention=human,
+        help_requested=np.zeros(30, dtype=bool),
+        distances=np.full(30, 0.5),
+        success=False,
+        truncated=True,
+        initial_distance=0.5,
+    )
+    buffer = EpisodeBuffer(2, 1)
+    buffer.add(episode)
+    until = steps_until_watching_human(buffer, patience=4)
+    # fires after steps 3, 7, 11, 15, 19; the count restarts at the human's step 22: 23..26 fire after 26
+    np.testing.assert_array_equal(np.flatnonzero(until == 0), [3, 7, 11, 15, 19, 26])
+    np.testing.assert_array_equal(until[:4], [3, 2, 1, 0])
+    assert until[20] > 10**6 and until[21] > 10**6 and until[22] > 10**6  # no firing before the human came; the human
+
+
+def test_watching_human_replay_matches_the_live_judgement():
+    """Replayed on the stored distances, the patience rule fires exactly where the wrapper's unseen judge did."""
+    import gymnasium as gym
+
+    import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+    from sb3_recap.common.wrappers import InterventionWrapper
+    from sb3_recap.envs import ReachExpert
+
+    expert = ReachExpert()
+    env = InterventionWrapper(gym.make("RecapReach-v0", disturbance_probability=0.0), expert=expert, trigger="requests")
+    generator = np.random.default_rng(0)
+    buffer, live = EpisodeBuffer(env.observation_space.shape[0], env.action_space.shape[0]), []
+    for episode in range(30):
+        observation, info = env.reset(seed=episode)
+        initial_distance, steps, done = info["distance"], [], False
+        while not done:
+            if generator.random() < 0.02:
+                env.request_help("test")
+            stalls = generator.random() < 0.85
+            action = generator.uniform(-0.3, 0.3, 7).astype(np.float32) if stalls else expert.predict(observation)[0]
+            observation, _, terminated, truncated, info = env.step(action)
+            steps.append((info["distance"], info["intervention"], info["paused"]))
+            live.append(info["passive_would_take_over"])
+            done = terminated or truncated
+        distances, interventions, paused = (np.array(column) for column in zip(*steps, strict=True))
+        n = len(steps)
+        buffer.add(
+            Episode(
+                observations=np.zeros((n, buffer.observation_dim)),
+                actions=np.zeros((n, buffer.action_dim)),
+                rewards=np.zeros(n),
+                interventions=interventions,
+                attention=interventions | paused,
+                help_requested=np.zeros(n, dtype=bool),
+                distances=distances,
+                success=bool(terminated),
+                truncated=bool(truncated),
+                initial_distance=initial_distance,
+                paused=paused,
+            )
+        )
+    live = np.array(live)
+    assert live.sum() >= 10 and (buffer.interventions | buffer.paused).sum() >= 100  # both rules are exercised
+    np.testing.assert_array_equal(steps_until_watching_human(buffer) == 0, live)

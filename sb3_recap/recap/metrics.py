@@ -123,6 +123,40 @@ def steps_lost_over_window(buffer: EpisodeBuffer, steps_to_success: np.ndarray, 
     return lost
 
 
+def steps_until_watching_human(buffer: EpisodeBuffer, patience: int = 10, progress_tolerance: float = 0.01) -> np.ndarray:
+    """
+    Per stored step, how many steps later a watching human would step in (0: right after this step), replaying
+    :class:`~sb3_recap.common.wrappers.InterventionWrapper`'s patience rule on the stored distances: the best distance
+    has not improved by ``progress_tolerance`` for ``patience`` robot steps. The judgement starts afresh at each
+    human step (as after a hand-back) and each time it fires (as the unseen judge of requests mode does). The pushes
+    are not stored, so the wrapper's drift rule is left out.
+
+    :param patience: the wrapper's ``patience``.
+    :param progress_tolerance: the wrapper's ``progress_tolerance``.
+    :return: shape (n_steps,), int; a very large number where the human would not step in before the robot's
+        stretch of control ends, and at the human's own steps.
+    """
+    never = np.iinfo(np.int64).max // 2
+    until = np.full(buffer.n_steps, never, dtype=np.int64)
+    robot = ~buffer.interventions & ~buffer.paused
+    for episode, (start, length) in enumerate(zip(buffer.episode_starts, buffer.episode_lengths, strict=True)):
+        best, since, stretch = float(buffer.initial_distances[episode]), 0, []
+        for step in range(start, start + length):
+            distance = float(buffer.distances[step])
+            if not robot[step]:
+                best, since, stretch = distance, 0, []
+                continue
+            stretch.append(step)
+            if distance < best - progress_tolerance:
+                best, since = distance, 0
+            else:
+                since += 1
+            if since >= patience:
+                until[stretch] = step - np.asarray(stretch)
+                best, since, stretch = distance, 0, []
+    return until
+
+
 def auroc(scores: np.ndarray, positives: np.ndarray) -> float:
     """Area under the ROC curve of ``scores`` for ``positives`` (Mann-Whitney, ties counted half); NaN if one class."""
     scores, positives = np.asarray(scores, dtype=np.float64), np.asarray(positives, dtype=bool)
