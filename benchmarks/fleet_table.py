@@ -1,0 +1,77 @@
+"""
+The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate), the
+success, its paired difference from the reference group (the same seeds and evaluation episodes) with a 95% bootstrap
+interval over the seeds, the waiting steps per request, the human utilisation, the successes per 1k env steps and
+the attended steps.
+
+    python benchmarks/active_requests.py --seeds 0 1 2 3 4 --interventions requests --fleet 10 1 \
+        -p labeling=failure_point -p target_request_rate=0.02 --output logs/fleet.jsonl     # and 10 humans, ...
+    python benchmarks/fleet_table.py logs/fleet.jsonl --reference-humans 10 --reference-rate 0.02
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from study.report import paired_difference  # noqa: E402
+
+
+def groups(rows: list[dict]) -> dict[tuple[int, float], dict[int, dict]]:
+    """The rows by (humans, target request rate), each by seed."""
+    grouped: dict[tuple[int, float], dict[int, dict]] = {}
+    for row in rows:
+        key = (int(row["fleet"][1]), float(row["params"].get("target_request_rate", 0.02)))
+        grouped.setdefault(key, {})[int(row["seed"])] = row
+    return grouped
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("rows", help="the JSON lines of active_requests.py --fleet")
+    parser.add_argument("--reference-humans", type=int, default=10)
+    parser.add_argument("--reference-rate", type=float, default=0.02)
+    args = parser.parse_args(argv)
+    rows = [json.loads(line) for line in pathlib.Path(args.rows).read_text().splitlines() if line.strip()]
+    grouped = groups(rows)
+    reference_key = (args.reference_humans, args.reference_rate)
+    if reference_key not in grouped:
+        raise SystemExit(f"no rows with {args.reference_humans} humans at rate {args.reference_rate}: {sorted(grouped)}")
+    reference = grouped[reference_key]
+    robots = int(rows[0]["fleet"][0])
+    print(
+        f"| humans for {robots} robots | request rate | seeds | success | − {args.reference_humans} humans at "
+        f"{args.reference_rate:g} [95% CI] | seeds below | waiting steps per request | human utilisation | "
+        "successes per 1k env steps | attended steps |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for (humans, rate), by_seed in sorted(grouped.items(), key=lambda item: (-item[0][1], item[0][0])):
+        seeds = sorted(by_seed)
+        runs = [by_seed[seed] for seed in seeds]
+        paired = sorted(set(seeds) & set(reference))
+        if (humans, rate) == reference_key:
+            difference, below = "—", "—"
+        else:
+            differences = [by_seed[seed]["success"] - reference[seed]["success"] for seed in paired]
+            mean, low, high = paired_difference(differences)
+            difference = f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]"
+            below = f"{sum(value < 0 for value in differences)}/{len(paired)}"
+
+        def mean_of(key: str, runs: list[dict] = runs) -> float:
+            return float(np.mean([run[key] for run in runs]))
+
+        print(
+            f"| {humans} | {rate:g} | {', '.join(map(str, seeds))} | {mean_of('success'):.2f} ± "
+            f"{np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
+            f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "
+            f"{mean_of('fleet_successes_per_1k_steps'):.1f} | {mean_of('attention_steps'):,.0f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
