@@ -6,6 +6,7 @@ policy is evaluated (100 seeded episodes, deterministic, no human). Human effort
 
     python benchmarks/active_requests.py --seeds 0 1 2 --timesteps 20000 --interventions passive requests
     python benchmarks/active_requests.py --seeds 0 --timesteps 20000 --interventions requests --fleet 10 1
+    python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -w act_while_waiting=true
 """
 
 import argparse
@@ -34,9 +35,13 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--fleet", type=int, nargs=2, metavar=("ROBOTS", "HUMANS"))
     parser.add_argument("-p", "--param", action="append", default=[], help="RECAP keyword as key=value (YAML value)")
+    parser.add_argument(
+        "-w", "--wrapper-param", action="append", default=[], help="InterventionWrapper keyword as key=value (YAML value)"
+    )
     parser.add_argument("--output", help="append one JSON line per run to this file")
     args = parser.parse_args()
     params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
+    wrapper_params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.wrapper_param)}
 
     for seed in args.seeds:
         for intervention in args.interventions:
@@ -50,9 +55,11 @@ def main() -> None:
                     n_envs=robots,
                     seed=seed,
                     wrapper_class=InterventionWrapper,
-                    wrapper_kwargs={"expert": expert, "trigger": intervention},
+                    wrapper_kwargs={"expert": expert, "trigger": intervention, **wrapper_params},
                 )
                 env = fleet = Fleet(venv, humans) if intervention == "requests" else venv
+            if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes
+                params = {**params, "intervention_kwargs": {**params.get("intervention_kwargs", {}), **wrapper_params}}
             model = RECAP("MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **params)
             model.learn(args.timesteps)
             buffer = model.episode_buffer
@@ -62,6 +69,7 @@ def main() -> None:
                 "seed": seed,
                 "intervention": intervention,
                 "params": params,
+                "wrapper_params": wrapper_params,
                 "fleet": args.fleet,
                 "env_steps": model.num_timesteps,
                 "success": evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed),

@@ -134,3 +134,58 @@ def test_recap_learns_with_a_fleet():
     assert fleet.statistics()["requests"] > 0 and buffer.help_requested.any() and buffer.paused.any()
     # paused steps are nobody's decision: never labelled, never positive
     assert np.all(model.last_labels[buffer.paused] == -1)
+
+
+@pytest.mark.parametrize("act_while_waiting", [False, True])
+def test_a_waiting_robot_holds_still_or_acts(act_while_waiting):
+    """While no human is free the robot holds still, or (act_while_waiting) executes its own action; once a human
+    comes it holds still for the response delay either way."""
+    fleet = Fleet(robots(2, response_delay=2, act_while_waiting=act_while_waiting), n_humans=1)
+    fleet.reset()
+    fleet.env_method("request_help", "first", priority=1.0, indices=[0])
+    fleet.env_method("request_help", "second", priority=0.5, indices=[1])
+    robot_action = np.full((2, 7), 0.5, dtype=np.float32)
+    _, _, _, infos = fleet.step(robot_action)
+    waiting = infos[1]
+    assert waiting["waiting_for_human"] and not waiting["attention"]
+    assert waiting["paused"] is (not act_while_waiting)
+    np.testing.assert_array_equal(waiting["executed_action"], robot_action[1] if act_while_waiting else np.zeros(7))
+    assert infos[0]["paused"] and not infos[0]["waiting_for_human"]  # robot 0 has the human: its response delay
+
+
+def test_recap_does_not_ask_again_while_its_request_waits():
+    """A robot acting while it waits in the queue has asked already: RECAP sends it no second request."""
+
+    class CountingFleet(Fleet):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.asked_while_waiting = 0
+
+        def env_method(self, method_name, *args, indices=None, **kwargs):
+            if method_name == "request_help":
+                waiting = {robot for _, _, robot in self._queue}
+                self.asked_while_waiting += sum(robot in waiting for robot in self._get_indices(indices))
+            return super().env_method(method_name, *args, indices=indices, **kwargs)
+
+    fleet = CountingFleet(robots(4, act_while_waiting=True), n_humans=1)
+    model = RECAP(
+        "MlpPolicy",
+        fleet,
+        expert=ReachExpert(noise=0.5, seed=0),
+        intervention="requests",
+        threshold=0.0,  # every robot step asks: the queue is never empty
+        n_steps=400,
+        n_demo_episodes=2,
+        batch_size=64,
+        policy_gradient_steps=10,
+        policy_epochs=None,
+        critic_gradient_steps=10,
+        pretrain_gradient_steps=10,
+        n_critics=2,
+        critic_net_arch=[32],
+        policy_kwargs=dict(net_arch=[32]),
+        seed=0,
+    )
+    model.learn(800)
+    assert fleet.statistics()["waiting_steps"] > 0 and fleet.statistics()["requests"] > 0
+    assert fleet.asked_while_waiting == 0

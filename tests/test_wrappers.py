@@ -182,6 +182,7 @@ def test_expert_that_raises_is_named():
         ({"expert": object()}, "predict"),
         ({"expert": "sb3_recap.envs:NoSuchExpert"}, "cannot import"),
         ({"expert": "not-an-import-string"}, "import string"),
+        ({"act_while_waiting": "yes"}, "act_while_waiting must be True or False"),
     ],
 )
 def test_bad_arguments(kwargs, message):

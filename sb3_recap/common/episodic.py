@@ -545,7 +545,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 record["attention"].append(demonstration or bool(info.get("attention", False)))
                 record["help_requested"].append(bool(info.get("help_requested", False)))
                 record["paused"].append(bool(info.get("paused", False)))
-                busy = bool(info.get("paused", False) or info.get("intervention", False))
+                # a robot waiting in a fleet's queue has asked already, whether it holds still or acts meanwhile
+                busy = bool(info.get("paused", False) or info.get("intervention", False) or info.get("waiting_for_human"))
                 self._human_busy[index] = busy and not info.get("human_released", False) and not dones[index]
                 record["distances"].append(info.get("distance", np.nan))
                 if dones[index] and info.get("lost_episode", False):

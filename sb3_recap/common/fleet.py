@@ -18,7 +18,8 @@ class Fleet(VecEnvWrapper):
 
     A help request (``env_method("request_help", reason, priority=u, indices=[i])``, as RECAP sends it) puts the
     robot on hold and into a queue, served highest priority (uncertainty) first; a robot waiting for a human stays
-    paused. A human is busy from being granted to a robot until that robot's takeover ends (or its episode does).
+    paused (or goes on acting, with its wrapper's ``act_while_waiting``). A human is busy from being granted to a
+    robot until that robot's takeover ends (or its episode does).
     Works with DummyVecEnv and SubprocVecEnv: everything goes through ``env_method``.
 
     ``info`` gains ``waiting_for_human``. :meth:`statistics` reports robots per human, waiting steps, the human

@@ -67,7 +67,8 @@ class InterventionWrapper(gym.Wrapper):
     ``trigger="requests"``: nobody watches; the algorithm calls :meth:`request_help` (through ``env_method``, which
     works across SubprocVecEnv) when it is unsure. The robot then pauses (``pause_action``, by default zeros: hold
     the joint targets) for ``response_delay`` steps while the human comes, and the expert takes over. With
-    ``defer=True`` (a fleet with fewer humans than robots) the robot waits, paused, until :meth:`grant_human`.
+    ``defer=True`` (a fleet with fewer humans than robots) the robot waits, paused, until :meth:`grant_human`; with
+    ``act_while_waiting`` it goes on acting by its own policy while it waits, and holds still once the human comes.
     Attention is counted only while the human responds or controls. The passive human's judgement still runs
     on the robot's steps, unseen and without acting, so ``info["passive_would_take_over"]`` tells when a watching
     human would have stepped in (to compare request timing with the passive human's on the same episodes).
@@ -89,6 +90,8 @@ class InterventionWrapper(gym.Wrapper):
     :param progress_tolerance: passive: improvement of the best distance that counts as progress.
     :param drift_tolerance: passive: growth of the distance after a push that makes the human step in.
     :param response_delay: requests: steps the robot stays paused before the expert acts.
+    :param act_while_waiting: requests deferred in a fleet: while no human is free, the robot keeps acting by its
+        own policy instead of holding still, so that the fleet's env steps are not spent on waiting.
     :param min_takeover_steps: shortest takeover.
     :param max_takeover_steps: longest takeover.
     :param pause_action: the action that holds the robot still (zeros by default).
@@ -110,6 +113,7 @@ class InterventionWrapper(gym.Wrapper):
         pause_action: np.ndarray | None = None,
         progress_key: str = "distance",
         expert_kwargs: dict[str, Any] | None = None,
+        act_while_waiting: bool = False,
     ):
         super().__init__(env)
         if trigger not in TRIGGERS:
@@ -124,6 +128,8 @@ class InterventionWrapper(gym.Wrapper):
             raise ValueError(f"patience must be >= 1, got {patience}")
         if response_delay < 0:
             raise ValueError(f"response_delay must be >= 0, got {response_delay}")
+        if not isinstance(act_while_waiting, (bool, np.bool_)):
+            raise ValueError(f"act_while_waiting must be True or False, got {act_while_waiting!r}")
         self.pause_action = np.zeros(env.action_space.shape, dtype=np.float32) if pause_action is None else pause_action
         self.pause_action = np.asarray(self.pause_action, dtype=np.float32)
         if self.pause_action.shape != env.action_space.shape:
@@ -136,6 +142,7 @@ class InterventionWrapper(gym.Wrapper):
         self.progress_tolerance = progress_tolerance
         self.drift_tolerance = drift_tolerance
         self.response_delay = response_delay
+        self.act_while_waiting = bool(act_while_waiting)
         self.min_takeover_steps = min_takeover_steps
         self.max_takeover_steps = max_takeover_steps
         self.progress_key = progress_key
@@ -217,7 +224,7 @@ class InterventionWrapper(gym.Wrapper):
             raise gym.error.ResetNeeded("call reset() before step()")
         mode = ROBOT if not self.enabled else self.mode
         intervention = self.expert_control or mode == EXPERT
-        paused = not self.expert_control and mode in (WAITING, PAUSED)
+        paused = not self.expert_control and (mode == PAUSED or (mode == WAITING and not self.act_while_waiting))
         if intervention:
             action = expert_action(self.expert, self._last_obs, self.action_space)
         elif paused:
