@@ -1,12 +1,12 @@
 """
-The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate), the
-success, its paired difference from the reference group (the same seeds and evaluation episodes) with a 95% bootstrap
-interval over the seeds, the waiting steps per request, the human utilisation, the successes per 1k env steps and
-the attended steps.
+The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate,
+whether a waiting robot holds still or acts: ``-w act_while_waiting=true``), the success, its paired difference
+from the reference group (the same seeds and evaluation episodes) with a 95% bootstrap interval over the seeds,
+the waiting steps per request, the human utilisation, the successes per 1k env steps and the attended steps.
 
     python benchmarks/active_requests.py --seeds 0 1 2 3 4 --interventions requests --fleet 10 1 \
         -p labeling=failure_point -p target_request_rate=0.02 --output logs/fleet.jsonl     # and 10 humans, ...
-    python benchmarks/fleet_table.py logs/fleet.jsonl --reference-humans 10 --reference-rate 0.02
+    python benchmarks/fleet_table.py logs/fleet.jsonl logs/fleet_act.jsonl --reference-humans 10 --reference-rate 0.02
 """
 
 from __future__ import annotations
@@ -21,40 +21,43 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import paired_difference  # noqa: E402
 
+Group = tuple[int, float, bool]  # humans, target request rate, a waiting robot acts
 
-def groups(rows: list[dict]) -> dict[tuple[int, float], dict[int, dict]]:
-    """The rows by (humans, target request rate), each by seed."""
-    grouped: dict[tuple[int, float], dict[int, dict]] = {}
+
+def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
+    """The rows by (humans, target request rate, a waiting robot acts), each by seed."""
+    grouped: dict[Group, dict[int, dict]] = {}
     for row in rows:
-        key = (int(row["fleet"][1]), float(row["params"].get("target_request_rate", 0.02)))
+        acts = bool(row.get("wrapper_params", {}).get("act_while_waiting", False))
+        key = (int(row["fleet"][1]), float(row["params"].get("target_request_rate", 0.02)), acts)
         grouped.setdefault(key, {})[int(row["seed"])] = row
     return grouped
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("rows", help="the JSON lines of active_requests.py --fleet")
+    parser.add_argument("rows", nargs="+", help="files of JSON lines of active_requests.py --fleet")
     parser.add_argument("--reference-humans", type=int, default=10)
     parser.add_argument("--reference-rate", type=float, default=0.02)
     args = parser.parse_args(argv)
-    rows = [json.loads(line) for line in pathlib.Path(args.rows).read_text().splitlines() if line.strip()]
+    rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line.strip()]
     grouped = groups(rows)
-    reference_key = (args.reference_humans, args.reference_rate)
+    reference_key = (args.reference_humans, args.reference_rate, False)
     if reference_key not in grouped:
-        raise SystemExit(f"no rows with {args.reference_humans} humans at rate {args.reference_rate}: {sorted(grouped)}")
+        raise SystemExit(f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots holding still")
     reference = grouped[reference_key]
     robots = int(rows[0]["fleet"][0])
     print(
-        f"| humans for {robots} robots | request rate | seeds | success | − {args.reference_humans} humans at "
-        f"{args.reference_rate:g} [95% CI] | seeds below | waiting steps per request | human utilisation | "
-        "successes per 1k env steps | attended steps |"
+        f"| humans for {robots} robots | request rate | a waiting robot | seeds | success | "
+        f"− {args.reference_humans} humans at {args.reference_rate:g} [95% CI] | seeds below | "
+        "waiting steps per request | human utilisation | successes per 1k env steps | attended steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for (humans, rate), by_seed in sorted(grouped.items(), key=lambda item: (-item[0][1], item[0][0])):
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for (humans, rate, acts), by_seed in sorted(grouped.items(), key=lambda item: (-item[0][1], item[0][2], item[0][0])):
         seeds = sorted(by_seed)
         runs = [by_seed[seed] for seed in seeds]
         paired = sorted(set(seeds) & set(reference))
-        if (humans, rate) == reference_key:
+        if (humans, rate, acts) == reference_key:
             difference, below = "—", "—"
         else:
             differences = [by_seed[seed]["success"] - reference[seed]["success"] for seed in paired]
@@ -66,8 +69,8 @@ def main(argv: list[str] | None = None) -> None:
             return float(np.mean([run[key] for run in runs]))
 
         print(
-            f"| {humans} | {rate:g} | {', '.join(map(str, seeds))} | {mean_of('success'):.2f} ± "
-            f"{np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
+            f"| {humans} | {rate:g} | {'acts' if acts else 'holds still'} | {', '.join(map(str, seeds))} | "
+            f"{mean_of('success'):.2f} ± {np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
             f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "
             f"{mean_of('fleet_successes_per_1k_steps'):.1f} | {mean_of('attention_steps'):,.0f} |"
         )
