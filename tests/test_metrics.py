@@ -400,3 +400,31 @@ def test_watching_human_replay_matches_the_live_judgement():
     live = np.array(live)
     assert live.sum() >= 10 and (buffer.interventions | buffer.paused).sum() >= 100  # both rules are exercised
     np.testing.assert_array_equal(steps_until_watching_human(buffer) == 0, live)
+
+
+def constant_distance_buffer(distances, initial_distance):
+    buffer = EpisodeBuffer(2, 1)
+    buffer.add(make_episode(np.asarray(distances, dtype=float), initial_distance))
+    return buffer
+
+
+@pytest.mark.parametrize(
+    "distances, initial_distance, fires_after",
+    [
+        ([0.5] * 6, 0.5, [2, 5]),  # no progress from the reset on: judged after 3 steps, then afresh
+        ([0.5] * 6, np.nan, [3]),  # an unknown reset distance is infinitely far: the first step is progress
+        ([0.5, 0.5, np.nan, 0.5, 0.5, 0.5], 0.5, []),  # a distance the human cannot see: no judgement in the episode
+    ],
+)
+def test_watching_human_replay_of_unknown_distances(distances, initial_distance, fires_after):
+    until = steps_until_watching_human(constant_distance_buffer(distances, initial_distance), patience=3)
+    np.testing.assert_array_equal(np.flatnonzero(until == 0), fires_after)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"patience": 0}, "patience must be an integer >= 1"), ({"progress_tolerance": -0.1}, "progress_tolerance")],
+)
+def test_watching_human_replay_rejects_bad_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        steps_until_watching_human(constant_distance_buffer([0.5] * 3, 0.5), **kwargs)

@@ -11,6 +11,7 @@ import numpy as np
 
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.effort import human_effort  # noqa: F401 (its old home: sb3_recap.metrics.human_effort)
+from sb3_recap.common.utils import check_int
 from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, episode_layout, failure_points
 
 
@@ -129,18 +130,25 @@ def steps_until_watching_human(buffer: EpisodeBuffer, patience: int = 10, progre
     :class:`~sb3_recap.common.wrappers.InterventionWrapper`'s patience rule on the stored distances: the best distance
     has not improved by ``progress_tolerance`` for ``patience`` robot steps. The judgement starts afresh at each
     human step (as after a hand-back) and each time it fires (as the unseen judge of requests mode does). The pushes
-    are not stored, so the wrapper's drift rule is left out.
+    are not stored, so the wrapper's drift rule is left out. An episode with an unknown (NaN) distance at a step has
+    no judgement at all, as a human cannot judge what it cannot see; an unknown reset distance counts as infinitely
+    far, as the wrapper counts a missing one.
 
-    :param patience: the wrapper's ``patience``.
-    :param progress_tolerance: the wrapper's ``progress_tolerance``.
+    :param patience: the wrapper's ``patience``, >= 1.
+    :param progress_tolerance: the wrapper's ``progress_tolerance``, >= 0.
     :return: shape (n_steps,), int; a very large number where the human would not step in before the robot's
         stretch of control ends, and at the human's own steps.
     """
+    check_int("patience", patience)
+    if not (np.isfinite(progress_tolerance) and progress_tolerance >= 0):
+        raise ValueError(f"progress_tolerance must be a finite number >= 0, got {progress_tolerance!r}")
     never = np.iinfo(np.int64).max // 2
     until = np.full(buffer.n_steps, never, dtype=np.int64)
     robot = ~buffer.interventions & ~buffer.paused
     for episode, (start, length) in enumerate(zip(buffer.episode_starts, buffer.episode_lengths, strict=True)):
-        best, since, stretch = float(buffer.initial_distances[episode]), 0, []
+        if np.isnan(buffer.distances[start : start + length]).any():
+            continue
+        best, since, stretch = float(np.nan_to_num(buffer.initial_distances[episode], nan=np.inf)), 0, []
         for step in range(start, start + length):
             distance = float(buffer.distances[step])
             if not robot[step]:
