@@ -109,14 +109,13 @@ def test_bad_fleets(make, message):
         make()
 
 
-def test_recap_learns_with_a_fleet():
-    fleet = Fleet(robots(4), n_humans=1)
-    model = RECAP(
+def small_recap(fleet, **kwargs):
+    """RECAP with requests on a fleet, small enough to learn a few iterations in seconds."""
+    return RECAP(
         "MlpPolicy",
         fleet,
         expert=ReachExpert(noise=0.5, seed=0),
         intervention="requests",
-        target_request_rate=0.2,
         n_steps=400,
         n_demo_episodes=2,
         batch_size=64,
@@ -128,7 +127,13 @@ def test_recap_learns_with_a_fleet():
         critic_net_arch=[32],
         policy_kwargs=dict(net_arch=[32]),
         seed=0,
+        **kwargs,
     )
+
+
+def test_recap_learns_with_a_fleet():
+    fleet = Fleet(robots(4), n_humans=1)
+    model = small_recap(fleet, target_request_rate=0.2)
     model.learn(1200)
     buffer = model.episode_buffer
     assert fleet.statistics()["requests"] > 0 and buffer.help_requested.any() and buffer.paused.any()
@@ -168,24 +173,7 @@ def test_recap_does_not_ask_again_while_its_request_waits():
             return super().env_method(method_name, *args, indices=indices, **kwargs)
 
     fleet = CountingFleet(robots(4, act_while_waiting=True), n_humans=1)
-    model = RECAP(
-        "MlpPolicy",
-        fleet,
-        expert=ReachExpert(noise=0.5, seed=0),
-        intervention="requests",
-        threshold=0.0,  # every robot step asks: the queue is never empty
-        n_steps=400,
-        n_demo_episodes=2,
-        batch_size=64,
-        policy_gradient_steps=10,
-        policy_epochs=None,
-        critic_gradient_steps=10,
-        pretrain_gradient_steps=10,
-        n_critics=2,
-        critic_net_arch=[32],
-        policy_kwargs=dict(net_arch=[32]),
-        seed=0,
-    )
+    model = small_recap(fleet, threshold=0.0)  # every robot step asks: the queue is never empty
     model.learn(800)
     assert fleet.statistics()["waiting_steps"] > 0 and fleet.statistics()["requests"] > 0
     assert fleet.asked_while_waiting == 0
