@@ -46,7 +46,10 @@ def main(argv: list[str] | None = None) -> None:
     if reference_key not in grouped:
         raise SystemExit(f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots holding still")
     reference = grouped[reference_key]
-    robots = int(rows[0]["fleet"][0])
+    robot_counts = {int(row["fleet"][0]) for row in rows}
+    if len(robot_counts) != 1:
+        raise SystemExit(f"the rows mix fleets of {sorted(robot_counts)} robots; give one fleet size at a time")
+    robots = robot_counts.pop()
     print(
         f"| humans for {robots} robots | request rate | a waiting robot | seeds | success | "
         f"− {args.reference_humans} humans at {args.reference_rate:g} [95% CI] | seeds below | "
