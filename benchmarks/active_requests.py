@@ -42,6 +42,8 @@ def main() -> None:
     args = parser.parse_args()
     params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
     wrapper_params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.wrapper_param)}
+    if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes
+        params["intervention_kwargs"] = {**params.get("intervention_kwargs", {}), **wrapper_params}
 
     for seed in args.seeds:
         for intervention in args.interventions:
@@ -58,8 +60,6 @@ def main() -> None:
                     wrapper_kwargs={"expert": expert, "trigger": intervention, **wrapper_params},
                 )
                 env = fleet = Fleet(venv, humans) if intervention == "requests" else venv
-            if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes
-                params = {**params, "intervention_kwargs": {**params.get("intervention_kwargs", {}), **wrapper_params}}
             model = RECAP("MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **params)
             model.learn(args.timesteps)
             buffer = model.episode_buffer

@@ -55,6 +55,20 @@ def expert_action(expert: Any, observation: np.ndarray, action_space: gym.spaces
 ROBOT, WAITING, PAUSED, EXPERT = "robot", "waiting", "paused", "expert"
 
 
+def progress_judgement(
+    best_distance: float, steps_since_progress: int, distance: float, tolerance: float
+) -> tuple[float, int]:
+    """
+    The watching human's patience rule, one robot step at a time: the step is progress when it beats the best
+    distance so far by more than ``tolerance``. The human steps in once the count reaches its patience.
+
+    :return: the new best distance and steps without progress.
+    """
+    if distance < best_distance - tolerance:
+        return distance, 0
+    return best_distance, steps_since_progress + 1
+
+
 class InterventionWrapper(gym.Wrapper):
     """
     A human expert beside the robot, who takes control and hands it back; the expert's steps are recorded.
@@ -286,10 +300,9 @@ class InterventionWrapper(gym.Wrapper):
 
     def _judge(self, distance: float, disturbed: bool) -> bool:
         """The passive human's view after a robot step; True when it would take over from the next step."""
-        if distance < self._best_distance - self.progress_tolerance:
-            self._best_distance, self._steps_since_progress = distance, 0
-        else:
-            self._steps_since_progress += 1
+        self._best_distance, self._steps_since_progress = progress_judgement(
+            self._best_distance, self._steps_since_progress, distance, self.progress_tolerance
+        )
         if disturbed:
             self._distance_at_push = distance
         drifted = self._distance_at_push is not None and distance > self._distance_at_push + self.drift_tolerance

@@ -12,6 +12,7 @@ import numpy as np
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.effort import human_effort  # noqa: F401 (its old home: sb3_recap.metrics.human_effort)
 from sb3_recap.common.utils import check_int
+from sb3_recap.common.wrappers import progress_judgement
 from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, episode_layout, failure_points
 
 
@@ -127,7 +128,8 @@ def steps_lost_over_window(buffer: EpisodeBuffer, steps_to_success: np.ndarray, 
 def steps_until_watching_human(buffer: EpisodeBuffer, patience: int = 10, progress_tolerance: float = 0.01) -> np.ndarray:
     """
     Per stored step, how many steps later a watching human would step in (0: right after this step), replaying
-    :class:`~sb3_recap.common.wrappers.InterventionWrapper`'s patience rule on the stored distances: the best distance
+    :class:`~sb3_recap.common.wrappers.InterventionWrapper`'s patience rule (the same
+    :func:`~sb3_recap.common.wrappers.progress_judgement`) on the stored distances: the best distance
     has not improved by ``progress_tolerance`` for ``patience`` robot steps. The judgement starts afresh at each
     human step (as after a hand-back) and each time it fires (as the unseen judge of requests mode does). The pushes
     are not stored, so the wrapper's drift rule is left out. An episode with an unknown (NaN) distance at a step has
@@ -155,10 +157,7 @@ def steps_until_watching_human(buffer: EpisodeBuffer, patience: int = 10, progre
                 best, since, stretch = distance, 0, []
                 continue
             stretch.append(step)
-            if distance < best - progress_tolerance:
-                best, since = distance, 0
-            else:
-                since += 1
+            best, since = progress_judgement(best, since, distance, progress_tolerance)
             if since >= patience:
                 until[stretch] = step - np.asarray(stretch)
                 best, since, stretch = distance, 0, []
