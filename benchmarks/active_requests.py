@@ -13,6 +13,7 @@ import argparse
 import time
 
 import numpy as np
+import torch as th
 import yaml
 from reporting import report  # benchmarks/reporting.py, next to this script
 from stable_baselines3.common.env_util import make_vec_env
@@ -39,7 +40,11 @@ def main() -> None:
         "-w", "--wrapper-param", action="append", default=[], help="InterventionWrapper keyword as key=value (YAML value)"
     )
     parser.add_argument("--output", help="append one JSON line per run to this file")
+    parser.add_argument(
+        "--torch-threads", type=int, default=1, help="1, as the study's runs: side by side on 2 cores, a fleet run took 60 s with 1, 557 s with 2"
+    )
     args = parser.parse_args()
+    th.set_num_threads(args.torch_threads)
     params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
     wrapper_params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.wrapper_param)}
     if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes

@@ -189,3 +189,17 @@ def test_target_rates_outside_the_open_interval(name, value):
 def test_calibration_rejects_degenerate_rates(rate):
     with pytest.raises(ValueError):
         threshold_for_request_rate(np.linspace(0, 1, 50), rate)
+
+
+@pytest.mark.parametrize("name", ["policy_epochs", "final_policy_epochs"])
+@pytest.mark.parametrize("value", [0, -1, float("nan"), float("inf"), True, np.bool_(True), "20", np.int64(0)])
+def test_bad_epoch_counts(name, value):
+    with pytest.raises(ValueError, match=rf"{name} must be None or a finite number > 0, got"):
+        RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **{**SMALL, name: value})
+
+
+@pytest.mark.parametrize("value", [20, 2.5, np.int64(20), np.float32(2.5), None])
+def test_epoch_counts_from_numpy_are_taken(value):
+    """A count read from a numpy array (a search's grid) is a number like any other."""
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **{**SMALL, "final_policy_epochs": value})
+    assert model.final_policy_epochs == value

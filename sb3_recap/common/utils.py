@@ -25,10 +25,14 @@ def check_int(name: str, value: Any, minimum: int = 1) -> None:
 
 def check_optional_positive(name: str, value: Any) -> None:
     """
-    :raises ValueError: unless ``value`` is None or a finite number (not a bool) > 0.
+    :raises ValueError: unless ``value`` is None or a finite number > 0, a numpy one included (not a bool: True
+        would read as 1).
     """
     if value is not None and not (
-        isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value) and value > 0
+        isinstance(value, (int, float, np.integer, np.floating))
+        and not isinstance(value, (bool, np.bool_))
+        and np.isfinite(value)
+        and value > 0
     ):
         raise ValueError(f"{name} must be None or a finite number > 0, got {value!r}")
 
