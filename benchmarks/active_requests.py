@@ -40,9 +40,8 @@ def main() -> None:
         "-w", "--wrapper-param", action="append", default=[], help="InterventionWrapper keyword as key=value (YAML value)"
     )
     parser.add_argument("--output", help="append one JSON line per run to this file")
-    parser.add_argument(
-        "--torch-threads", type=int, default=1, help="1, as the study's runs: side by side on 2 cores, a fleet run took 60 s with 1, 557 s with 2"
-    )
+    threads_help = "1, as the study's runs: side by side on 2 cores, a fleet run took 60 s with 1 thread, 557 s with 2"
+    parser.add_argument("--torch-threads", type=int, default=1, help=threads_help)
     args = parser.parse_args()
     th.set_num_threads(args.torch_threads)
     params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
