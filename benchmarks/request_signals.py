@@ -11,6 +11,9 @@ episodes, the AUROC of:
   (:func:`sb3_recap.recap.metrics.steps_lost_over_window`; -inf before a window is full, where it never asks online);
 - ``clock``: the step's position in its episode, not a signal (the observation has no clock) but the reference
   that shows how much of an event is a question about time: the failures here are mostly time-outs;
+- ``risk_time_left``: the distributional value read with the clock, the members' mean probability that the steps
+  to success are at least the steps left before the time limit (the failure bin included): whether knowing the time
+  would lift the risk;
 
 for four events: the episode fails within ``--horizon`` steps; the episode fails from here; the same on the
 first 30 steps of an episode (an early warning); and a watching human would step in within ``--human-horizon``
@@ -18,6 +21,9 @@ steps (by default its patience: the steps where its clock runs, in which a reque
 replayed from the stored distances with ``InterventionWrapper``'s patience rule
 (:func:`sb3_recap.recap.metrics.steps_until_watching_human`, ``--patience``, ``--progress-tolerance``). The pushes are
 not stored, so its drift rule is left out: the replay fires a little less often than the live judgement does.
+
+``--by-position`` adds, per signal, the AUROC for "fails from here" on bands of the episode's steps, and how close
+the failed episodes' hands came to their targets (are the failures near-misses?).
 
     python benchmarks/request_signals.py logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
 """
@@ -38,6 +44,7 @@ from sb3_recap.recap.labeling import episode_layout
 from sb3_recap.recap.metrics import auroc, fails_within, steps_lost_over_window, steps_until_watching_human
 
 EARLY_STEPS = 30
+POSITION_BANDS = ((0, 10), (10, 30), (30, 50), (50, 70), (70, None))
 
 
 def robot_steps(buffer: EpisodeBuffer) -> np.ndarray:
@@ -54,12 +61,16 @@ def signals(model: RECAP, buffer: EpisodeBuffer) -> dict[str, np.ndarray]:
     members = probabilities @ model.critics.bin_values.cpu().numpy()
     steps_to_success = -members.mean(axis=0) * model.max_episode_steps
     lost = steps_lost_over_window(buffer, steps_to_success, robot_steps(buffer), model.progress_window)
+    position = episode_layout(buffer.episode_starts, buffer.episode_lengths)[1]
+    steps_of_bin = -model.critics.bin_values.cpu().numpy() * model.max_episode_steps
+    too_slow = steps_of_bin[None, :] >= (model.max_episode_steps - position)[:, None]  # (steps, bins)
     return {
         "novelty": members.var(axis=0),
         "risk_value": -members.mean(axis=0),
         "risk_failure_bin": probabilities[..., 0].mean(axis=0),
         "progress": np.nan_to_num(lost, nan=-np.inf),
-        "clock": episode_layout(buffer.episode_starts, buffer.episode_lengths)[1].astype(np.float64),
+        "clock": position.astype(np.float64),
+        "risk_time_left": (probabilities * too_slow).sum(axis=-1).mean(axis=0),
     }
 
 
@@ -81,6 +92,27 @@ def events(
     }
 
 
+def by_position(scores: dict[str, np.ndarray], buffer: EpisodeBuffer) -> dict[str, float]:
+    """Each signal's AUROC for "this episode fails from here" on the robot steps of each band of positions."""
+    episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    fails, robot = ~buffer.successes[episode_of_step], robot_steps(buffer)
+    row = {}
+    for low, high in POSITION_BANDS:
+        band = robot & (position >= low) & (position < (high if high is not None else np.inf))
+        for name, score in scores.items():
+            row[f"{name} | fails from here, steps {low}–{high if high is not None else ''}"] = auroc(score[band], fails[band])
+    return row
+
+
+def closest_approach_of_failures(buffer: EpisodeBuffer) -> np.ndarray:
+    """Per failed rollout episode, the smallest distance of the hand to its target."""
+    episode_of_step, _, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    failed = ~buffer.successes & (buffer.sources == SOURCE_ROLLOUT)
+    closest = np.full(len(buffer.successes), np.inf)
+    np.minimum.at(closest, episode_of_step, np.nan_to_num(buffer.distances, nan=np.inf))
+    return closest[failed]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", help="study run folders (model.zip and episodes.npz)")
@@ -89,9 +121,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--patience", type=int, default=10, help="the watching human's (InterventionWrapper's default)")
     parser.add_argument("--progress-tolerance", type=float, default=0.01, help="the watching human's, in metres")
     parser.add_argument("--output", help="append one JSON line per run here")
+    parser.add_argument("--by-position", action="store_true", help="also 'fails from here' by band of episode steps")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     table: dict[tuple[str, str], list[float]] = {}
+    closest: list[np.ndarray] = []
     for run in map(pathlib.Path, args.runs):
         model = RECAP.load(run / "model.zip")
         buffer = EpisodeBuffer.load(run / "episodes.npz")
@@ -103,6 +137,11 @@ def main(argv: list[str] | None = None) -> None:
                 value = auroc(score[judged], happens[judged])
                 table.setdefault((name, event), []).append(value)
                 row[f"{name} | {event}"] = value
+        if args.by_position:
+            for key, value in by_position(scores, buffer).items():
+                table.setdefault(tuple(key.split(" | ")), []).append(value)
+                row[key] = value
+            closest.append(closest_approach_of_failures(buffer))
         print(json.dumps(row), flush=True)
         if args.output:
             with open(args.output, "a") as file:
@@ -113,6 +152,9 @@ def main(argv: list[str] | None = None) -> None:
         cells = [table[(name, event)] for event in event_names]
         ranges = (f"{np.nanmin(c):.2f}–{np.nanmax(c):.2f} (mean {np.nanmean(c):.2f})" for c in cells)
         print(f"| {name} | " + " | ".join(ranges) + " |")
+    if closest:
+        quartiles = np.percentile(np.concatenate(closest), [25, 50, 75])
+        print(f"\nclosest approach of the failed episodes' hands, quartiles (m): {np.round(quartiles, 3).tolist()}")
 
 
 if __name__ == "__main__":
