@@ -39,6 +39,7 @@ def test_one_human_serves_the_most_uncertain_robot_first(vec_env_cls):
         fleet.reset()
         accepted = [fleet.env_method("request_help", "why", priority=p, indices=[i])[0] for i, p in enumerate([0.1, 0.3, 0.2])]
         assert accepted == [True, True, True] and fleet.free_humans == 0
+        assert fleet.waiting_robots == [1, 2]
         # robot 0 asked first and got the only human; 1 (0.3) and 2 (0.2) wait, paused
         first = hold(fleet, 1)[0]
         assert [info["paused"] for info in first] == [True, True, True]
@@ -48,11 +49,21 @@ def test_one_human_serves_the_most_uncertain_robot_first(vec_env_cls):
         assert [info["intervention"] for info in steps[0]] == [True, False, False]
         assert steps[1][0]["human_released"] and steps[1][0]["intervention"]
         assert steps[2][1]["paused"] and not steps[2][1]["waiting_for_human"]  # robot 1 now has the human
-        assert steps[2][2]["waiting_for_human"]
+        assert steps[2][2]["waiting_for_human"] and fleet.waiting_robots == [2]
         statistics = fleet.statistics()
         assert statistics["robots_per_human"] == 3 and statistics["requests"] == 3 and statistics["waiting_steps"] > 0
     finally:
         fleet.close()
+
+
+def test_waiting_robots_are_listed_most_uncertain_first():
+    fleet = Fleet(robots(3), n_humans=1)
+    fleet.reset()
+    for robot, priority in enumerate([0.5, 0.2, 0.9]):  # robot 0 gets the human; 2 asked after 1, but is more unsure
+        fleet.env_method("request_help", "why", priority=priority, indices=[robot])
+    assert fleet.waiting_robots == [2, 1]
+    fleet.reset()
+    assert fleet.waiting_robots == []
 
 
 class SuccessAsString(gym.Wrapper):
@@ -168,7 +179,7 @@ def test_recap_does_not_ask_again_while_its_request_waits():
 
         def env_method(self, method_name, *args, indices=None, **kwargs):
             if method_name == "request_help":
-                waiting = {robot for _, _, robot in self._queue}
+                waiting = set(self.waiting_robots)
                 self.asked_while_waiting += sum(robot in waiting for robot in self._get_indices(indices))
             return super().env_method(method_name, *args, indices=indices, **kwargs)
 

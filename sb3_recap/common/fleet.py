@@ -51,6 +51,11 @@ class Fleet(VecEnvWrapper):
     def free_humans(self) -> int:
         return self.n_humans - len(self._served)
 
+    @property
+    def waiting_robots(self) -> list[int]:
+        """The robots whose request waits for a human, in the order they would be served."""
+        return [robot for _, _, robot in sorted(self._queue)]
+
     def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
         if method_name != "request_help":
             return self.venv.env_method(method_name, *method_args, indices=indices, **method_kwargs)
@@ -81,7 +86,7 @@ class Fleet(VecEnvWrapper):
         observations, rewards, dones, infos = self.venv.step_wait()
         self.steps += self.num_envs
         self.busy_human_steps += len(self._served)
-        waiting = {robot for _, _, robot in self._queue}
+        waiting = set(self.waiting_robots)
         self.waiting_steps += len(waiting)
         for robot, info in enumerate(infos):
             info["waiting_for_human"] = robot in waiting
