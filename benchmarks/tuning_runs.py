@@ -5,6 +5,10 @@ seeded 10,000 + seed. Prints success, speed, human effort and the request timing
 
     python benchmarks/tuning_runs.py --key human_weight --values 3.0 -f logs/tune_human_weight
     python benchmarks/tuning_runs.py --key request_on --values risk either -f logs/tune_request_on
+    python benchmarks/tuning_runs.py --name "RECAP+both progress" --set request_on=progress \
+        --key target_request_rate --values 0.04 -f logs/tune_rate
+
+``--set KEY=VALUE`` (repeatable) changes a hyperparameter in every run, the compared ones included.
 """
 
 from __future__ import annotations
@@ -45,14 +49,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--key", required=True, help="the hyperparameter compared")
     parser.add_argument("--values", nargs="+", required=True, help="its values (YAML)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001], help="tuning seeds, never the study's")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed in every run (YAML value)")
     parser.add_argument("-f", "--folder", required=True)
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args(argv)
     settings = spec.Settings(20_000, tuple(args.seeds), (), eval_freq=20_000, n_eval_episodes=5, ablations=())
+    fixed = []
+    for item in args.set:
+        if "=" not in item:
+            parser.error(f"--set takes KEY=VALUE, got {item!r}")
+        key, text = item.split("=", 1)
+        fixed.append((key, yaml.safe_load(text)))
     runs = []
     for text in args.values:
         value = yaml.safe_load(text)
-        method = spec.Method(args.algo, args.config, ((args.key, value),))
+        method = spec.Method(args.algo, args.config, (*fixed, (args.key, value)))
         runs += [spec.Run(f"{args.name} {args.key}={value}", method, seed, "tune") for seed in settings.seeds]
     folder = pathlib.Path(args.folder)
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
