@@ -19,21 +19,17 @@ import json
 import pathlib
 import sys
 
-import numpy as np
 import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from study import report, spec  # noqa: E402
 from study import run as runner  # noqa: E402
-from study import spec  # noqa: E402
 
 
 def summary(record: dict) -> str:
     """One line: success, mean success length, human effort and how early the requests came."""
-    effort, timing = record["effort"], np.array(record["takeover_timing"], dtype=float).reshape(-1, 4)
-    request, passive = timing[:, 1], timing[:, 2]
-    both = (request >= 0) & (passive >= 0)
-    first = float(np.mean(request[both] < passive[both])) if both.any() else float("nan")
-    lead = float(np.median(passive[both] - request[both])) if both.any() else float("nan")
+    effort = record["effort"]
+    first, lead = report.request_first_and_lead(record)
     return (
         f"{record['name']} seed {record['seed']}: success {record['success']:.2f}, "
         f"length {record['throughput']['mean_success_length']:.1f}, attention {effort['attention_steps']}, "

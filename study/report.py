@@ -429,6 +429,20 @@ TIMING_COLUMNS = (
 )
 
 
+def request_first_and_lead(record: dict[str, Any]) -> tuple[float, float]:
+    """
+    One run's request timing: over its robot episodes where both a request and the passive human's judgement came,
+    the share where the request came first, and the median lead (passive step minus request step); NaN without such
+    an episode.
+    """
+    timing = np.array(record.get("takeover_timing", []), dtype=np.float64).reshape(-1, 4)
+    both = (timing[:, 1] >= 0) & (timing[:, 2] >= 0)
+    if not both.any():
+        return float("nan"), float("nan")
+    lead = timing[both, 2] - timing[both, 1]
+    return float(np.mean(lead > 0)), float(np.median(lead))
+
+
 def timing_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
     """
     Request timing against the passive human's judgement on the same robot episodes (all seeds pooled): how often

@@ -178,3 +178,17 @@ def test_provenance_rows_count_machines_and_commits_per_method():
         ],
         ["PPO", "0", "EPYC, 2 CPUs (1)", "0123456 (1)"],
     ]
+
+
+@pytest.mark.parametrize(
+    "timing, expected",
+    [
+        # per episode (length, request step, passive step, success): -1 where it did not happen
+        ([[20, 3, 10, 1], [30, 12, 10, 0], [25, 4, 9, 1]], (2 / 3, 5.0)),  # leads +7, -2, +5
+        ([[40, -1, 10, 0], [15, 5, -1, 1]], (np.nan, np.nan)),  # never both in one episode
+        ([[30, 10, 10, 1]], (0.0, 0.0)),  # the same step is not first
+        ([], (np.nan, np.nan)),
+    ],
+)
+def test_request_first_and_lead(timing, expected):
+    np.testing.assert_allclose(report.request_first_and_lead({"takeover_timing": timing}), expected)
