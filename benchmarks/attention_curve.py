@@ -9,6 +9,14 @@ share of episodes where the request came before the watching human, and the medi
     python benchmarks/tuning_runs.py --config recap_fpd.yml --name RECAP+FPD --key target_request_rate \
         --values 0.02 --seeds 0 1 2 3 4 -f logs/attention_curve        # the passive twin (the rate is unused)
     python benchmarks/attention_curve.py logs/attention_curve --passive RECAP_FPD_target_request_rate-0.02
+
+Rows can also be named one by one (``--row NAME=FOLDER``, a folder of ``seed_*/record.json``), restricted to some
+seeds (``--seeds``), and compared with one of them (``--against NAME``: paired differences of the success, the
+attended steps, the request-first share and the median lead, with 95% bootstrap intervals):
+
+    python benchmarks/attention_curve.py --row passive=docs/study_records/main/RECAP_FPD \
+        --row novelty=docs/study_records/main/RECAP_both --row progress=docs/study_records_progress/fifth_edition_defaults \
+        --passive passive --against novelty --seeds 0 1 2 3 4
 """
 
 from __future__ import annotations
@@ -31,10 +39,33 @@ def records(folder: pathlib.Path) -> dict[int, dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("folder", help="tuning_runs.py's -f folder")
-    parser.add_argument("--passive", required=True, help="the passive twin's row folder name under FOLDER/tune")
+    parser.add_argument("folder", nargs="?", help="tuning_runs.py's -f folder: each folder under FOLDER/tune is a row")
+    parser.add_argument(
+        "--row", action="append", default=[], metavar="NAME=FOLDER[,FOLDER]", help="one more row (its seeds from each folder)"
+    )
+    parser.add_argument("--passive", required=True, help="the passive twin's row")
+    parser.add_argument("--against", help="also: every row's paired differences from this one")
+    parser.add_argument("--seeds", type=int, nargs="+", help="only these seeds")
     args = parser.parse_args()
-    rows = {path.name: records(path) for path in sorted((pathlib.Path(args.folder) / "tune").iterdir()) if path.is_dir()}
+    rows = {}
+    if args.folder:
+        rows = {path.name: records(path) for path in sorted((pathlib.Path(args.folder) / "tune").iterdir()) if path.is_dir()}
+    for item in args.row:
+        if "=" not in item:
+            parser.error(f"--row takes NAME=FOLDER, got {item!r}")
+        name, folders = item.split("=", 1)
+        rows[name] = {}
+        for folder in folders.split(","):
+            found = records(pathlib.Path(folder))
+            if not found or set(found) & set(rows[name]):
+                parser.error(f"row {name!r}: {folder} has no run records, or a seed another of its folders has")
+            rows[name].update(found)
+    if args.seeds is not None:
+        rows = {name: {seed: row[seed] for seed in args.seeds if seed in row} for name, row in rows.items()}
+    for name in filter(None, (args.passive, args.against)):
+        if name not in rows:
+            parser.error(f"no row named {name!r}; the rows are {sorted(rows)}")
+    reference = rows.get(args.against) if args.against else None
     passive = rows.pop(args.passive)
     attention = np.mean([record["effort"]["attention_steps"] for record in passive.values()])
     success = np.mean([record["success"] for record in passive.values()])
@@ -46,6 +77,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for name, row in rows.items():
         seeds = sorted(set(row) & set(passive))
+        if not seeds:  # none of the seeds asked for
+            continue
         first, lead = np.array([request_first_and_lead(row[seed]) for seed in seeds]).T  # per seed, then averaged
         difference = paired_difference([row[seed]["success"] - passive[seed]["success"] for seed in seeds])
         ratio = np.mean(
@@ -57,6 +90,31 @@ def main() -> None:
             f"{difference[0]:+.3f} [{difference[1]:+.3f}, {difference[2]:+.3f}] | {ratio:.1f}× | "
             f"{np.nanmean(first):.2f} | {np.nanmean(lead):+.1f} |"
         )
+    if reference is not None:
+        print(f"\n| row − {args.against} | seeds | success | attended steps | request first | median lead |")
+        print("|---|---|---|---|---|---|")
+        for name, row in rows.items():
+            if row is reference or not set(row) & set(reference):
+                continue
+            print(f"| {name} | " + " | ".join(paired_figures(row, reference)) + " |")
+
+
+def figures(record: dict) -> dict[str, float]:
+    """What a row is compared on, for one run."""
+    first, lead = request_first_and_lead(record)
+    return {"success": record["success"], "attention": record["effort"]["attention_steps"], "first": first, "lead": lead}
+
+
+def paired_figures(row: dict[int, dict], reference: dict[int, dict]) -> list[str]:
+    """The number of common seeds, then each figure's mean paired difference [95% CI] (higher on k of n)."""
+    seeds = sorted(set(row) & set(reference))
+    cells = [str(len(seeds))]
+    for key, form in (("success", "+.3f"), ("attention", "+,.0f"), ("first", "+.2f"), ("lead", "+.1f")):
+        differences = [figures(row[seed])[key] - figures(reference[seed])[key] for seed in seeds]
+        mean, low, high = paired_difference(differences)
+        higher = sum(difference > 0 for difference in differences)
+        cells.append(f"{mean:{form}} [{low:{form}}, {high:{form}}] ({higher}/{len(seeds)} higher)")
+    return cells
 
 
 if __name__ == "__main__":
