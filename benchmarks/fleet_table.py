@@ -1,6 +1,7 @@
 """
 The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate,
-whether a waiting robot holds still or acts: ``-w act_while_waiting=true``), the success, its paired difference
+whether a waiting robot holds still or acts: ``-w act_while_waiting=true``, the request signal ``request_on``), the
+success, its paired difference
 from the reference group (the same seeds and evaluation episodes) with a 95% bootstrap interval over the seeds,
 the waiting steps per request, the human utilisation, the successes per 1k env steps and the attended steps.
 
@@ -21,16 +22,24 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import paired_difference  # noqa: E402
 
-Group = tuple[int, float, bool]  # humans, target request rate, a waiting robot acts
+Group = tuple[int, float, bool, str]  # humans, target request rate, a waiting robot acts, request signal
 
 
 def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
-    """The rows by (humans, target request rate, a waiting robot acts), each by seed."""
+    """
+    The rows by (humans, target request rate, a waiting robot acts, request signal), each by seed.
+
+    :raises SystemExit: a seed twice in one group (a rerun appended to the same file): which to keep is the user's call.
+    """
     grouped: dict[Group, dict[int, dict]] = {}
     for row in rows:
         acts = bool(row.get("wrapper_params", {}).get("act_while_waiting", False))
-        key = (int(row["fleet"][1]), float(row["params"].get("target_request_rate", 0.02)), acts)
-        grouped.setdefault(key, {})[int(row["seed"])] = row
+        params = row["params"]
+        key = (int(row["fleet"][1]), float(params.get("target_request_rate", 0.02)), acts, params.get("request_on", "novelty"))
+        seed = int(row["seed"])
+        if seed in grouped.setdefault(key, {}):
+            raise SystemExit(f"seed {seed} is in the rows twice for (humans, rate, acts, signal) = {key}; keep one")
+        grouped[key][seed] = row
     return grouped
 
 
@@ -42,25 +51,32 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line.strip()]
     grouped = groups(rows)
-    reference_key = (args.reference_humans, args.reference_rate, False)
+    reference_key = (args.reference_humans, args.reference_rate, False, "novelty")
     if reference_key not in grouped:
-        raise SystemExit(f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots holding still")
+        raise SystemExit(
+            f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots holding still, novelty requests"
+        )
     reference = grouped[reference_key]
     robot_counts = {int(row["fleet"][0]) for row in rows}
     if len(robot_counts) != 1:
         raise SystemExit(f"the rows mix fleets of {sorted(robot_counts)} robots; give one fleet size at a time")
     robots = robot_counts.pop()
     print(
-        f"| humans for {robots} robots | request rate | a waiting robot | seeds | success | "
+        f"| humans for {robots} robots | request rate | signal | a waiting robot | seeds | success | "
         f"− {args.reference_humans} humans at {args.reference_rate:g} [95% CI] | seeds below | "
         "waiting steps per request | human utilisation | successes per 1k env steps | attended steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for (humans, rate, acts), by_seed in sorted(grouped.items(), key=lambda item: (-item[0][1], item[0][2], item[0][0])):
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+    def place(group: Group) -> tuple:  # novelty first, then by rate (highest first), holding still first, humans
+        humans, rate, acts, signal = group
+        return signal != "novelty", signal, -rate, acts, humans
+
+    for (humans, rate, acts, signal), by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
         seeds = sorted(by_seed)
         runs = [by_seed[seed] for seed in seeds]
         paired = sorted(set(seeds) & set(reference))
-        if (humans, rate, acts) == reference_key:
+        if (humans, rate, acts, signal) == reference_key:
             difference, below = "—", "—"
         else:
             differences = [by_seed[seed]["success"] - reference[seed]["success"] for seed in paired]
@@ -72,7 +88,7 @@ def main(argv: list[str] | None = None) -> None:
             return float(np.mean([run[key] for run in runs]))
 
         print(
-            f"| {humans} | {rate:g} | {'acts' if acts else 'holds still'} | {', '.join(map(str, seeds))} | "
+            f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {', '.join(map(str, seeds))} | "
             f"{mean_of('success'):.2f} ± {np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
             f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "
             f"{mean_of('fleet_successes_per_1k_steps'):.1f} | {mean_of('attention_steps'):,.0f} |"
