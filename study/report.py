@@ -455,17 +455,16 @@ def timing_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
         if not len(timing) or not np.any(timing[:, 1] >= 0):
             continue
         request, passive, success = timing[:, 1] >= 0, timing[:, 2] >= 0, timing[:, 3] > 0
-        both = request & passive
-        lead = timing[both, 2] - timing[both, 1]
+        first, lead = request_first_and_lead({"takeover_timing": timing})  # over all the runs' episodes at once
         rows.append(
             [
                 name,
                 f"{len(timing):,}",
                 f"{np.mean(request):.2f}",
                 f"{np.mean(passive):.2f}",
-                f"{np.mean(both):.2f}",
-                f"{np.mean(lead > 0):.2f}" if both.any() else "—",
-                f"{np.median(lead):+.0f}" if both.any() else "—",
+                f"{np.mean(request & passive):.2f}",
+                f"{first:.2f}" if np.isfinite(first) else "—",
+                f"{lead:+.0f}" if np.isfinite(lead) else "—",
                 f"{np.mean(~request & passive & ~success):.2f}",
             ]
         )
