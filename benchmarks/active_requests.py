@@ -14,8 +14,7 @@ import time
 
 import numpy as np
 import torch as th
-import yaml
-from reporting import report  # benchmarks/reporting.py, next to this script
+from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
@@ -44,8 +43,8 @@ def main() -> None:
     parser.add_argument("--torch-threads", type=int, default=1, help=threads_help)
     args = parser.parse_args()
     th.set_num_threads(args.torch_threads)
-    params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
-    wrapper_params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.wrapper_param)}
+    params = key_values(args.param, "-p")
+    wrapper_params = key_values(args.wrapper_param, "-w")
     if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes
         params["intervention_kwargs"] = {**params.get("intervention_kwargs", {}), **wrapper_params}
 

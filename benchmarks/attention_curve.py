@@ -27,6 +27,7 @@ import pathlib
 import sys
 
 import numpy as np
+from reporting import key_values  # benchmarks/reporting.py, next to this script
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import paired_difference, request_first_and_lead  # noqa: E402
@@ -50,10 +51,7 @@ def main() -> None:
     rows = {}
     if args.folder:
         rows = {path.name: records(path) for path in sorted((pathlib.Path(args.folder) / "tune").iterdir()) if path.is_dir()}
-    for item in args.row:
-        if "=" not in item:
-            parser.error(f"--row takes NAME=FOLDER, got {item!r}")
-        name, folders = item.split("=", 1)
+    for name, folders in key_values(args.row, "--row", parse=str).items():
         rows[name] = {}
         for folder in folders.split(","):
             found = records(pathlib.Path(folder))

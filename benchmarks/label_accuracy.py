@@ -13,8 +13,7 @@ import argparse
 import pathlib
 import time
 
-import yaml
-from reporting import report  # benchmarks/reporting.py, next to this script
+from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -48,7 +47,7 @@ def main() -> None:
     parser.add_argument("--save-dir", help="save each seed's model and episodes here (for the failure-point plot)")
     parser.add_argument("--output", help="append one JSON line per seed to this file")
     args = parser.parse_args()
-    params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
+    params = key_values(args.param, "-p")
 
     for seed in args.seeds:
         start = time.perf_counter()

@@ -11,8 +11,7 @@ env-step budget and is evaluated again. Evaluations: ``evaluate_policy``, determ
 import argparse
 import time
 
-import yaml
-from reporting import report  # benchmarks/reporting.py, next to this script
+from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -29,7 +28,7 @@ def main() -> None:
     parser.add_argument("-p", "--param", action="append", default=[], help="RECAP keyword as key=value (YAML value)")
     parser.add_argument("--output", help="append one JSON line per seed to this file")
     args = parser.parse_args()
-    params = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.param)}
+    params = key_values(args.param, "-p")
 
     for seed in args.seeds:
         start = time.perf_counter()

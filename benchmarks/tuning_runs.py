@@ -20,6 +20,7 @@ import pathlib
 import sys
 
 import yaml
+from reporting import key_values  # benchmarks/reporting.py, next to this script
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study import report, spec  # noqa: E402
@@ -50,12 +51,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args(argv)
     settings = spec.Settings(20_000, tuple(args.seeds), (), eval_freq=20_000, n_eval_episodes=5, ablations=())
-    fixed = []
-    for item in args.set:
-        if "=" not in item:
-            parser.error(f"--set takes KEY=VALUE, got {item!r}")
-        key, text = item.split("=", 1)
-        fixed.append((key, yaml.safe_load(text)))
+    fixed = tuple(key_values(args.set, "--set").items())
     runs = []
     for text in args.values:
         value = yaml.safe_load(text)
