@@ -106,9 +106,10 @@ def figures(record: dict) -> dict[str, float]:
 def paired_figures(row: dict[int, dict], reference: dict[int, dict]) -> list[str]:
     """The number of common seeds, then each figure's mean paired difference [95% CI] (higher on k of n)."""
     seeds = sorted(set(row) & set(reference))
+    ours, theirs = [figures(row[seed]) for seed in seeds], [figures(reference[seed]) for seed in seeds]
     cells = [str(len(seeds))]
     for key, form in (("success", "+.3f"), ("attention", "+,.0f"), ("first", "+.2f"), ("lead", "+.1f")):
-        differences = [figures(row[seed])[key] - figures(reference[seed])[key] for seed in seeds]
+        differences = [mine[key] - other[key] for mine, other in zip(ours, theirs, strict=True)]
         mean, low, high = paired_difference(differences)
         higher = sum(difference > 0 for difference in differences)
         cells.append(f"{mean:{form}} [{low:{form}}, {high:{form}}] ({higher}/{len(seeds)} higher)")

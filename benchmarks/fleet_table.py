@@ -1,9 +1,9 @@
 """
 The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate,
 whether a waiting robot holds still or acts: ``-w act_while_waiting=true``, the request signal ``request_on``), the
-success, its paired difference
-from the reference group (the same seeds and evaluation episodes) with a 95% bootstrap interval over the seeds,
-the waiting steps per request, the human utilisation, the successes per 1k env steps and the attended steps.
+success, its paired difference from the reference group (the same seeds and evaluation episodes) with a 95%
+bootstrap interval over the seeds, the waiting steps per request, the human utilisation, the successes per 1k env
+steps and the attended steps.
 
     python benchmarks/active_requests.py --seeds 0 1 2 3 4 --interventions requests --fleet 10 1 \
         -p labeling=failure_point -p target_request_rate=0.02 --output logs/fleet.jsonl     # and 10 humans, ...

@@ -70,7 +70,7 @@ def signals(model: RECAP, buffer: EpisodeBuffer) -> dict[str, np.ndarray]:
         "risk_failure_bin": probabilities[..., 0].mean(axis=0),
         "progress": np.nan_to_num(lost, nan=-np.inf),
         "clock": position.astype(np.float64),
-        "risk_time_left": (probabilities * too_slow).sum(axis=-1).mean(axis=0),
+        "risk_time_left": (probabilities.mean(axis=0) * too_slow).sum(axis=-1),  # the member mean first: one bin array
     }
 
 

@@ -86,7 +86,7 @@ class Fleet(VecEnvWrapper):
         observations, rewards, dones, infos = self.venv.step_wait()
         self.steps += self.num_envs
         self.busy_human_steps += len(self._served)
-        waiting = set(self.waiting_robots)
+        waiting = {robot for _, _, robot in self._queue}  # the set only: no need to sort the queue every step
         self.waiting_steps += len(waiting)
         for robot, info in enumerate(infos):
             info["waiting_for_human"] = robot in waiting
