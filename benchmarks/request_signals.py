@@ -23,7 +23,8 @@ replayed from the stored distances with ``InterventionWrapper``'s patience rule
 not stored, so its drift rule is left out: the replay fires a little less often than the live judgement does.
 
 ``--by-position`` adds, per signal, the AUROC for "fails from here" on bands of the episode's steps, and how close
-the failed episodes' hands came to their targets (are the failures near-misses?).
+the failed episodes' hands came to their targets at the true closest approach (``metrics.closest_approach_steps``:
+are the failures near-misses?).
 
     python benchmarks/request_signals.py logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
 """
@@ -41,7 +42,14 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
 from sb3_recap.recap.labeling import episode_layout
-from sb3_recap.recap.metrics import auroc, fails_within, steps_lost_over_window, steps_until_watching_human
+from sb3_recap.recap.metrics import (
+    auroc,
+    closest_approach_steps,
+    distances_before,
+    fails_within,
+    steps_lost_over_window,
+    steps_until_watching_human,
+)
 
 EARLY_STEPS = 30
 POSITION_BANDS = ((0, 10), (10, 30), (30, 50), (50, 70), (70, None))
@@ -105,12 +113,9 @@ def by_position(scores: dict[str, np.ndarray], buffer: EpisodeBuffer) -> dict[st
 
 
 def closest_approach_of_failures(buffer: EpisodeBuffer) -> np.ndarray:
-    """Per failed rollout episode, the smallest distance of the hand to its target."""
-    episode_of_step, _, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
-    failed = ~buffer.successes & (buffer.sources == SOURCE_ROLLOUT)
-    closest = np.full(len(buffer.successes), np.inf)
-    np.minimum.at(closest, episode_of_step, np.nan_to_num(buffer.distances, nan=np.inf))
-    return closest[failed]
+    """Per failed rollout episode, the hand's distance to its target at the true closest approach K*."""
+    closest = distances_before(buffer)[buffer.episode_starts + closest_approach_steps(buffer)]
+    return closest[~buffer.successes & (buffer.sources == SOURCE_ROLLOUT)]
 
 
 def main(argv: list[str] | None = None) -> None:
