@@ -4,6 +4,9 @@ as ``envs_per_actor`` grows.
 
     python benchmarks/bench_ray.py --envs 16 --envs-per-actor 1 2 4 8 16 --output benchmarks/results/bench_ray.jsonl
 
+The host's speed drifts between measurements a minute apart (a shared 2-core machine): ``--rounds R`` measures every
+VecEnv R times, interleaved, and reports each round's ratios with their median.
+
 SubprocVecEnv runs one env per process (SB3 has no several-envs-per-process mode); RayVecEnv with 2 actors x 8 envs
 is the issue's comparison. The local Ray has this machine's CPUs; every actor asks for a fraction of one so that any
 ``envs_per_actor`` fits.
@@ -14,7 +17,9 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
 import time
+from collections import defaultdict
 
 import numpy as np
 import torch as th
@@ -105,34 +110,43 @@ def main() -> None:
     parser.add_argument("--envs-per-actor", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     parser.add_argument("--steps", type=int, default=300, help="vectorised steps per random-action measurement")
     parser.add_argument("--recap-steps", type=int, default=4000, help="env steps of RECAP's collection per measurement")
+    parser.add_argument("--rounds", type=int, default=1, help="measurements of every VecEnv, interleaved")
     parser.add_argument("--output")
     args = parser.parse_args()
+    if args.rounds < 1 or 8 not in args.envs_per_actor:
+        parser.error("--rounds must be >= 1, and --envs-per-actor must include 8 (the issue's 2 x 8 comparison)")
     th.set_num_threads(1)
     import ray
 
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
     row = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs", "envs": args.envs}
     kinds = [("dummy", 1), ("subproc", 1)] + [("ray", per) for per in args.envs_per_actor]
-    random, collecting = {}, {}
-    for kind, per in kinds:
-        name = kind if kind != "ray" else f"ray_{per}_per_actor"
-        venv = make(kind, args.envs, per)
-        try:
-            random[name] = random_steps_per_second(venv, args.steps)
-            if kind != "ray" or per == 8:
-                collecting[name] = recap_collection_steps_per_second(venv, args.recap_steps)
-        finally:
-            venv.close()
-        recap = collecting.get(name, float("nan"))
-        print(name, f"{random[name]:.0f} random steps/s, {recap:.0f} RECAP steps/s", flush=True)
-    row["random_steps_per_second"] = {name: round(value) for name, value in random.items()}
-    row["recap_collection_steps_per_second"] = {name: round(value) for name, value in collecting.items()}
-    row["ray_2x8_vs_subproc_random"] = round(random["ray_8_per_actor"] / random["subproc"], 3)
-    row["ray_2x8_vs_subproc_recap"] = round(collecting["ray_8_per_actor"] / collecting["subproc"], 3)
+    random, collecting = defaultdict(list), defaultdict(list)
+    for round_index in range(args.rounds):
+        for kind, per in kinds:
+            name = kind if kind != "ray" else f"ray_{per}_per_actor"
+            venv = make(kind, args.envs, per)
+            try:
+                random[name].append(random_steps_per_second(venv, args.steps))
+                if kind != "ray" or per == 8:
+                    collecting[name].append(recap_collection_steps_per_second(venv, args.recap_steps))
+            finally:
+                venv.close()
+            recap = collecting[name][-1] if name in collecting else float("nan")
+            print(f"round {round_index} {name}: {random[name][-1]:.0f} random steps/s, {recap:.0f} RECAP steps/s", flush=True)
+    medians = {name: statistics.median(values) for name, values in random.items()}
+    row["rounds"] = args.rounds
+    row["random_steps_per_second"] = {name: round(value) for name, value in medians.items()}
+    row["recap_collection_steps_per_second"] = {name: round(statistics.median(values)) for name, values in collecting.items()}
+    for label, rates in (("random", random), ("recap", collecting)):
+        ratios = [ray / subproc for ray, subproc in zip(rates["ray_8_per_actor"], rates["subproc"], strict=True)]
+        row[f"ray_2x8_vs_subproc_{label}"] = round(statistics.median(ratios), 3)  # the median of the rounds' ratios
+        if args.rounds > 1:
+            row[f"ray_2x8_vs_subproc_{label}_rounds"] = [round(ratio, 3) for ratio in ratios]
     # the Ray call's cost, per env step: the time of an env step on Ray minus on DummyVecEnv (same envs, same process work)
-    dummy_seconds = 1 / random["dummy"]
+    dummy_seconds = 1 / medians["dummy"]
     row["ray_overhead_us_per_env_step"] = {
-        per: round(1e6 * (1 / random[f"ray_{per}_per_actor"] - dummy_seconds), 1) for per in args.envs_per_actor
+        per: round(1e6 * (1 / medians[f"ray_{per}_per_actor"] - dummy_seconds), 1) for per in args.envs_per_actor
     }
     report(row, args.output)
 

@@ -103,6 +103,28 @@ def test_steps_resets_and_seeds_as_dummy_vec_env():
         ray_env.close()  # twice is harmless, as for SubprocVecEnv
 
 
+class InPlaceActionLambdaInfo(gym.Wrapper):
+    """Scales its action in place (a read-only action would raise) and puts a lambda in its info."""
+
+    def step(self, action):
+        action *= 1.0
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        return observation, reward, terminated, truncated, {**info, "offset": lambda x: x + 1}
+
+
+def test_read_only_actions_and_an_info_the_c_pickler_cannot_carry():
+    # the actions travel pickled and the answers through the C pickler; a lambda falls back to cloudpickle
+    venv = RayVecEnv([lambda: InPlaceActionLambdaInfo(reach()())] * 2, envs_per_actor=2)
+    try:
+        venv.reset()
+        actions = np.zeros((2, 7), dtype=np.float32)
+        actions.flags.writeable = False
+        _, _, _, infos = venv.step(actions)
+        assert [info["offset"](1) for info in infos] == [2, 2]
+    finally:
+        venv.close()
+
+
 def test_env_method_get_attr_set_attr_and_wrappers_reach_the_envs_asked():
     venv = RayVecEnv([reach(expert=ReachExpert(noise=0.0), trigger="requests")] * 4, envs_per_actor=2)
     try:

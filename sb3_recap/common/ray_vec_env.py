@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -38,13 +39,22 @@ def record_fleet_faults(logger: Any, env: VecEnv | None) -> None:
         logger.record("fleet/actor_restarts", inner.restarts)
 
 
+def _dumps(value: Any) -> bytes:
+    """``value`` as pickle bytes: the C pickler (1.6x as fast as cloudpickle's on 8 envs' step answers), and cloudpickle
+    for what only it can pickle (a lambda in an info, an instance of a class that is pickled by value)."""
+    try:
+        return pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return cloudpickle.dumps(value)
+
+
 def _pickled_answer(method: Callable) -> Callable:
-    """An actor method's answer as ``cloudpickle`` bytes, as SubprocVecEnv's pipes carry it: Ray's own
-    deserialisation gives read-only numpy arrays (spaces' bounds, observations), which torch and MuJoCo warn on."""
+    """An actor method's answer as pickle bytes, as SubprocVecEnv's pipes carry it: Ray's own deserialisation gives
+    read-only numpy arrays (spaces' bounds, observations), which torch and MuJoCo warn on."""
 
     @functools.wraps(method)
     def answer(*args: Any, **kwargs: Any) -> bytes:
-        return cloudpickle.dumps(method(*args, **kwargs))
+        return _dumps(method(*args, **kwargs))
 
     return answer
 
@@ -70,9 +80,11 @@ class RobotGroup:
         return self.envs[0].observation_space, self.envs[0].action_space, self.envs[0].render_mode
 
     @_pickled_answer
-    def step(self, actions: np.ndarray) -> list[tuple[Any, float, bool, dict, dict]]:
+    def step(self, pickled_actions: bytes) -> list[tuple[Any, float, bool, dict, dict]]:
+        """One step of every env; the actions come pickled (:meth:`RayVecEnv.step_async` says why)."""
         results = []
-        for env, action in zip(self.envs, np.array(actions), strict=True):  # a copy: Ray's arrays are read-only
+        # a copy: a read-only array in the driver would unpickle read-only
+        for env, action in zip(self.envs, np.array(pickle.loads(pickled_actions)), strict=True):
             observation, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             info["TimeLimit.truncated"] = truncated and not terminated
@@ -234,7 +246,9 @@ class RayVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
         groups = zip(self.actors, self._groups, strict=True)
-        self._pending = [actor.step.remote(actions[group[0] : group[-1] + 1]) for actor, group in groups]
+        # pickled here: Ray serialises a bytes argument faster than an array (about 150 us a call less on a 2-core
+        # Xeon, where a call's round trip is about 1.1 ms)
+        self._pending = [actor.step.remote(_dumps(actions[group[0] : group[-1] + 1])) for actor, group in groups]
 
     def step_wait(self) -> VecEnvStepReturn:
         assert self._pending is not None, "step_wait without step_async"
