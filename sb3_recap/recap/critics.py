@@ -127,21 +127,39 @@ class ValueEnsemble(nn.Module):
             mean, variance, _ = self.values(observations)
             return variance, self.failure_probability(observations), mean
         if self._numpy_weights is None:
-            self._numpy_weights = [
-                (weight.detach().cpu().numpy().copy(), bias.detach().cpu().numpy().copy())
-                for weight, bias in zip(self.weights, self.biases, strict=True)
-            ]
-        hidden = np.asarray(observations, dtype=np.float32)[None]
-        last = len(self._numpy_weights) - 1
-        for layer, (weight, bias) in enumerate(self._numpy_weights):
-            hidden = hidden @ weight + bias
-            if layer < last:
-                np.maximum(hidden, 0.0, out=hidden)
+            self._numpy_weights = self._numpy_layers()
+        (first_weight, first_bias), *layers = self._numpy_weights
+        # fewer numpy operations is what makes it faster here: each costs microseconds once the caches are cold
+        hidden = np.asarray(observations, dtype=np.float32) @ first_weight
+        hidden += first_bias
+        hidden = hidden.reshape(len(hidden), self.n_critics, -1).swapaxes(0, 1)
+        for weight, bias in layers:
+            np.maximum(hidden, 0.0, out=hidden)
+            hidden = hidden @ weight
+            hidden += bias
         hidden -= hidden.max(axis=-1, keepdims=True)
         np.exp(hidden, out=hidden)
         totals = hidden.sum(axis=-1)
         members = (hidden @ self._bin_values_numpy) / totals
-        return members.var(axis=0), (hidden[..., 0] / totals).mean(axis=0), members.mean(axis=0)
+        mean = members.sum(axis=0) / self.n_critics
+        squared_deviation = members - mean
+        squared_deviation *= squared_deviation
+        risk = (hidden[..., 0] / totals).sum(axis=0) / self.n_critics
+        return squared_deviation.sum(axis=0) / self.n_critics, risk, mean
+
+    def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """
+        The weights as numpy arrays for :meth:`request_scores_numpy`: the first layer's members side by side,
+        shapes (in, M * out) and (1, M * out), so that one matrix product computes them all; the others stacked,
+        (M, in, out) and (M, 1, out).
+        """
+        layers = [
+            (weight.detach().cpu().numpy().copy(), bias.detach().cpu().numpy().copy())
+            for weight, bias in zip(self.weights, self.biases, strict=True)
+        ]
+        first_weight, first_bias = layers[0]
+        side_by_side = np.ascontiguousarray(first_weight.transpose(1, 0, 2).reshape(self.observation_dim, -1))
+        return [(side_by_side, first_bias.reshape(1, -1)), *layers[1:]]
 
     def failure_probability(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> np.ndarray:
         """

@@ -390,8 +390,10 @@ class RECAP(EpisodicAlgorithm):
         if self.request_on == "progress":
             name = f"no progress: steps lost over {self.progress_window}"
             fired.append((name, self.steps_lost(value), self.steps_lost_threshold))
-        any_above = np.logical_or.reduce([score > theta for _, score, theta in fired])
-        for index in np.flatnonzero(any_above & ~self._human_busy):  # a vector test first: most steps ask nobody
+        above_any = np.zeros(len(self._human_busy), dtype=bool)
+        for _, score, theta in fired:
+            above_any |= score > theta
+        for index in np.flatnonzero(above_any & ~self._human_busy):  # a vector test first: most steps ask nobody
             above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
             above = [entry for entry in above if entry[2] > entry[3]]
             if not above:
