@@ -11,17 +11,27 @@ episode it reports the first step above each theta, the passive human's first st
 them. ``--sweep`` prints the progress signal's timing over a grid of windows and thresholds instead (how the defaults
 were chosen, on tuning seeds), and every signal's per-step AUROC for "this episode fails from here".
 
+``--sample`` lets the policy act as ``learn`` collects (sampled actions at ``collection_guidance``) instead of
+deterministically. With it, the timing over every episode where both a signal and the watching human come is the
+counterfactual twin of the study's "request first": in training a request pauses the robot, and so stops the unseen
+judgement of the stall it asked about; here nothing is honoured, so both are judged on the same trajectory.
+
     python benchmarks/request_timeline.py logs/study3/main/RECAP_both/seed_0 -o docs/images/request_timeline.png
     python benchmarks/request_timeline.py logs/s5/main/RECAP_both/seed_1000 logs/s5/main/RECAP_both/seed_1001 --sweep
+    python benchmarks/request_timeline.py logs/study5/main/RECAP_both/seed_* --sample --output-json F.jsonl
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
+import sys
 
 import gymnasium as gym
 import numpy as np
+import torch as th
+from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -31,6 +41,9 @@ from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.plots import first_crossing, plot_request_timeline
 from sb3_recap.recap.metrics import auroc
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from study.report import request_first_and_lead  # noqa: E402
 
 SWEEP_WINDOWS = (3, 5, 8, 12)
 SWEEP_THRESHOLDS = (1.0, 2.0, 3.0, 4.0, 6.0)
@@ -52,10 +65,16 @@ def steps_lost(model: RECAP, values: np.ndarray, window: int) -> np.ndarray:
     return np.array(lost)
 
 
-def play(model: RECAP, seed: int, n_episodes: int) -> list[dict[str, np.ndarray]]:
-    """Each episode's distances, values, both scores and the passive human's judgement, the policy acting alone."""
+def play(model: RECAP, seed: int, n_episodes: int, sample: bool = False) -> list[dict[str, np.ndarray]]:
+    """
+    Each episode's distances, values, both scores and the passive human's judgement, the policy acting alone:
+    deterministically, or (``sample``) as ``learn`` collects, sampling at ``collection_guidance``.
+    """
     env = InterventionWrapper(gym.make("RecapReach-v0"), expert=ReachExpert(), trigger="requests")
     env.reset(seed=seed)
+    th.manual_seed(seed)  # the sampled actions' noise
+    if sample and model.collection_guidance is not None:
+        model.policy.guidance = model.collection_guidance
     episodes = []
     for _ in range(n_episodes):
         observation, _ = env.reset()
@@ -63,7 +82,7 @@ def play(model: RECAP, seed: int, n_episodes: int) -> list[dict[str, np.ndarray]
         done = False
         while not done:
             novelty, risk, value = model.critics.request_scores_numpy(observation[None])
-            action, _ = model.predict(observation, deterministic=True)
+            action, _ = model.predict(observation, deterministic=not sample)
             observation, _, terminated, truncated, info = env.step(action)
             rows["distance"].append(info["distance"])
             rows["novelty"].append(novelty[0])
@@ -97,6 +116,30 @@ def timing(episodes: list[dict], signal: str, theta: float) -> str:
     )
 
 
+def first_and_lead(episodes: list[dict], signal: str, theta: float) -> dict[str, float]:
+    """
+    ``signal``'s timing over every episode (successes too) against the watching human's: the share of episodes it
+    would ask in; of the episodes where both come, how many, the share where the signal came first and the median
+    lead (human's step − signal's step, the human's step being the one it would act from, as
+    ``HumanEffortCallback`` records it); and, as a detector of the human's episodes, the share of them where it came
+    first, and the share of the others where it asks at all (its false alarms).
+    """
+    asked = np.array([first_crossing(episode[signal], theta) for episode in episodes])
+    passive = np.array([first_crossing(episode["passive"].astype(float), 0.5) for episode in episodes])
+    both, human = (asked >= 0) & (passive >= 0), passive >= 0
+    leads = (passive + 1 - asked)[both].astype(float)
+    return {
+        "episodes": len(episodes),
+        "with_request": float(np.mean(asked >= 0)),
+        "human_episodes": int(human.sum()),
+        "both": int(both.sum()),
+        "request_first": float(np.mean(leads > 0)) if len(leads) else float("nan"),
+        "median_lead": float(np.median(leads)) if len(leads) else float("nan"),
+        "first_of_human_episodes": float((leads > 0).sum() / human.sum()) if human.any() else float("nan"),
+        "asked_without_human": float(np.mean(asked[~human] >= 0)) if (~human).any() else float("nan"),
+    }
+
+
 def per_step_auroc(episodes: list[dict], signal: str) -> tuple[float, float]:
     """AUROC of a signal's per-step score for "this episode fails from here", on all steps and on the first 30."""
     scores = np.concatenate([episode[signal] for episode in episodes])
@@ -114,6 +157,8 @@ def main() -> None:
     parser.add_argument("--progress-window", type=int, help="default: the model's own progress_window")
     parser.add_argument("--progress-threshold", type=float, help="default: the threshold in force in the model")
     parser.add_argument("--sweep", action="store_true", help="the progress signal over a grid of windows and thresholds")
+    parser.add_argument("--sample", action="store_true", help="act as learn() collects: sampled, at collection_guidance")
+    parser.add_argument("--output-json", help="append one row per run: each signal's timing over every episode")
     parser.add_argument("-o", "--output", help="plot the first failed episode where every signal and the human act")
     args = parser.parse_args()
     episodes, thresholds = [], {}
@@ -130,7 +175,7 @@ def main() -> None:
         if not np.isfinite(thresholds["progress"]):
             parser.error(f"{folder}'s model has no calibrated progress threshold: give --progress-threshold")
         seed = args.seed if args.seed is not None else 10_000 + int(folder.name.rsplit("_", 1)[-1])
-        played = play(model, seed, args.episodes)
+        played = play(model, seed, args.episodes, sample=args.sample)
         for episode in played:
             episode["progress"] = steps_lost(model, episode["value"], window)
             for size in SWEEP_WINDOWS if args.sweep else ():
@@ -149,6 +194,20 @@ def main() -> None:
             )
         for name, theta in thresholds.items():
             print(f"  {name}: {timing(played, name, theta)}")
+        row = {
+            "run": str(folder),
+            "sample": args.sample,
+            "request_on": model.request_on,
+            "seed": seed,
+            "thresholds": thresholds,
+        }
+        row["timing"] = {name: first_and_lead(played, name, theta) for name, theta in thresholds.items()}
+        record = folder / "record.json"
+        if record.exists():  # the same run's training figure, judged online, for comparison
+            first, lead = request_first_and_lead(json.loads(record.read_text()))
+            row["online"] = {"request_first": first, "median_lead": lead}
+        if args.output_json:
+            report(row, args.output_json)
         episodes += played
     if len(args.runs) > 1:  # the per-run thetas differ for novelty and risk: only the fixed progress theta pools
         print(f"all {len(args.runs)} runs, progress: {timing(episodes, 'progress', thresholds['progress'])}")
