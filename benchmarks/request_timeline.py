@@ -140,6 +140,35 @@ def first_and_lead(episodes: list[dict], signal: str, theta: float) -> dict[str,
     }
 
 
+def steps_without_new_best(values: np.ndarray, max_episode_steps: int, window: int) -> np.ndarray:
+    """
+    A variant of the progress signal, offline only: the steps of the last ``window`` that did not lower the best
+    predicted steps-to-success so far, ``window - (best(t - window) - best(t))`` with ``best(t) = min T(s_0..s_t)``
+    (the watching human's patience rule, read on the value instead of the distance); NaN before a full window.
+    """
+    best = np.minimum.accumulate(-np.asarray(values, dtype=np.float64) * max_episode_steps)
+    lost = np.full(len(best), np.nan)
+    lost[window:] = window - (best[:-window] - best[window:])
+    return lost
+
+
+def anticipation_auroc(episodes: list[dict], signal: str) -> float:
+    """
+    How well ``signal`` tells, before the watching human acts, the episodes where the human would step in from the
+    others, at every theta at once: the AUROC of each episode's highest score, over the steps before the human's
+    acting step in the human's episodes and over the whole episode in the others. At a theta, the first share is the
+    share of the human's episodes where the signal comes first, the second its false alarms.
+    """
+    highest, human = [], []
+    for episode in episodes:
+        passive = first_crossing(episode["passive"].astype(float), 0.5)
+        scores = episode[signal][: passive + 1] if passive >= 0 else episode[signal]
+        finite = scores[np.isfinite(scores)]
+        highest.append(finite.max() if len(finite) else -np.inf)
+        human.append(passive >= 0)
+    return auroc(np.array(highest), np.array(human))
+
+
 def per_step_auroc(episodes: list[dict], signal: str) -> tuple[float, float]:
     """AUROC of a signal's per-step score for "this episode fails from here", on all steps and on the first 30."""
     scores = np.concatenate([episode[signal] for episode in episodes])
@@ -178,6 +207,8 @@ def main() -> None:
         played = play(model, seed, args.episodes, sample=args.sample)
         for episode in played:
             episode["progress"] = steps_lost(model, episode["value"], window)
+            episode["progress_best"] = steps_without_new_best(episode["value"], model.max_episode_steps, window)
+            episode["clock"] = np.arange(len(episode["value"]), dtype=np.float64)  # the baseline: the step alone
             for size in SWEEP_WINDOWS if args.sweep else ():
                 episode[f"progress_{size}"] = steps_lost(model, episode["value"], size)
         failed = [episode for episode in played if not episode["success"]]
@@ -202,6 +233,8 @@ def main() -> None:
             "thresholds": thresholds,
         }
         row["timing"] = {name: first_and_lead(played, name, theta) for name, theta in thresholds.items()}
+        signals = (*thresholds, "progress_best", "clock")
+        row["anticipation_auroc"] = {name: anticipation_auroc(played, name) for name in signals}
         record = folder / "record.json"
         if record.exists():  # the same run's training figure, judged online, for comparison
             first, lead = request_first_and_lead(json.loads(record.read_text()))

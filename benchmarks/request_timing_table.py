@@ -12,7 +12,8 @@ runs, the share of episodes where it would ask; those where the watching human w
 both come; as a detector of the human's episodes, the share of them where it came
 first and the share of the others where it asks at all; then, of the episodes where both come, the share where it
 came first and the median lead, next to the same runs' online figures, with the paired difference
-(counterfactual − online) and its 95% bootstrap interval over the runs.
+(counterfactual − online) and its 95% bootstrap interval over the runs. A second table compares the signals at
+every theta at once: each one's anticipation AUROC (``request_timeline.anticipation_auroc``).
 
     python benchmarks/request_timing_table.py logs/counterfactual/progress_0.04_sampled.jsonl ...
 """
@@ -60,6 +61,19 @@ def group_line(name: str, rows: list[dict]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+ANTICIPATION_SIGNALS = ("novelty", "risk", "progress", "progress_best", "clock")
+
+
+def anticipation_line(name: str, rows: list[dict]) -> str:
+    """One row of the threshold-free comparison: each signal's anticipation AUROC, mean [min, max] over the runs."""
+    cells = [name, str(len(rows))]
+    for signal in ANTICIPATION_SIGNALS:
+        values = np.array([row.get("anticipation_auroc", {}).get(signal, np.nan) for row in rows], dtype=float)
+        values = values[np.isfinite(values)]
+        cells.append(f"{values.mean():.3f} [{values.min():.3f}, {values.max():.3f}]" if len(values) else "—")
+    return "| " + " | ".join(cells) + " |"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("files", nargs="+", help="request_timeline.py --output-json files, one group each")
@@ -70,9 +84,15 @@ def main() -> None:
         "median lead, counterfactual | online | difference [95% CI] |"
     )
     print("|---" * 14 + "|")
-    for file in args.files:
-        path = pathlib.Path(file)
-        print(group_line(path.stem, rows_of(path)))
+    groups = {pathlib.Path(file).stem: rows_of(pathlib.Path(file)) for file in args.files}
+    for name, rows in groups.items():
+        print(group_line(name, rows))
+    print("\nBefore the watching human, at every theta: AUROC of each episode's highest score for 'the human would step in'")
+    print("(`request_timeline.anticipation_auroc`), mean [min, max] over the runs:\n")
+    print("| group | runs | " + " | ".join(ANTICIPATION_SIGNALS) + " |")
+    print("|---" * (2 + len(ANTICIPATION_SIGNALS)) + "|")
+    for name, rows in groups.items():
+        print(anticipation_line(name, rows))
 
 
 if __name__ == "__main__":

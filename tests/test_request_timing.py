@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from request_timeline import first_and_lead  # noqa: E402
+from request_timeline import anticipation_auroc, first_and_lead, steps_without_new_best  # noqa: E402
 from request_timing_table import group_line, rows_of  # noqa: E402
 
 
@@ -68,3 +68,22 @@ def test_the_table_pairs_each_run_with_its_online_figure(tmp_path):
         rows_of(path)
     with pytest.raises(SystemExit, match="must ask on one signal"):
         group_line("mixed", [rows[0], row("c", 1.0, 1.0, 0.0, 0.0, request_on="novelty")])
+
+
+def test_steps_without_new_best_counts_the_window_steps_that_set_no_new_best():
+    # predicted steps-to-success T = -V * 100: 10, 9, 8, then a stall at 8 with an upward jitter, then 7
+    values = -np.array([10, 9, 8, 8, 12, 8, 7]) / 100
+    lost = steps_without_new_best(values, max_episode_steps=100, window=2)
+    np.testing.assert_array_equal(lost[:2], [np.nan, np.nan])
+    np.testing.assert_allclose(lost[2:], [0, 1, 2, 2, 1])  # the jitter to 12 loses no more than standing still
+
+
+def test_anticipation_auroc_scores_before_the_humans_acting_step_only():
+    human = episode([0, 0, 0, 5, 9], passive_step=2)  # only the scores up to step 2 count: 0
+    other = episode([0, 1, 0, 0, 0])  # its whole episode counts: 1
+    assert anticipation_auroc([human, other], "novelty") == 0.0  # the other episode scores higher
+    early = episode([0, 2, 0, 0, 0], passive_step=2)
+    assert anticipation_auroc([early, other], "novelty") == 1.0
+    assert np.isnan(anticipation_auroc([other], "novelty"))  # one class only
+    # a signal with no score yet (NaN before a full window) counts as never asking
+    assert anticipation_auroc([episode([np.nan, np.nan, 1.0], passive_step=0), other], "novelty") == 0.0
