@@ -18,7 +18,7 @@ judgement of the stall it asked about; here nothing is honoured, so both are jud
 
     python benchmarks/request_timeline.py logs/study3/main/RECAP_both/seed_0 -o docs/images/request_timeline.png
     python benchmarks/request_timeline.py logs/s5/main/RECAP_both/seed_1000 logs/s5/main/RECAP_both/seed_1001 --sweep
-    python benchmarks/request_timeline.py logs/study5/main/RECAP_both/seed_* --sample --output-json F.jsonl
+    python benchmarks/request_timeline.py logs/study5/main/RECAP_both/seed_* --sample --progress-threshold 4 --output-json F
 """
 
 from __future__ import annotations
