@@ -7,9 +7,10 @@ as ``envs_per_actor`` grows.
 The host's speed drifts between measurements a minute apart (a shared 2-core machine): ``--rounds R`` measures every
 VecEnv R times, interleaved, and reports each round's ratios with their median.
 
-SubprocVecEnv runs one env per process (SB3 has no several-envs-per-process mode); RayVecEnv with 2 actors x 8 envs
-is the issue's comparison. The local Ray has this machine's CPUs; every actor asks for a fraction of one so that any
-``envs_per_actor`` fits.
+SB3's SubprocVecEnv runs one env per process, so two peers are measured for RayVecEnv's 2 actors x 8 envs:
+SubprocVecEnv with 16 processes, and the issue's own peer, 2 processes x 8 envs (SubprocVecEnv over two
+``GroupedEnvs``), which serves random actions only. The local Ray has this machine's CPUs; every actor asks for a
+fraction of one so that any ``envs_per_actor`` fits. ``--envs`` must be a multiple of 8.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import statistics
 import time
 from collections import defaultdict
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from reporting import report  # benchmarks/reporting.py, next to this script
@@ -35,7 +37,7 @@ from sb3_recap.envs import ReachExpert
 from sb3_recap.recap import RECAP
 
 
-def make(kind: str, n_envs: int, envs_per_actor: int) -> VecEnv:
+def make(kind: str, n_envs: int, envs_per_actor: int, seed: int = 0) -> VecEnv:
     """RecapReach-v0 robots, each with its own human (an import string: one expert per env, whatever the VecEnv)."""
     vec_env_cls, vec_env_kwargs = {
         "dummy": (DummyVecEnv, {}),
@@ -46,7 +48,7 @@ def make(kind: str, n_envs: int, envs_per_actor: int) -> VecEnv:
     return make_vec_env(
         "RecapReach-v0",
         n_envs=n_envs,
-        seed=0,
+        seed=seed,
         vec_env_cls=vec_env_cls,
         vec_env_kwargs=vec_env_kwargs,
         wrapper_class=InterventionWrapper,
@@ -54,16 +56,45 @@ def make(kind: str, n_envs: int, envs_per_actor: int) -> VecEnv:
     )
 
 
+class GroupedEnvs(gym.Env):
+    """
+    ``n_envs`` of :func:`make`'s envs stepped together as one gym env (a DummyVecEnv inside, which resets them), so
+    that SB3's SubprocVecEnv, one env per process, holds several per process. Its observations and actions are
+    blocks of shape (n_envs, ...): a peer for random actions, not for an algorithm.
+    """
+
+    def __init__(self, n_envs: int, seed: int):
+        self.envs = make("dummy", n_envs, 1, seed=seed)
+        observation, action = self.envs.observation_space, self.envs.action_space
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n_envs, *observation.shape), observation.dtype)
+        self.action_space = gym.spaces.Box(np.stack([action.low] * n_envs), np.stack([action.high] * n_envs))
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        return self.envs.reset(), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        observations, rewards, dones, infos = self.envs.step(actions)
+        return observations, float(rewards.sum()), False, False, {"infos": infos, "dones": dones}
+
+
+def grouped_subproc(n_envs: int, envs_per_process: int) -> VecEnv:
+    """The issue's SubprocVecEnv peer: ``n_envs // envs_per_process`` processes of ``envs_per_process`` envs each."""
+    return SubprocVecEnv(
+        [lambda seed=seed: GroupedEnvs(envs_per_process, seed) for seed in range(0, n_envs, envs_per_process)]
+    )
+
+
 def random_steps_per_second(venv: VecEnv, steps: int) -> float:
     generator = np.random.default_rng(0)
     actions = generator.uniform(-1, 1, size=(steps, venv.num_envs, *venv.action_space.shape)).astype(np.float32)
+    robots = venv.num_envs * (venv.action_space.shape[0] if len(venv.action_space.shape) > 1 else 1)  # GroupedEnvs
     venv.reset()
     for action in actions[:20]:  # warm-up: first calls pay the imports and connections
         venv.step(action)
     started = time.perf_counter()
     for action in actions:
         venv.step(action)
-    return steps * venv.num_envs / (time.perf_counter() - started)
+    return steps * robots / (time.perf_counter() - started)
 
 
 class Timer(BaseCallback):
@@ -113,22 +144,22 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=1, help="measurements of every VecEnv, interleaved")
     parser.add_argument("--output")
     args = parser.parse_args()
-    if args.rounds < 1 or 8 not in args.envs_per_actor:
-        parser.error("--rounds must be >= 1, and --envs-per-actor must include 8 (the issue's 2 x 8 comparison)")
+    if args.rounds < 1 or 8 not in args.envs_per_actor or args.envs % 8:
+        parser.error("--rounds must be >= 1, --envs-per-actor must include 8 and --envs be a multiple of 8 (the 2 x 8 peers)")
     th.set_num_threads(1)
     import ray
 
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
     row = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs", "envs": args.envs}
-    kinds = [("dummy", 1), ("subproc", 1)] + [("ray", per) for per in args.envs_per_actor]
+    kinds = [("dummy", 1), ("subproc", 1), ("subproc_grouped", 8)] + [("ray", per) for per in args.envs_per_actor]
     random, collecting = defaultdict(list), defaultdict(list)
     for round_index in range(args.rounds):
         for kind, per in kinds:
-            name = kind if kind != "ray" else f"ray_{per}_per_actor"
-            venv = make(kind, args.envs, per)
+            name = {"ray": f"ray_{per}_per_actor", "subproc_grouped": f"subproc_{args.envs // per}x{per}"}.get(kind, kind)
+            venv = grouped_subproc(args.envs, per) if kind == "subproc_grouped" else make(kind, args.envs, per)
             try:
                 random[name].append(random_steps_per_second(venv, args.steps))
-                if kind != "ray" or per == 8:
+                if kind in ("dummy", "subproc") or (kind == "ray" and per == 8):
                     collecting[name].append(recap_collection_steps_per_second(venv, args.recap_steps))
             finally:
                 venv.close()
@@ -138,11 +169,13 @@ def main() -> None:
     row["rounds"] = args.rounds
     row["random_steps_per_second"] = {name: round(value) for name, value in medians.items()}
     row["recap_collection_steps_per_second"] = {name: round(statistics.median(values)) for name, values in collecting.items()}
-    for label, rates in (("random", random), ("recap", collecting)):
-        ratios = [ray / subproc for ray, subproc in zip(rates["ray_8_per_actor"], rates["subproc"], strict=True)]
-        row[f"ray_2x8_vs_subproc_{label}"] = round(statistics.median(ratios), 3)  # the median of the rounds' ratios
+    grouped = f"subproc_{args.envs // 8}x8"
+    for label, rates, peer in (("random", random, "subproc"), ("recap", collecting, "subproc"), ("random", random, grouped)):
+        ratios = [ray / other for ray, other in zip(rates["ray_8_per_actor"], rates[peer], strict=True)]
+        key = f"ray_2x8_vs_{peer}_{label}"
+        row[key] = round(statistics.median(ratios), 3)  # the median of the rounds' ratios
         if args.rounds > 1:
-            row[f"ray_2x8_vs_subproc_{label}_rounds"] = [round(ratio, 3) for ratio in ratios]
+            row[f"{key}_rounds"] = [round(ratio, 3) for ratio in ratios]
     # the Ray call's cost, per env step: the time of an env step on Ray minus on DummyVecEnv (same envs, same process work)
     dummy_seconds = 1 / medians["dummy"]
     row["ray_overhead_us_per_env_step"] = {
