@@ -84,10 +84,10 @@ def grouped_subproc(n_envs: int, envs_per_process: int) -> VecEnv:
     )
 
 
-def random_steps_per_second(venv: VecEnv, steps: int) -> float:
+def random_steps_per_second(venv: VecEnv, steps: int, robots: int) -> float:
+    """Env steps per second of ``robots`` robots (a GroupedEnvs process holds several) under random actions."""
     generator = np.random.default_rng(0)
     actions = generator.uniform(-1, 1, size=(steps, venv.num_envs, *venv.action_space.shape)).astype(np.float32)
-    robots = venv.num_envs * (venv.action_space.shape[0] if len(venv.action_space.shape) > 1 else 1)  # GroupedEnvs
     venv.reset()
     for action in actions[:20]:  # warm-up: first calls pay the imports and connections
         venv.step(action)
@@ -158,7 +158,7 @@ def main() -> None:
             name = {"ray": f"ray_{per}_per_actor", "subproc_grouped": f"subproc_{args.envs // per}x{per}"}.get(kind, kind)
             venv = grouped_subproc(args.envs, per) if kind == "subproc_grouped" else make(kind, args.envs, per)
             try:
-                random[name].append(random_steps_per_second(venv, args.steps))
+                random[name].append(random_steps_per_second(venv, args.steps, args.envs))
                 if kind in ("dummy", "subproc") or (kind == "ray" and per == 8):
                     collecting[name].append(recap_collection_steps_per_second(venv, args.recap_steps))
             finally:

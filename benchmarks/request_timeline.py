@@ -126,16 +126,20 @@ def first_and_lead(episodes: list[dict], signal: str, theta: float) -> dict[str,
     """
     asked = np.array([first_crossing(episode[signal], theta) for episode in episodes])
     passive = np.array([first_crossing(episode["passive"].astype(float), 0.5) for episode in episodes])
-    both, human = (asked >= 0) & (passive >= 0), passive >= 0
-    leads = (passive + 1 - asked)[both].astype(float)
+    human = passive >= 0
+    both = (asked >= 0) & human
+    # the study's own rule, on rows laid out as HumanEffortCallback.takeover_timing (length and success unused here)
+    acting = np.where(human, passive + 1, -1)
+    timing = np.column_stack([np.zeros(len(episodes)), asked, acting, np.zeros(len(episodes))])
+    first, lead = request_first_and_lead({"takeover_timing": timing})
     return {
         "episodes": len(episodes),
         "with_request": float(np.mean(asked >= 0)),
         "human_episodes": int(human.sum()),
         "both": int(both.sum()),
-        "request_first": float(np.mean(leads > 0)) if len(leads) else float("nan"),
-        "median_lead": float(np.median(leads)) if len(leads) else float("nan"),
-        "first_of_human_episodes": float((leads > 0).sum() / human.sum()) if human.any() else float("nan"),
+        "request_first": first,
+        "median_lead": lead,
+        "first_of_human_episodes": float(np.nan_to_num(first) * both.sum() / human.sum()) if human.any() else float("nan"),
         "asked_without_human": float(np.mean(asked[~human] >= 0)) if (~human).any() else float("nan"),
     }
 
