@@ -5,6 +5,7 @@ import pathlib
 import signal
 import subprocess
 import sys
+import time
 
 import cloudpickle
 import gymnasium as gym
@@ -70,12 +71,14 @@ def reach(max_episode_steps: int = 100, **wrapper_kwargs):
     return make
 
 
-def test_steps_resets_and_seeds_as_dummy_vec_env():
+@pytest.mark.parametrize("compiled_graph", [True, False])
+def test_steps_resets_and_seeds_as_dummy_vec_env(compiled_graph):
     # 3 envs in actors of 2: one actor holds two envs, the other one; episodes of 15 steps end and reset inside
     fns = [reach(max_episode_steps=15)] * 3
-    ray_env, dummy = RayVecEnv(fns, envs_per_actor=2), DummyVecEnv(fns)
+    ray_env, dummy = RayVecEnv(fns, envs_per_actor=2, compiled_graph=compiled_graph), DummyVecEnv(fns)
     try:
         assert ray_env.num_envs == 3 and len(ray_env.actors) == 2
+        assert [graph is not None for graph in ray_env._graphs] == [compiled_graph] * 2
         assert ray_env.observation_space == dummy.observation_space and ray_env.action_space == dummy.action_space
         assert ray_env.action_space.low.flags.writeable  # not Ray's read-only buffers
         ray_env.seed(5)
@@ -168,10 +171,12 @@ def test_the_fleet_human_pool_wraps_it_unchanged():
     assert seen[0][1]["requests"] == 3 and seen[0][1]["waiting_steps"] > 0  # a queue formed
 
 
+@pytest.mark.parametrize("compiled_graph", [True, False])
 @pytest.mark.parametrize("how", ["raise", "exit", "hang"])
-def test_a_failed_actor_is_replaced_and_its_episodes_counted_lost(how, tmp_path, caplog):
+def test_a_failed_actor_is_replaced_and_its_episodes_counted_lost(how, compiled_graph, tmp_path, caplog):
     failing = lambda: FailingStep(reach()(), how, at=3, marker=str(tmp_path / "failed"))  # noqa: E731
-    venv = RayVecEnv([reach()] * 2 + [failing] * 2, envs_per_actor=2, step_timeout=10.0 if how == "hang" else 60.0)
+    timeout = 10.0 if how == "hang" else 60.0
+    venv = RayVecEnv([reach()] * 2 + [failing] * 2, envs_per_actor=2, step_timeout=timeout, compiled_graph=compiled_graph)
     try:
         venv.reset()
         actions = np.zeros((4, 7), dtype=np.float32)
@@ -190,8 +195,26 @@ def test_a_failed_actor_is_replaced_and_its_episodes_counted_lost(how, tmp_path,
             _, _, dones, infos = venv.step(actions)
             assert not dones.any() and not any(info.get("lost_episode") for info in infos)
         assert np.all(np.isfinite(observations)) and np.all(rewards[2:] == 0)
+        assert [graph is not None for graph in venv._graphs] == [compiled_graph] * 2  # the replacement's own graph
     finally:
         venv.close()
+
+
+@pytest.mark.parametrize("compiled_graph", [True, False])
+def test_close_with_a_step_in_flight_ends_every_actor(compiled_graph):
+    # Ctrl-C between step_async and step_wait: close abandons the step, tears the graphs down and ends the actors
+    venv = RayVecEnv([reach()] * 4, envs_per_actor=2, compiled_graph=compiled_graph)
+    venv.reset()
+    venv.step_async(np.zeros((4, 7), dtype=np.float32))
+    actors = list(venv.actors)
+    venv.close()
+    for actor in actors:  # ray.kill is asynchronous: a call may still land before the actor ends
+        with pytest.raises(ray.exceptions.RayActorError):
+            for _ in range(600):
+                ray.get(actor.ready.remote(), timeout=60)
+                time.sleep(0.1)
+    with pytest.raises(AssertionError, match="step_wait without step_async"):
+        venv.step_wait()
 
 
 def test_past_max_restarts_the_step_raises(tmp_path):
@@ -225,14 +248,15 @@ class KillAnActor(BaseCallback):
         return True
 
 
-def test_recap_survives_a_killed_actor_keeps_every_finished_episode_once_and_saves(tmp_path):
+@pytest.mark.parametrize("compiled_graph", [True, False])
+def test_recap_survives_a_killed_actor_keeps_every_finished_episode_once_and_saves(compiled_graph, tmp_path):
     expert = ReachExpert(noise=1.0)
     venv = make_vec_env(
         "RecapReach-v0",
         n_envs=4,
         seed=0,
         vec_env_cls=RayVecEnv,
-        vec_env_kwargs=dict(envs_per_actor=2),
+        vec_env_kwargs=dict(envs_per_actor=2, compiled_graph=compiled_graph),
         wrapper_class=InterventionWrapper,
         wrapper_kwargs=dict(expert=expert, trigger="requests"),
         monitor_kwargs=dict(info_keywords=("is_success",)),
@@ -320,6 +344,7 @@ def test_the_other_algorithms_run_on_it_unchanged(algorithm):
         (dict(step_timeout=0), "step_timeout"),
         (dict(start_timeout=float("inf")), "start_timeout"),
         (dict(max_restarts=-1), "max_restarts"),
+        (dict(compiled_graph="yes"), "compiled_graph must be True or False"),
     ],
 )
 def test_bad_arguments(kwargs, message):

@@ -39,6 +39,21 @@ def record_fleet_faults(logger: Any, env: VecEnv | None) -> None:
         logger.record("fleet/actor_restarts", inner.restarts)
 
 
+class _DeadActorTeardownFilter(logging.Filter):
+    """Drops Ray's traceback for a compiled graph that cannot cancel its loop on an actor that died: the actor was
+    replaced, and the fault already has its own log line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        return not (record.getMessage() == "Error cancelling worker task" and type(error).__name__ == "ActorDiedError")
+
+
+def _quiet_dead_actor_teardowns() -> None:
+    graph_logger = logging.getLogger("ray.dag.compiled_dag_node")
+    if not any(isinstance(existing, _DeadActorTeardownFilter) for existing in graph_logger.filters):
+        graph_logger.addFilter(_DeadActorTeardownFilter())
+
+
 def _dumps(value: Any) -> bytes:
     """``value`` as pickle bytes: the C pickler (1.6x as fast as cloudpickle's on 8 envs' step answers), and cloudpickle
     for what only it can pickle (a lambda in an info, an instance of a class that is pickled by value)."""
@@ -110,6 +125,9 @@ class RobotGroup:
     def get_attr(self, local_indices: list[int], name: str) -> list[Any]:
         return [self.envs[local].get_wrapper_attr(name) for local in local_indices]
 
+    def ready(self) -> bool:
+        return True
+
     def has_attr(self, name: str) -> bool:
         try:
             for env in self.envs:
@@ -167,6 +185,11 @@ class RayVecEnv(VecEnv):
         before the VecEnv stops with an error).
     :param start_timeout: seconds an actor may take to start (a new worker process imports torch, MuJoCo...).
     :param max_restarts: most actor replacements over this VecEnv's life before the run stops with an error.
+    :param compiled_graph: step through one Ray Compiled Graph per actor (the actions and answers travel through
+        channels Ray sets up once, shared memory on one node) instead of one actor task per step: about twice the
+        steps per second of light envs on a 2-core machine (``benchmarks/bench_ray.py``). Its readers spin while they
+        wait, yielding the CPU: an idle actor shows 100% CPU. False: a Ray task per actor per step, which costs
+        about 1 ms a call and spins nowhere. Every other call (``reset``, ``env_method``...) is a task either way.
     """
 
     def __init__(
@@ -178,9 +201,12 @@ class RayVecEnv(VecEnv):
         step_timeout: float = 60.0,
         start_timeout: float = 600.0,
         max_restarts: int = 100,
+        compiled_graph: bool = True,
     ):
         check_int("envs_per_actor", envs_per_actor)
         check_int("max_restarts", max_restarts, minimum=0)
+        if not isinstance(compiled_graph, bool):
+            raise ValueError(f"compiled_graph must be True or False, got {compiled_graph!r}")
         if not len(env_fns):
             raise ValueError("RayVecEnv needs at least one env function")
         for name, seconds in (("step_timeout", step_timeout), ("start_timeout", start_timeout)):
@@ -195,6 +221,9 @@ class RayVecEnv(VecEnv):
         self.step_timeout = float(step_timeout)
         self.start_timeout = float(start_timeout)
         self.max_restarts = int(max_restarts)
+        self.compiled_graph = compiled_graph
+        if compiled_graph:
+            _quiet_dead_actor_teardowns()
         starts = range(0, len(env_fns), self.envs_per_actor)
         self._groups = [list(range(start, min(start + self.envs_per_actor, len(env_fns)))) for start in starts]
         self._pickled_env_fns = [cloudpickle.dumps(list(env_fns[group[0] : group[-1] + 1])) for group in self._groups]
@@ -204,8 +233,12 @@ class RayVecEnv(VecEnv):
         self.closed = False
         self._pending: list[Any] | None = None
         self._last_observations: list[Any] | None = None
+        self._graphs: list[Any] = [None] * len(self.actors)
         observation_space, action_space, self.render_mode = self._call(0, "spaces", timeout=self.start_timeout)
         super().__init__(len(env_fns), observation_space, action_space)
+        self._ray.get([actor.ready.remote() for actor in self.actors], timeout=self.start_timeout)
+        for actor in range(len(self.actors)):
+            self._compile(actor)
 
     # -- where each env lives --------------------------------------------------------------------------------------
 
@@ -243,46 +276,61 @@ class RayVecEnv(VecEnv):
 
     # -- stepping and faults ---------------------------------------------------------------------------------------
 
+    def _compile(self, actor: int) -> None:
+        """The compiled graph that steps ``actor``'s envs (none when ``compiled_graph=False``)."""
+        if self.compiled_graph:
+            from ray.dag import InputNode
+
+            with InputNode() as pickled_actions:
+                step = self.actors[actor].step.bind(pickled_actions)
+            self._graphs[actor] = step.experimental_compile()
+
+    def _tear_down(self, actor: int) -> None:
+        graph, self._graphs[actor] = self._graphs[actor], None
+        if graph is not None:
+            try:
+                graph.teardown()
+            except Exception as error:  # a dead actor's graph may fail to tear down: it is gone either way
+                logger.debug("RayVecEnv actor %d: its compiled graph's teardown failed: %s", actor, error)
+
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
-        groups = zip(self.actors, self._groups, strict=True)
-        # pickled here: Ray serialises a bytes argument faster than an array (about 150 us a call less on a 2-core
-        # Xeon, where a call's round trip is about 1.1 ms)
-        self._pending = [actor.step.remote(_dumps(actions[group[0] : group[-1] + 1])) for actor, group in groups]
+        self._pending = []
+        for actor, group in enumerate(self._groups):
+            # pickled here: Ray serialises a bytes argument faster than an array (about 150 us a call less on a
+            # 2-core Xeon, where a task's round trip is about 1.1 ms)
+            pickled = _dumps(actions[group[0] : group[-1] + 1])
+            try:
+                graph = self._graphs[actor]
+                self._pending.append(graph.execute(pickled) if graph is not None else self.actors[actor].step.remote(pickled))
+            except self._ray.exceptions.RayError as error:  # a dead actor's channel refuses the actions
+                self._pending.append(error)
 
     def step_wait(self) -> VecEnvStepReturn:
         assert self._pending is not None, "step_wait without step_async"
         pending, self._pending = self._pending, None
-        started = time.perf_counter()
-        try:  # the usual case, every actor answering, in one call
-            answers = self._ray.get(pending, timeout=self.step_timeout)
-        except self._ray.exceptions.RayError:  # a timeout, a dead actor or a failed env: sorted out actor by actor
-            answers = None
-        if answers is not None:
-            results = [result for answer in answers for result in cloudpickle.loads(answer)]
-        else:
-            results = self._step_results_after_a_fault(pending, self.step_timeout - (time.perf_counter() - started))
+        deadline = time.perf_counter() + self.step_timeout
+        results: list[tuple[Any, float, bool, dict, dict]] = []
+        for actor, answer in enumerate(pending):
+            try:
+                if isinstance(answer, Exception):
+                    raise answer
+                results += self._get(answer, timeout=max(deadline - time.perf_counter(), 1e-3))
+            except self._ray.exceptions.RayError as error:  # a timeout, a dead actor or a failed env: a fresh actor
+                results += self._replace(actor, self._failure(error))
         observations, rewards, dones, infos, self.reset_infos = zip(*results, strict=True)
         self._last_observations = list(observations)
         return np.stack(observations), np.stack(rewards), np.stack(dones), list(infos)  # type: ignore[return-value]
 
-    def _step_results_after_a_fault(self, pending: list[Any], time_left: float) -> list[tuple[Any, float, bool, dict, dict]]:
-        """Each actor's step: its answer, or, for an actor that failed or is still silent, its replacement's."""
-        ready = set(self._ray.wait(pending, num_returns=len(pending), timeout=max(time_left, 0.0))[0])
-        results: list[tuple[Any, float, bool, dict, dict]] = []
-        for actor, ref in enumerate(pending):
-            if ref not in ready:
-                failure = f"did not answer a step within step_timeout={self.step_timeout:g} s"
-            else:
-                try:
-                    results += self._get(ref)
-                    continue
-                except self._ray.exceptions.RayActorError as error:
-                    failure = f"died ({type(error).__name__})"
-                except self._ray.exceptions.RayTaskError as error:
-                    failure = f"failed: its env raised {type(error.cause).__name__}: {error.cause}"
-            results += self._replace(actor, failure)
-        return results
+    def _failure(self, error: Exception) -> str:
+        """What went wrong with an actor's step, for the log line."""
+        if isinstance(error, TimeoutError):
+            return f"did not answer a step within step_timeout={self.step_timeout:g} s"
+        if isinstance(error, self._ray.exceptions.RayActorError):
+            return f"died ({type(error).__name__})"
+        if isinstance(error, self._ray.exceptions.RayTaskError):
+            return f"failed: its env raised {type(error.cause).__name__}: {error.cause}"
+        return f"failed ({type(error).__name__}: {error})"
 
     def _replace(self, actor: int, failure: str) -> list[tuple[Any, float, bool, dict, dict]]:
         """A fresh actor for a failed one; its envs' episodes in flight end as lost."""
@@ -296,11 +344,13 @@ class RayVecEnv(VecEnv):
         lost = len(group)
         logger.warning("RayVecEnv actor %d (envs %s) %s: replaced; %d episodes in flight lost", actor, envs, failure, lost)
         self._ray.kill(self.actors[actor], no_restart=True)
+        self._tear_down(actor)  # after the kill: a graph whose actor still hangs in a step waits for it
         started = time.perf_counter()
         self.actors[actor] = self._actor_class.remote(self._pickled_env_fns[actor])
         self.restarts += 1
         self.lost_episodes += len(group)
         fresh = self._call(actor, "reset", [None] * len(group), [{}] * len(group), timeout=self.start_timeout)
+        self._compile(actor)
         logger.info("RayVecEnv actor %d back after %.1f s", actor, time.perf_counter() - started)
         results = []
         for index, (observation, reset_info) in zip(group, fresh, strict=True):
@@ -353,6 +403,8 @@ class RayVecEnv(VecEnv):
             return
         self.closed = True
         self._pending = None
+        for actor in range(len(self.actors)):
+            self._tear_down(actor)
         closing = [actor.close.remote() for actor in self.actors]
         self._ray.wait(closing, num_returns=len(closing), timeout=min(self.step_timeout, 10.0))
         for actor in self.actors:
