@@ -7,20 +7,24 @@ as ``envs_per_actor`` grows.
 The host's speed drifts between measurements a minute apart (a shared 2-core machine): ``--rounds R`` measures every
 VecEnv R times, interleaved, and reports each round's ratios with their median.
 
-SB3's SubprocVecEnv runs one env per process, so two peers are measured for RayVecEnv's 2 actors x 8 envs:
-SubprocVecEnv with 16 processes, and the issue's own peer, 2 processes x 8 envs (SubprocVecEnv over two
-``GroupedEnvs``), which serves random actions only. The local Ray has this machine's CPUs; every actor asks for a
-fraction of one so that any ``envs_per_actor`` fits. ``--envs`` must be a multiple of 8.
+RayVecEnv is measured with both of its transports: a Ray task per actor per step (``ray_tasks_...``, the default)
+and a compiled graph per actor (``ray_compiled_...``, ``compiled_graph=True``). SB3's SubprocVecEnv runs one env per process,
+so two peers are measured for RayVecEnv's 2 actors x 8 envs: SubprocVecEnv with 16 processes, and the issue's own
+peer, 2 processes x 8 envs (:class:`GroupedSubprocVecEnv`, which RECAP collects on as on RayVecEnv). The local Ray
+has this machine's CPUs; every actor asks for a fraction of one so that any ``envs_per_actor`` fits. ``--envs``
+must be a multiple of 8.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import platform
 import statistics
 import time
 from collections import defaultdict
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -42,7 +46,11 @@ def make(kind: str, n_envs: int, envs_per_actor: int, seed: int = 0) -> VecEnv:
     vec_env_cls, vec_env_kwargs = {
         "dummy": (DummyVecEnv, {}),
         "subproc": (SubprocVecEnv, {}),
-        "ray": (RayVecEnv, {"envs_per_actor": envs_per_actor, "actor_options": {"num_cpus": 0.01}}),
+        "ray_tasks": (RayVecEnv, {"envs_per_actor": envs_per_actor, "actor_options": {"num_cpus": 0.01}}),
+        "ray_compiled": (
+            RayVecEnv,
+            {"envs_per_actor": envs_per_actor, "actor_options": {"num_cpus": 0.01}, "compiled_graph": True},
+        ),
     }[kind]
     human = dict(expert="sb3_recap.envs:ReachExpert", expert_kwargs={"noise": 1.0}, trigger="requests")
     return make_vec_env(
@@ -60,7 +68,7 @@ class GroupedEnvs(gym.Env):
     """
     ``n_envs`` of :func:`make`'s envs stepped together as one gym env (a DummyVecEnv inside, which resets them), so
     that SB3's SubprocVecEnv, one env per process, holds several per process. Its observations and actions are
-    blocks of shape (n_envs, ...): a peer for random actions, not for an algorithm.
+    blocks of shape (n_envs, ...); :class:`GroupedSubprocVecEnv` unpacks them.
     """
 
     def __init__(self, n_envs: int, seed: int):
@@ -70,22 +78,88 @@ class GroupedEnvs(gym.Env):
         self.action_space = gym.spaces.Box(np.stack([action.low] * n_envs), np.stack([action.high] * n_envs))
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        return self.envs.reset(), {}
+        if seed is not None:
+            self.envs.seed(seed)
+        return self.envs.reset(), {"reset_infos": self.envs.reset_infos}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         observations, rewards, dones, infos = self.envs.step(actions)
-        return observations, float(rewards.sum()), False, False, {"infos": infos, "dones": dones}
+        return observations, 0.0, False, False, {"rewards": rewards, "dones": dones, "infos": infos}
+
+    def call(self, local_indices: list[int], method: str, *args: Any) -> list[Any]:
+        """One of the inner DummyVecEnv's methods (``env_method``, ``get_attr``...) on some of its envs."""
+        return getattr(self.envs, method)(*args, indices=local_indices)
+
+    def call_env_method(self, local_indices: list[int], name: str, args: tuple, kwargs: dict) -> list[Any]:
+        return self.envs.env_method(name, *args, indices=local_indices, **kwargs)
 
 
-def grouped_subproc(n_envs: int, envs_per_process: int) -> VecEnv:
-    """The issue's SubprocVecEnv peer: ``n_envs // envs_per_process`` processes of ``envs_per_process`` envs each."""
-    return SubprocVecEnv(
-        [lambda seed=seed: GroupedEnvs(envs_per_process, seed) for seed in range(0, n_envs, envs_per_process)]
-    )
+class GroupedSubprocVecEnv(VecEnv):
+    """
+    The issue's SubprocVecEnv peer of RayVecEnv: ``n_envs // envs_per_process`` SB3 SubprocVecEnv processes of
+    ``envs_per_process`` envs each (:class:`GroupedEnvs`), seen as ``n_envs`` envs, so that an algorithm runs on it
+    as on RayVecEnv (``env_method`` and ``get_attr`` reach the env asked, one pipe message per process).
+    """
+
+    def __init__(self, n_envs: int, envs_per_process: int):
+        self.per = envs_per_process
+        seeds = range(0, n_envs, envs_per_process)
+        self.processes = SubprocVecEnv([lambda seed=seed: GroupedEnvs(envs_per_process, seed) for seed in seeds])
+        block_observation, block_action = self.processes.observation_space, self.processes.action_space
+        observation_space = gym.spaces.Box(-np.inf, np.inf, block_observation.shape[1:], block_observation.dtype)
+        action_space = gym.spaces.Box(block_action.low[0], block_action.high[0])
+        super().__init__(n_envs, observation_space, action_space)
+
+    def _located(self, indices: Any) -> dict[int, list[int]]:
+        located: dict[int, list[int]] = {}
+        for index in self._get_indices(indices):
+            located.setdefault(index // self.per, []).append(index % self.per)
+        return located
+
+    def _call(self, indices: Any, method: str, *args: Any) -> list[Any]:
+        """``GroupedEnvs.method(local indices, *args)`` in each process holding one of ``indices``, in their order."""
+        answers = {
+            process: iter(self.processes.env_method(method, local, *args, indices=[process])[0])
+            for process, local in self._located(indices).items()
+        }
+        return [next(answers[index // self.per]) for index in self._get_indices(indices)]
+
+    def reset(self) -> np.ndarray:
+        if self._seeds[0] is not None:
+            self.processes.seed(self._seeds[0])
+        observations = self.processes.reset()
+        self.reset_infos = [info for block in self.processes.reset_infos for info in block["reset_infos"]]
+        self._reset_seeds()
+        return observations.reshape(self.num_envs, *self.observation_space.shape)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.processes.step_async(np.asarray(actions).reshape(-1, self.per, *self.action_space.shape))
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        observations, _, _, blocks = self.processes.step_wait()
+        rewards = np.concatenate([block["rewards"] for block in blocks])
+        dones = np.concatenate([block["dones"] for block in blocks])
+        infos = [info for block in blocks for info in block["infos"]]
+        return observations.reshape(self.num_envs, *self.observation_space.shape), rewards, dones, infos
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        return self._call(indices, "call_env_method", method_name, method_args, method_kwargs)
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return self._call(indices, "call", "get_attr", attr_name)
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        self._call(indices, "call", "set_attr", attr_name, value)
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: Any = None) -> list[bool]:
+        return self._call(indices, "call", "env_is_wrapped", wrapper_class)
+
+    def close(self) -> None:
+        self.processes.close()
 
 
-def random_steps_per_second(venv: VecEnv, steps: int, robots: int) -> float:
-    """Env steps per second of ``robots`` robots (a GroupedEnvs process holds several) under random actions."""
+def random_steps_per_second(venv: VecEnv, steps: int) -> float:
+    """Env steps per second under random actions."""
     generator = np.random.default_rng(0)
     actions = generator.uniform(-1, 1, size=(steps, venv.num_envs, *venv.action_space.shape)).astype(np.float32)
     venv.reset()
@@ -94,7 +168,7 @@ def random_steps_per_second(venv: VecEnv, steps: int, robots: int) -> float:
     started = time.perf_counter()
     for action in actions:
         venv.step(action)
-    return steps * robots / (time.perf_counter() - started)
+    return steps * venv.num_envs / (time.perf_counter() - started)
 
 
 class Timer(BaseCallback):
@@ -135,6 +209,19 @@ def recap_collection_steps_per_second(venv: VecEnv, steps: int) -> float:
     return timer.steps / timer.seconds
 
 
+def busy_learner() -> None:
+    """A training run's load, beside the measurement: an MLP fitted with Adam on one thread, until killed."""
+    th.set_num_threads(1)
+    network = th.nn.Sequential(th.nn.Linear(64, 256), th.nn.ReLU(), th.nn.Linear(256, 256), th.nn.ReLU(), th.nn.Linear(256, 7))
+    optimizer = th.optim.Adam(network.parameters())
+    inputs = th.randn(256, 64)
+    while True:
+        loss = network(inputs).pow(2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", type=int, default=16)
@@ -142,6 +229,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300, help="vectorised steps per random-action measurement")
     parser.add_argument("--recap-steps", type=int, default=4000, help="env steps of RECAP's collection per measurement")
     parser.add_argument("--rounds", type=int, default=1, help="measurements of every VecEnv, interleaved")
+    parser.add_argument("--busy", type=int, default=0, help="processes fitting an MLP beside the measurement (a shared host)")
     parser.add_argument("--output")
     args = parser.parse_args()
     if args.rounds < 1 or 8 not in args.envs_per_actor or args.envs % 8:
@@ -151,15 +239,23 @@ def main() -> None:
 
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
     row = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs", "envs": args.envs}
-    kinds = [("dummy", 1), ("subproc", 1), ("subproc_grouped", 8)] + [("ray", per) for per in args.envs_per_actor]
+    if args.busy:
+        row["busy_processes"] = args.busy
+    busy = [multiprocessing.get_context("spawn").Process(target=busy_learner, daemon=True) for _ in range(args.busy)]
+    for process in busy:
+        process.start()
+    grouped = f"subproc_{args.envs // 8}x8"
+    transports = ("ray_tasks", "ray_compiled")
+    kinds = [("dummy", 1), ("subproc", 1), ("subproc_grouped", 8)]
+    kinds += [(transport, per) for transport in transports for per in args.envs_per_actor]
     random, collecting = defaultdict(list), defaultdict(list)
     for round_index in range(args.rounds):
         for kind, per in kinds:
-            name = {"ray": f"ray_{per}_per_actor", "subproc_grouped": f"subproc_{args.envs // per}x{per}"}.get(kind, kind)
-            venv = grouped_subproc(args.envs, per) if kind == "subproc_grouped" else make(kind, args.envs, per)
+            name = {"dummy": "dummy", "subproc": "subproc", "subproc_grouped": grouped}.get(kind, f"{kind}_{per}_per_actor")
+            venv = GroupedSubprocVecEnv(args.envs, per) if kind == "subproc_grouped" else make(kind, args.envs, per)
             try:
-                random[name].append(random_steps_per_second(venv, args.steps, args.envs))
-                if kind in ("dummy", "subproc") or (kind == "ray" and per == 8):
+                random[name].append(random_steps_per_second(venv, args.steps))
+                if per == 8 or kind in ("dummy", "subproc"):
                     collecting[name].append(recap_collection_steps_per_second(venv, args.recap_steps))
             finally:
                 venv.close()
@@ -169,18 +265,22 @@ def main() -> None:
     row["rounds"] = args.rounds
     row["random_steps_per_second"] = {name: round(value) for name, value in medians.items()}
     row["recap_collection_steps_per_second"] = {name: round(statistics.median(values)) for name, values in collecting.items()}
-    grouped = f"subproc_{args.envs // 8}x8"
-    for label, rates, peer in (("random", random, "subproc"), ("recap", collecting, "subproc"), ("random", random, grouped)):
-        ratios = [ray / other for ray, other in zip(rates["ray_8_per_actor"], rates[peer], strict=True)]
-        key = f"ray_2x8_vs_{peer}_{label}"
-        row[key] = round(statistics.median(ratios), 3)  # the median of the rounds' ratios
-        if args.rounds > 1:
-            row[f"{key}_rounds"] = [round(ratio, 3) for ratio in ratios]
+    for transport in transports:
+        for peer in ("subproc", grouped):
+            for label, rates in (("random", random), ("recap", collecting)):
+                ratios = [ray / other for ray, other in zip(rates[f"{transport}_8_per_actor"], rates[peer], strict=True)]
+                key = f"{transport}_2x8_vs_{peer}_{label}"
+                row[key] = round(statistics.median(ratios), 3)  # the median of the rounds' ratios
+                if args.rounds > 1:
+                    row[f"{key}_rounds"] = [round(ratio, 3) for ratio in ratios]
     # the Ray call's cost, per env step: the time of an env step on Ray minus on DummyVecEnv (same envs, same process work)
     dummy_seconds = 1 / medians["dummy"]
-    row["ray_overhead_us_per_env_step"] = {
-        per: round(1e6 * (1 / medians[f"ray_{per}_per_actor"] - dummy_seconds), 1) for per in args.envs_per_actor
-    }
+    for transport in transports:
+        row[f"{transport}_overhead_us_per_env_step"] = {
+            per: round(1e6 * (1 / medians[f"{transport}_{per}_per_actor"] - dummy_seconds), 1) for per in args.envs_per_actor
+        }
+    for process in busy:
+        process.terminate()
     report(row, args.output)
 
 

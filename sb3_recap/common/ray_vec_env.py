@@ -185,11 +185,14 @@ class RayVecEnv(VecEnv):
         before the VecEnv stops with an error).
     :param start_timeout: seconds an actor may take to start (a new worker process imports torch, MuJoCo...).
     :param max_restarts: most actor replacements over this VecEnv's life before the run stops with an error.
-    :param compiled_graph: step through one Ray Compiled Graph per actor (the actions and answers travel through
-        channels Ray sets up once, shared memory on one node) instead of one actor task per step: about twice the
-        steps per second of light envs on a 2-core machine (``benchmarks/bench_ray.py``). Its readers spin while they
-        wait, yielding the CPU: an idle actor shows 100% CPU. False: a Ray task per actor per step, which costs
-        about 1 ms a call and spins nowhere. Every other call (``reset``, ``env_method``...) is a task either way.
+    :param compiled_graph: step through one Ray Compiled Graph per actor: the actions and answers travel through
+        channels Ray sets up once (shared memory on one node), not a task per step. On an otherwise idle 2-core
+        machine it gave 1.1-1.7x the steps per second of SB3's SubprocVecEnv with the same 2 processes x 8 envs, against
+        0.5-0.8x with tasks (``benchmarks/bench_ray.py``). But its channel readers spin while they wait (an idle actor
+        shows 100% CPU), so it collapses when the cores are shared: with one training run beside it, 0.24x. Use it
+        where every actor and the learner have a core of their own. False (the default): a Ray task per actor per
+        step, which costs about 1 ms a call and spins nowhere. Every other call (``reset``, ``env_method``...) is a
+        task either way.
     """
 
     def __init__(
@@ -201,7 +204,7 @@ class RayVecEnv(VecEnv):
         step_timeout: float = 60.0,
         start_timeout: float = 600.0,
         max_restarts: int = 100,
-        compiled_graph: bool = True,
+        compiled_graph: bool = False,
     ):
         check_int("envs_per_actor", envs_per_actor)
         check_int("max_restarts", max_restarts, minimum=0)
