@@ -2,7 +2,8 @@
 
 Every rl_zoo3 flag works (``-n``, ``--seed``, ``-f``, ``--eval-freq``, ``-P``, ``-tb``, ``-params``, ``-optimize``,
 ``--storage``, ``--vec-env subproc``...), and ``--vec-env ray``: the robots in Ray actors, on the
-cluster of ``RAY_ADDRESS`` or a local Ray. Without ``-conf`` the file ``zoo_configs/<algo>.yml`` is used.
+cluster of ``RAY_ADDRESS`` or a local Ray (``--vec-env ray-compiled``: stepped through Ray Compiled Graphs).
+Without ``-conf`` the file ``zoo_configs/<algo>.yml`` is used.
 """
 
 import pathlib

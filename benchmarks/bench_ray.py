@@ -35,7 +35,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
-from sb3_recap.common.ray_vec_env import RayVecEnv
+from sb3_recap.common.ray_vec_env import LOCAL_RAY_SYSTEM_CONFIG, RayVecEnv
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap import RECAP
@@ -125,8 +125,8 @@ class GroupedSubprocVecEnv(VecEnv):
         return [next(answers[index // self.per]) for index in self._get_indices(indices)]
 
     def reset(self) -> np.ndarray:
-        if self._seeds[0] is not None:
-            self.processes.seed(self._seeds[0])
+        # each process's GroupedEnvs seeds its envs from its first env's seed, as DummyVecEnv.seed counts them
+        self.processes._seeds = [self._seeds[start] for start in range(0, self.num_envs, self.per)]
         observations = self.processes.reset()
         self.reset_infos = [info for block in self.processes.reset_infos for info in block["reset_infos"]]
         self._reset_seeds()
@@ -149,7 +149,8 @@ class GroupedSubprocVecEnv(VecEnv):
         return self._call(indices, "call", "get_attr", attr_name)
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        self._call(indices, "call", "set_attr", attr_name, value)
+        for process, local in self._located(indices).items():
+            self.processes.env_method("call", local, "set_attr", attr_name, value, indices=[process])
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: Any = None) -> list[bool]:
         return self._call(indices, "call", "env_is_wrapped", wrapper_class)
@@ -209,6 +210,15 @@ def recap_collection_steps_per_second(venv: VecEnv, steps: int) -> float:
     return timer.steps / timer.seconds
 
 
+def recap_learn_seconds(venv: VecEnv, timesteps: int) -> float:
+    """Wall-clock of a whole ``RECAP.learn`` (demonstrations, collection and fits) with the defaults, requests and
+    failure points: the learner's fits run while the actors wait, so a transport that spins shows here."""
+    model = RECAP("MlpPolicy", venv, expert=ReachExpert(noise=1.0), intervention="requests", labeling="failure_point", seed=0)
+    started = time.perf_counter()
+    model.learn(timesteps)
+    return time.perf_counter() - started
+
+
 def busy_learner() -> None:
     """A training run's load, beside the measurement: an MLP fitted with Adam on one thread, until killed."""
     th.set_num_threads(1)
@@ -229,6 +239,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300, help="vectorised steps per random-action measurement")
     parser.add_argument("--recap-steps", type=int, default=4000, help="env steps of RECAP's collection per measurement")
     parser.add_argument("--rounds", type=int, default=1, help="measurements of every VecEnv, interleaved")
+    parser.add_argument("--learn-steps", type=int, default=0, help="also time RECAP.learn for this many env steps (2 x 8)")
     parser.add_argument("--busy", type=int, default=0, help="processes fitting an MLP beside the measurement (a shared host)")
     parser.add_argument("--output")
     args = parser.parse_args()
@@ -237,8 +248,9 @@ def main() -> None:
     th.set_num_threads(1)
     import ray
 
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR", _system_config=LOCAL_RAY_SYSTEM_CONFIG)
     row = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs", "envs": args.envs}
+    row["ray_worker_niceness"] = LOCAL_RAY_SYSTEM_CONFIG["worker_niceness"]
     if args.busy:
         row["busy_processes"] = args.busy
     busy = [multiprocessing.get_context("spawn").Process(target=busy_learner, daemon=True) for _ in range(args.busy)]
@@ -248,7 +260,7 @@ def main() -> None:
     transports = ("ray_tasks", "ray_compiled")
     kinds = [("dummy", 1), ("subproc", 1), ("subproc_grouped", 8)]
     kinds += [(transport, per) for transport in transports for per in args.envs_per_actor]
-    random, collecting = defaultdict(list), defaultdict(list)
+    random, collecting, learning = defaultdict(list), defaultdict(list), defaultdict(list)
     for round_index in range(args.rounds):
         for kind, per in kinds:
             name = {"dummy": "dummy", "subproc": "subproc", "subproc_grouped": grouped}.get(kind, f"{kind}_{per}_per_actor")
@@ -257,6 +269,9 @@ def main() -> None:
                 random[name].append(random_steps_per_second(venv, args.steps))
                 if per == 8 or kind in ("dummy", "subproc"):
                     collecting[name].append(recap_collection_steps_per_second(venv, args.recap_steps))
+                if per == 8 and args.learn_steps:
+                    learning[name].append(recap_learn_seconds(venv, args.learn_steps))
+                    print(f"round {round_index} {name}: RECAP.learn {learning[name][-1]:.1f} s", flush=True)
             finally:
                 venv.close()
             recap = collecting[name][-1] if name in collecting else float("nan")
@@ -265,6 +280,12 @@ def main() -> None:
     row["rounds"] = args.rounds
     row["random_steps_per_second"] = {name: round(value) for name, value in medians.items()}
     row["recap_collection_steps_per_second"] = {name: round(statistics.median(values)) for name, values in collecting.items()}
+    if args.learn_steps:
+        row["learn_steps"] = args.learn_steps
+        row["recap_learn_seconds"] = {name: round(statistics.median(values), 1) for name, values in learning.items()}
+        for transport in transports:  # the peer's seconds over Ray's: above 1, Ray is faster
+            ratios = [peer / ray for ray, peer in zip(learning[f"{transport}_8_per_actor"], learning[grouped], strict=True)]
+            row[f"{transport}_2x8_vs_{grouped}_learn_speed"] = round(statistics.median(ratios), 3)
     for transport in transports:
         for peer in ("subproc", grouped):
             for label, rates in (("random", random), ("recap", collecting)):

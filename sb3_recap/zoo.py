@@ -188,18 +188,32 @@ class RecapExperimentManager(ExperimentManager):
 
 class RayExperimentManager(RecapExperimentManager):
     """``--vec-env ray``: the training envs in Ray actors (:class:`~sb3_recap.common.ray_vec_env.RayVecEnv`, on the
-    cluster of ``RAY_ADDRESS`` or a local Ray); the evaluation env stays in this process."""
+    cluster of ``RAY_ADDRESS`` or a local Ray), a Ray task per actor per step; the evaluation env stays in this
+    process."""
 
     default_vec_env_cls = RayVecEnv  # rl_zoo3's hook: it replaces the --vec-env choice (Ray is imported only when built)
+    compiled_graph = False
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False):  # type: ignore[no-untyped-def]
-        if not eval_env:
-            return super().create_envs(n_envs, eval_env, no_log)
-        ray_class, self.vec_env_class = self.vec_env_class, DummyVecEnv
+        vec_env_class, vec_env_kwargs = self.vec_env_class, self.vec_env_kwargs
+        if eval_env:
+            self.vec_env_class, self.vec_env_kwargs = DummyVecEnv, {}
+        else:
+            self.vec_env_kwargs = {**vec_env_kwargs, "compiled_graph": self.compiled_graph}
         try:
             return super().create_envs(n_envs, eval_env, no_log)
         finally:
-            self.vec_env_class = ray_class
+            self.vec_env_class, self.vec_env_kwargs = vec_env_class, vec_env_kwargs
+
+
+class CompiledRayExperimentManager(RayExperimentManager):
+    """``--vec-env ray-compiled``: as ``--vec-env ray``, the actors stepped through Ray Compiled Graphs
+    (``RayVecEnv(compiled_graph=True)``: faster where every actor and the learner have a core of their own)."""
+
+    compiled_graph = True
+
+
+RAY_MANAGERS = {"ray": RayExperimentManager, "ray-compiled": CompiledRayExperimentManager}
 
 
 def register(vec_env: str = "dummy") -> None:
@@ -212,7 +226,7 @@ def register(vec_env: str = "dummy") -> None:
     utils.ALGOS["sacfd"] = SACfD
     utils.ALGOS["hg_dagger"] = HGDAgger
     # what rl_zoo3.train.train() builds
-    rl_zoo3.train.ExperimentManager = RayExperimentManager if vec_env == "ray" else RecapExperimentManager
+    rl_zoo3.train.ExperimentManager = RAY_MANAGERS.get(vec_env, RecapExperimentManager)
     hyperparams_opt.HYPERPARAMS_SAMPLER["recap"] = sample_recap_params
     hyperparams_opt.HYPERPARAMS_CONVERTER["recap"] = convert_recap_params
     hyperparams_opt.HYPERPARAMS_SAMPLER["hg_dagger"] = sample_hg_dagger_params
@@ -238,9 +252,9 @@ def _command_line_hyperparams(arguments: list[str]) -> dict[str, Any]:
 def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Path | None = None) -> list[str]:
     """
     Register RECAP, add ``--gym-packages sb3_recap`` and the default ``-conf <config_folder>/<algo>.yml``, take
-    ``--vec-env ray`` (the robots in Ray actors, :class:`RayExperimentManager`), and check the env id and (for
-    RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits with one line naming what
-    is wrong.
+    ``--vec-env ray`` or ``ray-compiled`` (the robots in Ray actors, :class:`RayExperimentManager`), and check the
+    env id and (for RECAP) the config's keys and types before rl_zoo3 builds anything. A bad config exits with one
+    line naming what is wrong.
 
     :param arguments: rl_zoo3 command-line arguments.
     :param config_folder: where the default configs are (``train.py`` passes the ``zoo_configs`` beside it); None:
@@ -253,11 +267,11 @@ def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Pat
 
     arguments = list(arguments)
     vec_env = _flag_value(arguments, ("--vec-env",), "dummy")
-    if vec_env == "ray":  # not one of rl_zoo3's choices: its manager gets the Ray VecEnv, its parser "dummy"
+    if vec_env in RAY_MANAGERS:  # not one of rl_zoo3's choices: its manager gets the Ray VecEnv, its parser "dummy"
         try:
             import_ray()
         except ImportError as error:
-            raise SystemExit(f"train.py: error: --vec-env ray: {error}") from None
+            raise SystemExit(f"train.py: error: --vec-env {vec_env}: {error}") from None
         arguments[arguments.index("--vec-env") + 1] = "dummy"
     register(vec_env)
     algo = _flag_value(arguments, ("--algo",), "ppo")

@@ -37,7 +37,7 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
     sigterm = signal.getsignal(signal.SIGTERM)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", _system_config=ray_vec_env.LOCAL_RAY_SYSTEM_CONFIG)
     yield
     ray.shutdown()
     signal.signal(signal.SIGTERM, sigterm)  # ray.init's sys.exit handler would outlive this module's tests
@@ -211,7 +211,7 @@ def test_close_with_a_step_in_flight_ends_every_actor(compiled_graph):
     for actor in actors:  # ray.kill is asynchronous: a call may still land before the actor ends
         with pytest.raises(ray.exceptions.RayActorError):
             for _ in range(600):
-                ray.get(actor.ready.remote(), timeout=60)
+                ray.get(actor.niceness.remote(), timeout=60)
                 time.sleep(0.1)
     with pytest.raises(AssertionError, match="step_wait without step_async"):
         venv.step_wait()
@@ -356,6 +356,30 @@ def test_without_ray_the_error_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(ImportError, match=r"pip install 'sb3-recap\[fleet\]'"):
         RayVecEnv([reach()])
+
+
+@pytest.mark.parametrize("who_starts_ray", ["RayVecEnv", "ray.init"])
+def test_compiled_graphs_get_actors_at_the_learners_niceness_or_a_warning(who_starts_ray):
+    # RayVecEnv starts a local Ray with its workers at niceness 0; Ray's own default (15) starves them, and says so
+    script = (
+        "import warnings, numpy as np, ray, sb3_recap\n"
+        "from sb3_recap.common.ray_vec_env import RayVecEnv\n"
+        f"if {who_starts_ray == 'ray.init'}: ray.init(num_cpus=1, include_dashboard=False)\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    warnings.simplefilter('always')\n"
+        "    venv = RayVecEnv([lambda: __import__('gymnasium').make('RecapReach-v0')], compiled_graph=True)\n"
+        "venv.reset(); venv.step(np.zeros((1, 7), dtype=np.float32))\n"
+        "print('niceness', ray.get(venv.actors[0].niceness.remote()))\n"
+        "print('warned', [str(warning.message) for warning in caught if 'niceness' in str(warning.message)])\n"
+        "venv.close()\n"
+    )
+    environment = {key: value for key, value in os.environ.items() if key not in ("RAY_ADDRESS", "RAY_worker_niceness")}
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=environment, timeout=3600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    if who_starts_ray == "RayVecEnv":
+        assert "niceness 0" in result.stdout and "warned []" in result.stdout
+    else:
+        assert "niceness 15" in result.stdout and "RAY_worker_niceness=0" in result.stdout
 
 
 @pytest.mark.parametrize("how", ["address", "RAY_ADDRESS"])

@@ -192,7 +192,8 @@ def test_check_recap_config_accepts_the_shipped_configs():
         check_recap_config({**hg_dagger, "positive_fraction": 0.3}, algorithm=HGDAgger)
 
 
-def test_vec_env_ray_gives_rl_zoo3_the_ray_manager_and_its_parser_a_choice_it_knows():
+@pytest.mark.parametrize("vec_env, compiled_graph", [("ray", False), ("ray-compiled", True)])
+def test_vec_env_ray_gives_rl_zoo3_the_ray_manager_and_its_parser_a_choice_it_knows(vec_env, compiled_graph):
     import rl_zoo3.train
 
     from sb3_recap.zoo import RayExperimentManager, RecapExperimentManager, register
@@ -200,10 +201,11 @@ def test_vec_env_ray_gives_rl_zoo3_the_ray_manager_and_its_parser_a_choice_it_kn
     pytest.importorskip("ray", reason="needs the [fleet] extra")
     try:
         arguments = prepare_zoo_arguments(
-            ["--algo", "recap", "--env", "RecapReach-v0", "--vec-env", "ray"], ROOT / "zoo_configs"
+            ["--algo", "recap", "--env", "RecapReach-v0", "--vec-env", vec_env], ROOT / "zoo_configs"
         )
         assert arguments[arguments.index("--vec-env") + 1] == "dummy"
-        assert rl_zoo3.train.ExperimentManager is RayExperimentManager
+        assert issubclass(rl_zoo3.train.ExperimentManager, RayExperimentManager)
+        assert rl_zoo3.train.ExperimentManager.compiled_graph is compiled_graph
         prepare_zoo_arguments(["--algo", "recap", "--env", "RecapReach-v0"], ROOT / "zoo_configs")
         assert rl_zoo3.train.ExperimentManager is RecapExperimentManager
     finally:
@@ -217,7 +219,8 @@ def test_vec_env_ray_without_ray_says_how_to_install(monkeypatch):
 
 
 @pytest.mark.slow
-def test_recap_trains_from_the_zoo_on_ray_and_reloads(tmp_path):
+@pytest.mark.parametrize("vec_env", ["ray", "ray-compiled"])
+def test_recap_trains_from_the_zoo_on_ray_and_reloads(vec_env, tmp_path):
     pytest.importorskip("ray", reason="needs the [fleet] extra")
     run_train(
         tmp_path,
@@ -228,7 +231,7 @@ def test_recap_trains_from_the_zoo_on_ray_and_reloads(tmp_path):
         "--seed",
         "1",
         "--vec-env",
-        "ray",
+        vec_env,
         "-params",
         *FAST_RECAP.split(),
         "n_envs:4",

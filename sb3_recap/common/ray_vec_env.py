@@ -5,8 +5,10 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import os
 import pickle
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -18,6 +20,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from sb3_recap.common.utils import check_int
 
 logger = logging.getLogger(__name__)
+
+# Ray runs its workers at niceness 15, below the learner: a busy host starves the robots, and with compiled graphs
+# the learner's spinning read alone does (with one busy process beside them, 303 env steps/s against 3,495 at 0)
+LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 
 INSTALL_HINT = "RayVecEnv needs Ray: pip install 'sb3-recap[fleet]' (or pip install 'ray>=2.40')"
 
@@ -125,8 +131,8 @@ class RobotGroup:
     def get_attr(self, local_indices: list[int], name: str) -> list[Any]:
         return [self.envs[local].get_wrapper_attr(name) for local in local_indices]
 
-    def ready(self) -> bool:
-        return True
+    def niceness(self) -> int:
+        return os.nice(0)
 
     def has_attr(self, name: str) -> bool:
         try:
@@ -178,7 +184,8 @@ class RayVecEnv(VecEnv):
     :param env_fns: one function per env, as for SubprocVecEnv (``make_vec_env(..., vec_env_cls=RayVecEnv)``).
     :param envs_per_actor: envs in each actor, >= 1: more envs share one call's cost.
     :param address: the Ray cluster to join (``"auto"``, ``"ray://head:10001"``...); None: ``RAY_ADDRESS`` if set,
-        else a local Ray started here. Ignored when Ray is already initialised.
+        else a local Ray started here, its workers at niceness 0 (Ray's default, 15, puts the robots below the
+        learner). Ignored when Ray is already initialised.
     :param actor_options: Ray options of each actor (``num_cpus``, ``resources``...); by default one CPU each. A
         fleet with more actors than the cluster has CPUs needs ``{"num_cpus": <fraction>}``.
     :param step_timeout: seconds an actor may take for one step before it is replaced (and for any other call
@@ -217,7 +224,9 @@ class RayVecEnv(VecEnv):
                 raise ValueError(f"{name} must be a number of seconds > 0, got {seconds!r}")
         ray = import_ray()
         if not ray.is_initialized():
-            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
+            local = address is None and not os.environ.get("RAY_ADDRESS")
+            start = {"_system_config": LOCAL_RAY_SYSTEM_CONFIG} if local else {}
+            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, **start)
         self._ray = ray
         self._actor_class = ray.remote(RobotGroup).options(**{"num_cpus": 1, **(actor_options or {})})
         self.envs_per_actor = int(envs_per_actor)
@@ -239,7 +248,17 @@ class RayVecEnv(VecEnv):
         self._graphs: list[Any] = [None] * len(self.actors)
         observation_space, action_space, self.render_mode = self._call(0, "spaces", timeout=self.start_timeout)
         super().__init__(len(env_fns), observation_space, action_space)
-        self._ray.get([actor.ready.remote() for actor in self.actors], timeout=self.start_timeout)
+        try:
+            niceness = self._ray.get([actor.niceness.remote() for actor in self.actors], timeout=self.start_timeout)
+        except self._ray.exceptions.RayActorError as error:
+            raise RuntimeError(f"a RayVecEnv actor failed to start: {error}") from error
+        if compiled_graph and max(niceness) > os.nice(0):
+            warnings.warn(
+                f"RayVecEnv(compiled_graph=True): the actors run at niceness {max(niceness)}, below this process's "
+                f"{os.nice(0)}, so this process's spinning reads starve them (Ray's default worker niceness is 15). Start "
+                "Ray with RAY_worker_niceness=0 (ray start, or the environment of ray.init), or use compiled_graph=False",
+                stacklevel=2,
+            )
         for actor in range(len(self.actors)):
             self._compile(actor)
 

@@ -1,0 +1,53 @@
+"""benchmarks/bench_ray.py's peer for RayVecEnv, SubprocVecEnv with several envs per process: the same envs as a
+DummyVecEnv, step for step, with every call reaching the env asked."""
+
+import pathlib
+import sys
+
+import cloudpickle
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_ray  # noqa: E402
+
+# the worker processes unpickle GroupedEnvs: by value, since they cannot import benchmarks/
+cloudpickle.register_pickle_by_value(bench_ray)
+
+
+def test_grouped_subproc_vec_env_steps_resets_and_routes_calls_as_a_dummy_vec_env():
+    grouped, dummy = bench_ray.GroupedSubprocVecEnv(4, envs_per_process=2), bench_ray.make("dummy", 4, 1)
+    try:
+        assert grouped.num_envs == 4 and len(grouped.processes.processes) == 2
+        assert grouped.observation_space == dummy.observation_space and grouped.action_space == dummy.action_space
+        grouped.seed(3)
+        dummy.seed(3)
+        np.testing.assert_array_equal(grouped.reset(), dummy.reset())
+        assert [info["distance"] for info in grouped.reset_infos] == [info["distance"] for info in dummy.reset_infos]
+        generator = np.random.default_rng(0)
+        ended = 0
+        for _ in range(120):
+            actions = generator.uniform(-1, 1, size=(4, 7)).astype(np.float32)
+            observations, rewards, dones, infos = grouped.step(actions)
+            expected = dummy.step(actions)
+            np.testing.assert_array_equal(observations, expected[0])
+            np.testing.assert_array_equal(rewards, expected[1])
+            np.testing.assert_array_equal(dones, expected[2])
+            for info, other in zip(infos, expected[3], strict=True):
+                assert info.keys() == other.keys()
+                if "terminal_observation" in info:
+                    np.testing.assert_array_equal(info["terminal_observation"], other["terminal_observation"])
+            ended += int(dones.sum())
+        assert ended >= 4  # episodes ended and reset inside the processes
+        for venv in (grouped, dummy):
+            venv.set_attr("marker", "a")
+            venv.set_attr("marker", "b", indices=[1, 2])
+        assert grouped.get_attr("marker", indices=[2, 0, 1]) == ["b", "a", "b"]  # the order asked, across processes
+        assert grouped.get_attr("trigger") == dummy.get_attr("trigger")
+        assert grouped.env_method("request_help", "test", indices=[3]) == [True]
+        assert dummy.env_method("request_help", "test", indices=[3]) == [True]
+        infos, expected = grouped.step(np.zeros((4, 7), np.float32))[3], dummy.step(np.zeros((4, 7), np.float32))[3]
+        assert [bool(info.get("help_requested")) for info in infos] == [False, False, False, True]
+        assert [info.get("paused") for info in infos] == [info.get("paused") for info in expected]
+    finally:
+        grouped.close()
+        dummy.close()
