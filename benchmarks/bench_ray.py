@@ -240,6 +240,9 @@ def main() -> None:
     parser.add_argument("--recap-steps", type=int, default=4000, help="env steps of RECAP's collection per measurement")
     parser.add_argument("--rounds", type=int, default=1, help="measurements of every VecEnv, interleaved")
     parser.add_argument("--learn-steps", type=int, default=0, help="also time RECAP.learn for this many env steps (2 x 8)")
+    parser.add_argument(
+        "--worker-niceness", type=int, default=LOCAL_RAY_SYSTEM_CONFIG["worker_niceness"], help="15: Ray's own default"
+    )
     parser.add_argument("--busy", type=int, default=0, help="processes fitting an MLP beside the measurement (a shared host)")
     parser.add_argument("--output")
     args = parser.parse_args()
@@ -248,9 +251,10 @@ def main() -> None:
     th.set_num_threads(1)
     import ray
 
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR", _system_config=LOCAL_RAY_SYSTEM_CONFIG)
+    niceness = {"worker_niceness": args.worker_niceness}
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR", _system_config=niceness)
     row = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs", "envs": args.envs}
-    row["ray_worker_niceness"] = LOCAL_RAY_SYSTEM_CONFIG["worker_niceness"]
+    row["ray_worker_niceness"] = args.worker_niceness
     if args.busy:
         row["busy_processes"] = args.busy
     busy = [multiprocessing.get_context("spawn").Process(target=busy_learner, daemon=True) for _ in range(args.busy)]
