@@ -30,3 +30,28 @@ class SuccessAsString(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info["is_success"] = str(info["is_success"])
         return obs, reward, terminated, truncated, info
+
+
+def assert_steps_as(venv, reference, steps: int, seed: int = 0) -> int:
+    """
+    Step ``venv`` and ``reference`` (VecEnvs of the same envs, reset alike) with the same random actions: the same
+    observations, rewards, dones, info keys and terminal observations at every step.
+
+    :return: the episodes that ended (so a caller can check the automatic reset was exercised).
+    """
+    generator = np.random.default_rng(seed)
+    ended = 0
+    for _ in range(steps):
+        actions = generator.uniform(-1, 1, size=(venv.num_envs, *venv.action_space.shape)).astype(np.float32)
+        observations, rewards, dones, infos = venv.step(actions)
+        expected = reference.step(actions)
+        np.testing.assert_array_equal(observations, expected[0])
+        np.testing.assert_array_equal(rewards, expected[1])
+        np.testing.assert_array_equal(dones, expected[2])
+        for info, other in zip(infos, expected[3], strict=True):
+            assert info.keys() == other.keys()
+            if "terminal_observation" in info:
+                np.testing.assert_array_equal(info["terminal_observation"], other["terminal_observation"])
+                assert info["TimeLimit.truncated"] == other["TimeLimit.truncated"]
+        ended += int(dones.sum())
+    return ended

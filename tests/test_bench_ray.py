@@ -6,6 +6,7 @@ import sys
 
 import cloudpickle
 import numpy as np
+from helpers import assert_steps_as
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_ray  # noqa: E402
@@ -23,21 +24,7 @@ def test_grouped_subproc_vec_env_steps_resets_and_routes_calls_as_a_dummy_vec_en
         dummy.seed(3)
         np.testing.assert_array_equal(grouped.reset(), dummy.reset())
         assert [info["distance"] for info in grouped.reset_infos] == [info["distance"] for info in dummy.reset_infos]
-        generator = np.random.default_rng(0)
-        ended = 0
-        for _ in range(120):
-            actions = generator.uniform(-1, 1, size=(4, 7)).astype(np.float32)
-            observations, rewards, dones, infos = grouped.step(actions)
-            expected = dummy.step(actions)
-            np.testing.assert_array_equal(observations, expected[0])
-            np.testing.assert_array_equal(rewards, expected[1])
-            np.testing.assert_array_equal(dones, expected[2])
-            for info, other in zip(infos, expected[3], strict=True):
-                assert info.keys() == other.keys()
-                if "terminal_observation" in info:
-                    np.testing.assert_array_equal(info["terminal_observation"], other["terminal_observation"])
-            ended += int(dones.sum())
-        assert ended >= 4  # episodes ended and reset inside the processes
+        assert assert_steps_as(grouped, dummy, steps=120) >= 4  # episodes ended and reset inside the processes
         for venv in (grouped, dummy):
             venv.set_attr("marker", "a")
             venv.set_attr("marker", "b", indices=[1, 2])

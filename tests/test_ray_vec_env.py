@@ -11,6 +11,7 @@ import cloudpickle
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import assert_steps_as
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -85,22 +86,7 @@ def test_steps_resets_and_seeds_as_dummy_vec_env(compiled_graph):
         dummy.seed(5)
         np.testing.assert_array_equal(ray_env.reset(), dummy.reset())
         assert [info["distance"] for info in ray_env.reset_infos] == [info["distance"] for info in dummy.reset_infos]
-        generator = np.random.default_rng(0)
-        ended = 0
-        for _ in range(40):
-            actions = generator.uniform(-1, 1, size=(3, 7)).astype(np.float32)
-            observations, rewards, dones, infos = ray_env.step(actions)
-            expected = dummy.step(actions)
-            np.testing.assert_array_equal(observations, expected[0])
-            np.testing.assert_array_equal(rewards, expected[1])
-            np.testing.assert_array_equal(dones, expected[2])
-            for info, other in zip(infos, expected[3], strict=True):
-                assert info.keys() == other.keys()
-                if "terminal_observation" in info:
-                    np.testing.assert_array_equal(info["terminal_observation"], other["terminal_observation"])
-                    assert info["TimeLimit.truncated"] == other["TimeLimit.truncated"]
-            ended += int(dones.sum())
-        assert ended >= 6  # the automatic reset was exercised
+        assert assert_steps_as(ray_env, dummy, steps=40) >= 6  # the automatic reset was exercised
     finally:
         ray_env.close()
         ray_env.close()  # twice is harmless, as for SubprocVecEnv

@@ -21,8 +21,8 @@ from sb3_recap.common.utils import check_int
 
 logger = logging.getLogger(__name__)
 
-# Ray runs its workers at niceness 15, below the learner: a busy host starves the robots, and with compiled graphs
-# the learner's spinning read alone does (with one busy process beside them, 303 env steps/s against 3,495 at 0)
+# Ray runs its workers at niceness 15, below the learner, whose spinning read of a compiled graph then starves them on
+# a busy host (with one busy process beside them, 914 env steps/s at 15 against 3,844 at 0: benchmarks/bench_ray.py)
 LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 
 INSTALL_HINT = "RayVecEnv needs Ray: pip install 'sb3-recap[fleet]' (or pip install 'ray>=2.40')"
@@ -193,13 +193,14 @@ class RayVecEnv(VecEnv):
     :param start_timeout: seconds an actor may take to start (a new worker process imports torch, MuJoCo...).
     :param max_restarts: most actor replacements over this VecEnv's life before the run stops with an error.
     :param compiled_graph: step through one Ray Compiled Graph per actor: the actions and answers travel through
-        channels Ray sets up once (shared memory on one node), not a task per step. On an otherwise idle 2-core
-        machine it gave 1.1-1.7x the steps per second of SB3's SubprocVecEnv with the same 2 processes x 8 envs, against
-        0.5-0.8x with tasks (``benchmarks/bench_ray.py``). But its channel readers spin while they wait (an idle actor
-        shows 100% CPU), so it collapses when the cores are shared: with one training run beside it, 0.24x. Use it
-        where every actor and the learner have a core of their own. False (the default): a Ray task per actor per
-        step, which costs about 1 ms a call and spins nowhere. Every other call (``reset``, ``env_method``...) is a
-        task either way.
+        channels Ray sets up once (shared memory on one node), not a task per step. On an otherwise idle 2-core Xeon,
+        2 actors x 8 envs made 0.86-1.18x the env steps per second of SB3's SubprocVecEnv with 2 processes x 8 envs,
+        against 0.53-0.70x with tasks (``benchmarks/bench_ray.py``). Its readers spin while they wait (an idle actor
+        shows 100% CPU, yielding), so the actors must not run below the learner's niceness: a local Ray started
+        here runs them at 0; at Ray's default, 15, one busy process beside the run starves them (a warning says
+        so). A whole ``RECAP.learn`` there was no faster than with tasks: the idle actors spin through the fits. For
+        actors with a core each. False (the default): a Ray task per actor per step, about 1 ms a call, no spinning.
+        Every other call (``reset``, ``env_method``...) is a task either way.
     """
 
     def __init__(
