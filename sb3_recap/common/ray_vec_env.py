@@ -60,6 +60,11 @@ def _quiet_dead_actor_teardowns() -> None:
         graph_logger.addFilter(_DeadActorTeardownFilter())
 
 
+def _niceness() -> int:
+    """This process's niceness (0 where the OS has none: Windows)."""
+    return os.nice(0) if hasattr(os, "nice") else 0
+
+
 def _dumps(value: Any) -> bytes:
     """``value`` as pickle bytes: the C pickler (1.6x as fast as cloudpickle's on 8 envs' step answers), and cloudpickle
     for what only it can pickle (a lambda in an info, an instance of a class that is pickled by value)."""
@@ -132,7 +137,7 @@ class RobotGroup:
         return [self.envs[local].get_wrapper_attr(name) for local in local_indices]
 
     def niceness(self) -> int:
-        return os.nice(0)
+        return _niceness()
 
     def has_attr(self, name: str) -> bool:
         try:
@@ -253,10 +258,10 @@ class RayVecEnv(VecEnv):
             niceness = self._ray.get([actor.niceness.remote() for actor in self.actors], timeout=self.start_timeout)
         except self._ray.exceptions.RayActorError as error:
             raise RuntimeError(f"a RayVecEnv actor failed to start: {error}") from error
-        if compiled_graph and max(niceness) > os.nice(0):
+        if compiled_graph and max(niceness) > _niceness():
             warnings.warn(
                 f"RayVecEnv(compiled_graph=True): the actors run at niceness {max(niceness)}, below this process's "
-                f"{os.nice(0)}, so this process's spinning reads starve them (Ray's default worker niceness is 15). Start "
+                f"{_niceness()}, so this process's spinning reads starve them (Ray's default worker niceness is 15). Start "
                 "Ray with RAY_worker_niceness=0 (ray start, or the environment of ray.init), or use compiled_graph=False",
                 stacklevel=2,
             )
