@@ -86,12 +86,9 @@ class GroupedEnvs(gym.Env):
         observations, rewards, dones, infos = self.envs.step(actions)
         return observations, 0.0, False, False, {"rewards": rewards, "dones": dones, "infos": infos}
 
-    def call(self, local_indices: list[int], method: str, *args: Any) -> list[Any]:
+    def call(self, local_indices: list[int], method: str, *args: Any, **kwargs: Any) -> list[Any]:
         """One of the inner DummyVecEnv's methods (``env_method``, ``get_attr``...) on some of its envs."""
-        return getattr(self.envs, method)(*args, indices=local_indices)
-
-    def call_env_method(self, local_indices: list[int], name: str, args: tuple, kwargs: dict) -> list[Any]:
-        return self.envs.env_method(name, *args, indices=local_indices, **kwargs)
+        return getattr(self.envs, method)(*args, indices=local_indices, **kwargs)
 
 
 class GroupedSubprocVecEnv(VecEnv):
@@ -116,10 +113,11 @@ class GroupedSubprocVecEnv(VecEnv):
             located.setdefault(index // self.per, []).append(index % self.per)
         return located
 
-    def _call(self, indices: Any, method: str, *args: Any) -> list[Any]:
-        """``GroupedEnvs.method(local indices, *args)`` in each process holding one of ``indices``, in their order."""
+    def _call(self, indices: Any, method: str, *args: Any, **kwargs: Any) -> list[Any]:
+        """The inner DummyVecEnv's ``method(*args, **kwargs)`` in each process holding one of ``indices``, on those
+        envs; the answers in ``indices`` order."""
         answers = {
-            process: iter(self.processes.env_method(method, local, *args, indices=[process])[0])
+            process: iter(self.processes.env_method("call", local, method, *args, indices=[process], **kwargs)[0])
             for process, local in self._located(indices).items()
         }
         return [next(answers[index // self.per]) for index in self._get_indices(indices)]
@@ -143,17 +141,17 @@ class GroupedSubprocVecEnv(VecEnv):
         return observations.reshape(self.num_envs, *self.observation_space.shape), rewards, dones, infos
 
     def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
-        return self._call(indices, "call_env_method", method_name, method_args, method_kwargs)
+        return self._call(indices, "env_method", method_name, *method_args, **method_kwargs)
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        return self._call(indices, "call", "get_attr", attr_name)
+        return self._call(indices, "get_attr", attr_name)
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
         for process, local in self._located(indices).items():
             self.processes.env_method("call", local, "set_attr", attr_name, value, indices=[process])
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: Any = None) -> list[bool]:
-        return self._call(indices, "call", "env_is_wrapped", wrapper_class)
+        return self._call(indices, "env_is_wrapped", wrapper_class)
 
     def close(self) -> None:
         self.processes.close()

@@ -30,8 +30,8 @@ def test_grouped_subproc_vec_env_steps_resets_and_routes_calls_as_a_dummy_vec_en
             venv.set_attr("marker", "b", indices=[1, 2])
         assert grouped.get_attr("marker", indices=[2, 0, 1]) == ["b", "a", "b"]  # the order asked, across processes
         assert grouped.get_attr("trigger") == dummy.get_attr("trigger")
-        assert grouped.env_method("request_help", "test", indices=[3]) == [True]
-        assert dummy.env_method("request_help", "test", indices=[3]) == [True]
+        assert grouped.env_method("request_help", "test", priority=2.0, indices=[3]) == [True]
+        assert dummy.env_method("request_help", "test", priority=2.0, indices=[3]) == [True]
         infos, expected = grouped.step(np.zeros((4, 7), np.float32))[3], dummy.step(np.zeros((4, 7), np.float32))[3]
         assert [bool(info.get("help_requested")) for info in infos] == [False, False, False, True]
         assert [info.get("paused") for info in infos] == [info.get("paused") for info in expected]

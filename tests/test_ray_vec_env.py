@@ -330,7 +330,7 @@ def test_the_other_algorithms_run_on_it_unchanged(algorithm):
         (dict(step_timeout=0), "step_timeout"),
         (dict(start_timeout=float("inf")), "start_timeout"),
         (dict(max_restarts=-1), "max_restarts"),
-        (dict(compiled_graph="yes"), "compiled_graph must be True or False"),
+        (dict(compiled_graph="yes"), "compiled_graph must be a bool"),
     ],
 )
 def test_bad_arguments(kwargs, message):

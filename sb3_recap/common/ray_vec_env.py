@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_recap.common.utils import check_int
+from sb3_recap.common.utils import check_bool, check_int
 
 logger = logging.getLogger(__name__)
 
@@ -50,8 +50,10 @@ class _DeadActorTeardownFilter(logging.Filter):
     replaced, and the fault already has its own log line."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        from ray.exceptions import RayActorError
+
         error = record.exc_info[1] if record.exc_info else None
-        return not (record.getMessage() == "Error cancelling worker task" and type(error).__name__ == "ActorDiedError")
+        return not (record.getMessage() == "Error cancelling worker task" and isinstance(error, RayActorError))
 
 
 def _quiet_dead_actor_teardowns() -> None:
@@ -221,8 +223,7 @@ class RayVecEnv(VecEnv):
     ):
         check_int("envs_per_actor", envs_per_actor)
         check_int("max_restarts", max_restarts, minimum=0)
-        if not isinstance(compiled_graph, bool):
-            raise ValueError(f"compiled_graph must be True or False, got {compiled_graph!r}")
+        check_bool("compiled_graph", compiled_graph)
         if not len(env_fns):
             raise ValueError("RayVecEnv needs at least one env function")
         for name, seconds in (("step_timeout", step_timeout), ("start_timeout", start_timeout)):
@@ -239,7 +240,7 @@ class RayVecEnv(VecEnv):
         self.step_timeout = float(step_timeout)
         self.start_timeout = float(start_timeout)
         self.max_restarts = int(max_restarts)
-        self.compiled_graph = compiled_graph
+        self.compiled_graph = bool(compiled_graph)
         if compiled_graph:
             _quiet_dead_actor_teardowns()
         starts = range(0, len(env_fns), self.envs_per_actor)
@@ -258,7 +259,7 @@ class RayVecEnv(VecEnv):
             niceness = self._ray.get([actor.niceness.remote() for actor in self.actors], timeout=self.start_timeout)
         except self._ray.exceptions.RayActorError as error:
             raise RuntimeError(f"a RayVecEnv actor failed to start: {error}") from error
-        if compiled_graph and max(niceness) > _niceness():
+        if self.compiled_graph and max(niceness) > _niceness():
             warnings.warn(
                 f"RayVecEnv(compiled_graph=True): the actors run at niceness {max(niceness)}, below this process's "
                 f"{_niceness()}, so this process's spinning reads starve them (Ray's default worker niceness is 15). Start "
