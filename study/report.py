@@ -429,13 +429,16 @@ TIMING_COLUMNS = (
 )
 
 
-def request_first_and_lead(record: dict[str, Any]) -> tuple[float, float]:
+def request_first_and_lead(record: dict[str, Any], timing_key: str = "takeover_timing") -> tuple[float, float]:
     """
     One run's request timing: over its robot episodes where both a request and the passive human's judgement came,
     the share where the request came first, and the median lead (passive step minus request step); NaN without such
     an episode.
+
+    :param timing_key: ``"takeover_timing"`` (the requests the robot made) or ``"dry_run_timing"`` (those it only
+        noted, ``dry_run_requests``, on a passive run's episodes).
     """
-    timing = np.array(record.get("takeover_timing", []), dtype=np.float64).reshape(-1, 4)
+    timing = np.array(record.get(timing_key, []), dtype=np.float64).reshape(-1, 4)
     both = (timing[:, 1] >= 0) & (timing[:, 2] >= 0)
     if not both.any():
         return float("nan"), float("nan")

@@ -103,9 +103,16 @@ class StudyCallback(LearningCurveCallback):
             "curve": [list(point) for point in self.curve],
             "effort": self.summary(),
             "takeover_timing": [list(row) for row in self.takeover_timing],
+            **self._dry_run_timing(),
             **self._recap_figures(),
         }
         write_json_atomically(self.record_path, record)
+
+    def _dry_run_timing(self) -> dict[str, list[list[int]]]:
+        """RECAP with ``dry_run_requests``: the noted requests' timing, laid out as ``takeover_timing``."""
+        if not getattr(self.model, "dry_run_requests", False):
+            return {}
+        return {"dry_run_timing": [list(row) for row in self.dry_run_timing]}
 
     def _expert_throughput(self) -> dict[str, dict[str, float]]:
         """The scripted human's throughput on the same evaluation episodes, at each reference noise level."""

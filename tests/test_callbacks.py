@@ -124,6 +124,26 @@ def test_envs_are_counted_apart():
     assert sorted(callback.takeover_timing) == [(1, -1, -1, False), (3, -1, -1, False), (3, -1, 2, False)]
 
 
+def test_dry_run_timing_is_the_first_noted_request_against_the_passive_human():
+    """dry_run_timing: (length, first noted request, first passive takeover, success) per robot episode."""
+    callback = attached(HumanEffortCallback(log=False))
+    feed(
+        callback,
+        [
+            ROBOT,
+            step(dry_run_request=True),
+            step(dry_run_request=True, passive_would_take_over=True),  # the human acts from position 3
+            EXPERT,
+            step(done=True, is_success=True),
+            step(passive_would_take_over=True),
+            step(dry_run_request=True, done=True),  # noted after the human's step: not first
+            step(done=True),
+        ],
+    )
+    assert callback.dry_run_timing == [(5, 1, 3, True), (2, 1, 1, False), (1, -1, -1, False)]
+    assert callback.requests == 0 and callback.takeover_timing == [(5, -1, 3, True), (2, -1, 1, False), (1, -1, -1, False)]
+
+
 def test_demonstration_after_robot_steps_starts_no_intervention():
     """Demonstration steps never count as interventions, nor start a segment for the robot's next episode."""
     callback = attached(HumanEffortCallback(log=False))

@@ -896,6 +896,53 @@ def test_calibrated_progress_threshold_asks_at_the_target_rate():
     assert 0.0 < asking.mean() <= 0.1
 
 
+class DryRunNotes(BaseCallback):
+    """Every ``info["dry_run_reason"]`` of the rollouts, and whether the noting env's human was in control."""
+
+    def __init__(self):
+        super().__init__()
+        self.reasons, self.noted_while_human = [], 0
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if info.get("dry_run_request"):
+                self.reasons.append(info["dry_run_reason"])
+                self.noted_while_human += bool(info["intervention"])
+        return True
+
+
+@pytest.mark.parametrize("request_on", ["novelty", "progress"])
+def test_dry_run_requests_note_where_the_robot_would_ask_and_change_nothing(request_on):
+    """The passive run's episodes, step for step; the thetas calibrated as in requests mode; notes, never requests."""
+    plain = fast_model(intervention="passive", labeling="failure_point")
+    plain.learn(1000)
+    dry_run = fast_model(
+        intervention="passive", labeling="failure_point", dry_run_requests=True, request_on=request_on, target_request_rate=0.1
+    )
+    notes = DryRunNotes()
+    dry_run.learn(1000, callback=notes)
+    for field in ("observations", "actions", "interventions", "attention", "paused", "episode_lengths", "successes"):
+        np.testing.assert_array_equal(getattr(dry_run.episode_buffer, field), getattr(plain.episode_buffer, field), field)
+    assert plain.episode_buffer.interventions.any()  # the passive human acted, in both
+    assert np.isfinite(dry_run.steps_lost_threshold if request_on == "progress" else dry_run.uncertainty_threshold)
+    assert not dry_run.episode_buffer.help_requested.any() and not dry_run.episode_buffer.paused.any()
+    assert notes.reasons and notes.noted_while_human == 0
+    signal = "no progress" if request_on == "progress" else "value ensemble disagrees"
+    assert {reason.split(":")[0] for reason in notes.reasons} == {signal}
+
+
+def test_dry_run_timing_reaches_the_study_record(tmp_path):
+    from study.run import StudyCallback
+
+    model = fast_model(intervention="passive", dry_run_requests=True, target_request_rate=0.1)
+    callback = StudyCallback(str(tmp_path / "record.json"), n_final_episodes=2, eval_freq=10_000, n_eval_episodes=1)
+    model.learn(1000, callback=callback)
+    record = json.loads((tmp_path / "record.json").read_text())
+    timing = np.array(record["dry_run_timing"])
+    assert len(timing) == callback.robot_episodes and (timing[:, 1] >= 0).any()
+    np.testing.assert_array_equal(timing[:, [0, 2, 3]], np.array(record["takeover_timing"])[:, [0, 2, 3]])
+
+
 @pytest.mark.parametrize(("risk_threshold", "asks"), [(1.0, False), (0.0, True)])
 def test_fixed_risk_threshold(risk_threshold, asks):
     """A failure probability never exceeds 1: theta 1 never asks; theta 0 asks wherever the value sees any risk."""
@@ -936,6 +983,9 @@ def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
         ({"progress_threshold": True}, "progress_threshold"),
         ({"progress_threshold": "4"}, "progress_threshold"),
         ({"request_on": "progress", "threshold_calibration": "false_negative_rate"}, "request rate only"),
+        ({"dry_run_requests": "yes"}, "dry_run_requests must be a bool"),
+        ({"dry_run_requests": True, "intervention": "requests"}, "dry_run_requests=True needs intervention='passive'"),
+        ({"dry_run_requests": True, "intervention": "none"}, "dry_run_requests=True needs intervention='passive'"),
     ],
 )
 def test_bad_request_arguments(kwargs, message):

@@ -438,6 +438,28 @@ def test_custom_pause_action_is_sent_while_paused():
         np.testing.assert_array_equal(infos[index]["executed_action"], pause)
 
 
+@pytest.mark.parametrize("trigger", ["passive", "requests"])
+def test_note_request_is_reported_once_and_changes_nothing(trigger):
+    """A dry-run request shows in the next step's info only; the robot acts, nobody comes, the passive human judges on."""
+    distances = [1.0] * 30  # no progress: the passive human steps in after its patience
+    noted = InterventionWrapper(ScriptedDistanceEnv(distances), FakeExpert(), trigger=trigger, patience=4)
+    plain = InterventionWrapper(ScriptedDistanceEnv(distances), FakeExpert(), trigger=trigger, patience=4)
+    infos, plain_infos = [], run(plain, 12)
+    noted.reset(seed=0)
+    for index in range(12):
+        if index in (1, 2, 7):
+            expected = not (trigger == "passive" and index == 7)  # at step 7 the passive human is in control
+            assert noted.note_request("why" if index == 1 else "") == expected
+        infos.append(noted.step(np.full(2, -0.25, dtype=np.float32))[4])
+    assert [index for index, info in enumerate(infos) if info.get("dry_run_request")] == (
+        [1, 2] if trigger == "passive" else [1, 2, 7]
+    )
+    assert infos[1]["dry_run_reason"] == "why" and infos[2]["dry_run_reason"] == "help requested"
+    for key in ("intervention", "paused", "attention", "passive_would_take_over", "help_requested"):
+        assert [bool(info.get(key, False)) for info in infos] == [bool(info.get(key, False)) for info in plain_infos], key
+    np.testing.assert_array_equal(noted.env.received_actions, plain.env.received_actions)
+
+
 def test_request_help_on_a_passive_wrapper_raises():
     wrapper = InterventionWrapper(ScriptedDistanceEnv([1.0] * 5), FakeExpert())
     wrapper.reset(seed=0)

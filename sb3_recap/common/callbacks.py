@@ -22,7 +22,9 @@ class HumanEffortCallback(BaseCallback):
     Interventions are expert-control segments of the robot's episodes.
 
     Also records, per robot episode, the first step a help request paused the robot and the first step a passive
-    human would have taken over (``info["passive_would_take_over"]``), for the timing comparison of the study.
+    human would have taken over (``info["passive_would_take_over"]``), for the timing comparison of the study; and
+    the first step a dry-run request was noted (``info["dry_run_request"]``, :meth:`InterventionWrapper.note_request`),
+    in ``dry_run_timing`` with the same layout.
 
     :param log: record the figures under ``human/...`` in the algorithm's logger at every rollout end.
     """
@@ -35,6 +37,8 @@ class HumanEffortCallback(BaseCallback):
         self.robot_episodes = self.demonstration_episodes = self.robot_successes = 0
         #: per robot episode: (length, first request step or -1, first passive takeover step or -1, success)
         self.takeover_timing: list[tuple[int, int, int, bool]] = []
+        #: per robot episode: (length, first dry-run request step or -1, first passive takeover step or -1, success)
+        self.dry_run_timing: list[tuple[int, int, int, bool]] = []
 
     def _init_callback(self) -> None:
         if getattr(self, "_position", np.zeros(0)).shape != (self.training_env.num_envs,):
@@ -51,6 +55,7 @@ class HumanEffortCallback(BaseCallback):
         self._position = np.zeros(n_envs, dtype=np.int64)
         self._first_request = np.full(n_envs, -1, dtype=np.int64)
         self._first_passive = np.full(n_envs, -1, dtype=np.int64)
+        self._first_dry_run = np.full(n_envs, -1, dtype=np.int64)
 
     def _on_step(self) -> bool:
         infos, dones = self.locals["infos"], self.locals["dones"]
@@ -70,6 +75,8 @@ class HumanEffortCallback(BaseCallback):
                     self.requests += 1
                     if self._first_request[index] < 0:
                         self._first_request[index] = self._position[index]
+                if info.get("dry_run_request", False) and self._first_dry_run[index] < 0:
+                    self._first_dry_run[index] = self._position[index]
                 if info.get("passive_would_take_over", False) and self._first_passive[index] < 0:
                     self._first_passive[index] = self._position[index] + 1  # the human acts from the next step
             self._expert_before[index] = expert
@@ -83,8 +90,10 @@ class HumanEffortCallback(BaseCallback):
                     self.robot_successes += success
                     timing = (int(self._position[index]), int(self._first_request[index]), int(self._first_passive[index]))
                     self.takeover_timing.append((*timing, success))
+                    self.dry_run_timing.append((timing[0], int(self._first_dry_run[index]), timing[2], success))
                 self._expert_before[index] = False
                 self._position[index], self._first_request[index], self._first_passive[index] = 0, -1, -1
+                self._first_dry_run[index] = -1
         return True
 
     def summary(self) -> dict[str, float]:

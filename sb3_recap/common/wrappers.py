@@ -94,8 +94,9 @@ class InterventionWrapper(gym.Wrapper):
     executed), ``attention`` (a human attended this step), ``paused`` (the robot held still, waiting for a human),
     ``takeover`` (a passive takeover begins with the next step), ``passive_would_take_over`` (a passive human would
     take over from the next step: ``takeover`` in passive mode, the unseen judgement in requests mode),
-    ``help_requested`` and ``help_reason`` (a request was accepted on this step, and why) and ``human_released``
-    (the human handed back after this step).
+    ``help_requested`` and ``help_reason`` (a request was accepted on this step, and why), ``dry_run_request`` and
+    ``dry_run_reason`` (a request was only noted, :meth:`note_request`) and ``human_released`` (the human handed back
+    after this step).
 
     :param env: the environment; its ``info`` must carry ``distance`` (or ``progress_key``) for the human to judge.
     :param expert: anything with SB3's ``predict``, or an import string.
@@ -175,6 +176,7 @@ class InterventionWrapper(gym.Wrapper):
         self._steps_since_progress = 0
         self._distance_at_push: float | None = None
         self._pending_request: str | None = None
+        self._pending_note: str | None = None
 
     @property
     def in_takeover(self) -> bool:
@@ -208,6 +210,22 @@ class InterventionWrapper(gym.Wrapper):
         self._set_mode(WAITING if defer else PAUSED)
         where = f" at {self.progress_key} {self._distance:.2f} m" if np.isfinite(self._distance) else ""
         self._pending_request = (reason or "help requested") + where
+        return True
+
+    def note_request(self, reason: str = "") -> bool:
+        """
+        A dry run of :meth:`request_help`, for any trigger: the request is only noted, in the next step's
+        ``info["dry_run_request"]`` and ``info["dry_run_reason"]``; nobody is called and the robot does not pause.
+        With ``trigger="passive"`` the watching human goes on acting by its own judgement, so the note tells when the
+        robot would have asked on the very episodes where the human stepped in, unchanged by the request. Ignored while
+        the human controls (the robot is not acting then).
+
+        :param reason: a short human-readable reason, reported in ``info["dry_run_reason"]``.
+        :return: whether the note was taken.
+        """
+        if not self.enabled or self.expert_control or self.in_takeover:
+            return False
+        self._pending_note = reason or "help requested"
         return True
 
     def grant_human(self) -> None:
@@ -278,6 +296,9 @@ class InterventionWrapper(gym.Wrapper):
         if self._pending_request is not None:
             info.update(help_requested=True, help_reason=self._pending_request)
             self._pending_request = None
+        if self._pending_note is not None:
+            info.update(dry_run_request=True, dry_run_reason=self._pending_note)
+            self._pending_note = None
         return obs, reward, terminated, truncated, info
 
     def _advance(self, mode: str, disturbed: bool) -> tuple[bool, bool]:

@@ -14,7 +14,7 @@ from sb3_recap.common import calibration
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
 from sb3_recap.common.episodic import EpisodicAlgorithm
 from sb3_recap.common.policies import FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
-from sb3_recap.common.utils import check_choice, check_fraction, check_int
+from sb3_recap.common.utils import check_bool, check_choice, check_fraction, check_int
 from sb3_recap.recap import labeling as labeling_module
 from sb3_recap.recap import metrics
 from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
@@ -121,6 +121,12 @@ class RECAP(EpisodicAlgorithm):
         predicted steps-to-success should fall by one a step, and the robot asks when it fell short of that by more
         than ``progress_threshold`` steps (minus the sum of the advantages of its last actions, in steps). A stall
         or a drift shows there before the distance tells a watching human.
+    :param dry_run_requests: with ``intervention="passive"``: compute the signals of ``request_on``, calibrate their
+        thetas and note where the robot would have asked (``InterventionWrapper.note_request``,
+        ``info["dry_run_request"]``), as ``"requests"`` would, but never ask: the watching human acts as without it,
+        so the episodes are the passive run's own and the request timing is measured on them, not changed by the
+        requests themselves (``HumanEffortCallback.dry_run_timing``). A measurement mode: the human still watches
+        every step.
     :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks
         where ``u(s)`` exceeds it.
     :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
@@ -168,6 +174,7 @@ class RECAP(EpisodicAlgorithm):
     }
     policy: IndicatorConditionedPolicy
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth", "critics.pth")  # the policy and the value ensemble
+    added_since_first_save: ClassVar[dict[str, Any]] = {**EpisodicAlgorithm.added_since_first_save, "dry_run_requests": False}
 
     def __init__(
         self,
@@ -207,6 +214,7 @@ class RECAP(EpisodicAlgorithm):
         value_training_data: str = "all",
         intervention: str = "passive",
         request_on: str = "novelty",
+        dry_run_requests: bool = False,
         threshold: float | str = "auto",
         risk_threshold: float | str = "auto",
         progress_window: int = 8,
@@ -253,6 +261,12 @@ class RECAP(EpisodicAlgorithm):
         ):
             raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
         check_choice("request_on", request_on, REQUEST_SIGNALS)
+        check_bool("dry_run_requests", dry_run_requests)
+        if dry_run_requests and intervention != "passive":
+            raise ValueError(
+                f"dry_run_requests=True needs intervention='passive' (a watching human to time the requests against), "
+                f"got intervention={intervention!r}"
+            )
         if risk_threshold != "auto" and not (
             isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
         ):
@@ -327,6 +341,7 @@ class RECAP(EpisodicAlgorithm):
         self.margin_decay = margin_decay
         self.value_training_data = value_training_data
         self.request_on = request_on
+        self.dry_run_requests = bool(dry_run_requests)
         self.threshold = threshold
         self.risk_threshold = risk_threshold
         self.progress_window = progress_window
@@ -372,15 +387,20 @@ class RECAP(EpisodicAlgorithm):
     # -- asking for help ------------------------------------------------------------------------------------------
 
     def _before_env_step(self, env: VecEnv, observations: np.ndarray) -> None:
-        """With requests: both signals of the same observations, all members in one batched (numpy) forward."""
-        if self.intervention == "requests" and self.corrections_enabled:
+        """With requests (or their dry run): the signals of the same observations, all members in one batched forward."""
+        if self._scores_requests() and self.corrections_enabled:
             self._request_help(env, *self.critics.request_scores_numpy(observations))
+
+    def _scores_requests(self) -> bool:
+        """Whether the request signals are computed and their thetas calibrated: requests, or their dry run."""
+        return self.intervention == "requests" or self.dry_run_requests
 
     def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> None:
         """
         Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
         names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
-        fleet serves the robot most beyond its threshold first.
+        fleet serves the robot most beyond its threshold first. In a dry run the request is only noted and the robot
+        goes on acting, so it may be noted again on later steps.
         """
         fired = []
         if self.request_on in ("novelty", "either"):
@@ -400,6 +420,9 @@ class RECAP(EpisodicAlgorithm):
                 continue
             ratio, name, score, theta = max(above)
             reason = f"{name}={score:.4f} > θ={theta:.4f}"
+            if self.dry_run_requests:
+                env.env_method("note_request", reason, indices=[int(index)])
+                continue
             env.env_method("request_help", reason, priority=float(ratio), indices=[int(index)])
             self._human_busy[index] = True
 
@@ -531,7 +554,7 @@ class RECAP(EpisodicAlgorithm):
         self._progress_history = None  # the refitted value's steps are not the old one's
         relabelled, buffer = self._relabel_set()
         values, uncertainties, _ = self.critics.values(buffer.observations)
-        risks = self.critics.failure_probability(buffer.observations) if self.intervention == "requests" else None
+        risks = self.critics.failure_probability(buffer.observations) if self._scores_requests() else None
         self._calibrate_request_rate(buffer, uncertainties, risks, values)
         _, labels, threshold = self.compute_labels(values, self.value_targets(buffer), buffer)
         if self.iteration == 0:
@@ -558,7 +581,7 @@ class RECAP(EpisodicAlgorithm):
         return self.critics.fit(observations, targets, steps, self.batch_size, self._rng)
 
     def _calibrating(self) -> bool:
-        return self.intervention == "requests" and "auto" in (self.threshold, self.risk_threshold, self.progress_threshold)
+        return self._scores_requests() and "auto" in (self.threshold, self.risk_threshold, self.progress_threshold)
 
     def _calibrate_request_rate(
         self, buffer: EpisodeBuffer, uncertainties: np.ndarray, risks: np.ndarray | None, values: np.ndarray
@@ -600,7 +623,7 @@ class RECAP(EpisodicAlgorithm):
             "recap/buffer_steps": self.episode_buffer.n_steps,
             "recap/relabelled_steps": buffer.n_steps,
         }
-        if self.intervention == "requests":
+        if self._scores_requests():
             recent, fails_soon = self._recent_robot_steps(buffer), metrics.fails_within(buffer, self.failure_horizon)
             figures["human/threshold"] = self.uncertainty_threshold
             figures["human/risk_threshold"] = self.failure_risk_threshold
