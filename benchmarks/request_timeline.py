@@ -43,7 +43,7 @@ from sb3_recap.plots import first_crossing, plot_request_timeline
 from sb3_recap.recap.metrics import auroc
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
-from study.report import request_first_and_lead  # noqa: E402
+from study.report import request_first_and_lead, timing_summary  # noqa: E402
 
 SWEEP_WINDOWS = (3, 5, 8, 12)
 SWEEP_THRESHOLDS = (1.0, 2.0, 3.0, 4.0, 6.0)
@@ -126,22 +126,10 @@ def first_and_lead(episodes: list[dict], signal: str, theta: float) -> dict[str,
     """
     asked = np.array([first_crossing(episode[signal], theta) for episode in episodes])
     passive = np.array([first_crossing(episode["passive"].astype(float), 0.5) for episode in episodes])
-    human = passive >= 0
-    both = (asked >= 0) & human
     # the study's own rule, on rows laid out as HumanEffortCallback.takeover_timing (length and success unused here)
-    acting = np.where(human, passive + 1, -1)
+    acting = np.where(passive >= 0, passive + 1, -1)
     timing = np.column_stack([np.zeros(len(episodes)), asked, acting, np.zeros(len(episodes))])
-    first, lead = request_first_and_lead({"takeover_timing": timing})
-    return {
-        "episodes": len(episodes),
-        "with_request": float(np.mean(asked >= 0)),
-        "human_episodes": int(human.sum()),
-        "both": int(both.sum()),
-        "request_first": first,
-        "median_lead": lead,
-        "first_of_human_episodes": float(np.nan_to_num(first) * both.sum() / human.sum()) if human.any() else float("nan"),
-        "asked_without_human": float(np.mean(asked[~human] >= 0)) if (~human).any() else float("nan"),
-    }
+    return {"episodes": len(episodes), **timing_summary(timing)}
 
 
 def steps_without_new_best(values: np.ndarray, max_episode_steps: int, window: int) -> np.ndarray:

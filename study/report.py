@@ -446,6 +446,28 @@ def request_first_and_lead(record: dict[str, Any], timing_key: str = "takeover_t
     return float(np.mean(lead > 0)), float(np.median(lead))
 
 
+def timing_summary(timing: np.ndarray) -> dict[str, float]:
+    """
+    Request timing over rows laid out as ``HumanEffortCallback.takeover_timing`` (length, first request or -1, first
+    step the human acts or -1, success): the share of episodes with a request; the number where the human stepped in
+    and where both came; of those, :func:`request_first_and_lead`; and, as a detector of the human's episodes, the
+    share of them where the request came first and the share of the others where it came at all (its false alarms).
+    """
+    timing = np.asarray(timing, dtype=np.float64).reshape(-1, 4)
+    asked, human = timing[:, 1] >= 0, timing[:, 2] >= 0
+    both = asked & human
+    first, lead = request_first_and_lead({"takeover_timing": timing})
+    return {
+        "with_request": float(np.mean(asked)) if len(timing) else float("nan"),
+        "human_episodes": int(human.sum()),
+        "both": int(both.sum()),
+        "request_first": first,
+        "median_lead": lead,
+        "first_of_human_episodes": float(np.nan_to_num(first) * both.sum() / human.sum()) if human.any() else float("nan"),
+        "asked_without_human": float(np.mean(asked[~human])) if (~human).any() else float("nan"),
+    }
+
+
 def timing_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
     """
     Request timing against the passive human's judgement on the same robot episodes (all seeds pooled): how often
