@@ -1,7 +1,8 @@
 """
 One-knob comparisons on the tuning seeds: each ``--values`` entry of ``--key`` is one study-style run per seed
 (:func:`study.run.execute`: ``record.json`` per run, resumable), 20k env steps, evaluated on 100 episodes
-seeded 10,000 + seed. Prints success, speed, human effort and the request timing per run.
+seeded 10,000 + seed. Prints success, speed, human effort and the request timing per run (a dry run's noted requests, with
+``--set dry_run_requests=true``).
 
     python benchmarks/tuning_runs.py --key human_weight --values 3.0 -f logs/tune_human_weight
     python benchmarks/tuning_runs.py --key request_on --values risk either -f logs/tune_request_on
@@ -30,11 +31,13 @@ from study import run as runner  # noqa: E402
 def summary(record: dict) -> str:
     """One line: success, mean success length, human effort and how early the requests came."""
     effort = record["effort"]
-    first, lead = report.request_first_and_lead(record)
+    # a dry run (dry_run_requests) only notes its requests: their timing is the one to show
+    timing_key, asked = ("dry_run_timing", "noted") if "dry_run_timing" in record else ("takeover_timing", "request")
+    first, lead = report.request_first_and_lead(record, timing_key)
     return (
         f"{record['name']} seed {record['seed']}: success {record['success']:.2f}, "
         f"length {record['throughput']['mean_success_length']:.1f}, attention {effort['attention_steps']}, "
-        f"expert steps {effort['expert_steps']}, request first {first:.2f} (median lead {lead:+.0f})"
+        f"expert steps {effort['expert_steps']}, {asked} first {first:.2f} (median lead {lead:+.0f})"
     )
 
 
