@@ -14,7 +14,8 @@ Per group (a folder of ``seed_*/record.json`` runs with a ``dry_run_timing``), a
   (a detector's recall); ``noted without human``: of the others, the share with a note (its false alarms);
 - ``lead over failure``: in failed episodes with a note, the median of (episode length − first note).
 
-``--online FOLDER`` adds, for the same seeds, the requests-mode runs' online figures (their ``takeover_timing``).
+``--online FOLDER`` adds, for the same seeds, the requests-mode runs' online figures (their ``takeover_timing``), and
+the difference dry run − online paired by seed, with its interval.
 
     python benchmarks/dry_run_timing.py logs/dry_run/tune/RECAP_FPD_dry_run_request_on-novelty \
         --online docs/study_records/main/RECAP_both
@@ -76,14 +77,15 @@ def records_by_seed(folder: pathlib.Path, key: str) -> dict[int, np.ndarray]:
     return runs
 
 
-def cell(values: list[float], signed: bool = False) -> str:
-    """Mean over the runs and its 95% bootstrap interval; NaN runs (no such episode) left out."""
+def cell(values: list[float], column: str, signed: bool = False) -> str:
+    """Mean over the runs and its 95% bootstrap interval (leads in steps, the rest shares); NaN runs left out."""
     finite = [value for value in values if np.isfinite(value)]
     if not finite:
         return "—"
     mean, low, high = paired_difference(finite) if len(finite) > 1 else (finite[0],) * 3
-    text = "{:+.1f} [{:+.1f}, {:+.1f}]" if signed else "{:.2f} [{:.2f}, {:.2f}]"
-    return text.format(mean, low, high) + ("" if len(finite) == len(values) else f" ({len(finite)} runs)")
+    number = ("{:+.1f}" if "lead" in column else "{:+.2f}") if signed or "lead" in column else "{:.2f}"
+    text = f"{number} [{number}, {number}]".format(mean, low, high)
+    return text + ("" if len(finite) == len(values) else f" ({len(finite)} runs)")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -97,15 +99,19 @@ def main(argv: list[str] | None = None) -> None:
     for folder in args.folders:
         runs = records_by_seed(folder, "dry_run_timing")
         figures = [run_figures(timing) for timing in runs.values()]
-        cells = [cell([run[column] for run in figures], signed="lead" in column) for column in COLUMNS]
+        cells = [cell([run[column] for run in figures], column) for column in COLUMNS]
         print(f"| {folder.name} | {len(runs)} (seeds {', '.join(map(str, runs))}) | " + " | ".join(cells) + " |")
         if online is not None:
             missing = sorted(set(runs) - set(online))
             if missing:
                 raise SystemExit(f"--online {args.online} lacks seeds {missing}")
             judged = [run_figures(online[seed]) for seed in runs]
-            cells = [cell([run[column] for run in judged], signed="lead" in column) for column in COLUMNS]
+            cells = [cell([run[column] for run in judged], column) for column in COLUMNS]
             print(f"| online: {args.online.name} | {len(runs)} | " + " | ".join(cells) + " |")
+            # paired by seed: the same seed's dry run (a passive run) and requests-mode run
+            differences = [[dry[column] - run[column] for dry, run in zip(figures, judged, strict=True)] for column in COLUMNS]
+            cells = [cell(values, column, signed=True) for values, column in zip(differences, COLUMNS, strict=True)]
+            print(f"| dry run − online, paired by seed | {len(runs)} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

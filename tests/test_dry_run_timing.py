@@ -45,6 +45,8 @@ def test_main_prints_each_group_and_its_online_twin(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[2].startswith("| dry | 2 (seeds 0, 1) | 0.67 [0.67, 0.67] |")
     assert lines[3].startswith("| online: online | 2 | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | 0.00")
+    assert lines[4].startswith("| dry run − online, paired by seed | 2 | -0.33 [-0.33, -0.33] | -0.50 [-0.50, -0.50] |")
+    assert "| +0.50 [+0.50, +0.50] | +12.5 [+12.5, +12.5] |" in lines[4]  # first: 0.5 - 0; lead: 2.5 - (-10)
 
 
 @pytest.mark.parametrize("layout", ["no dry run", "empty", "online lacks a seed"])
