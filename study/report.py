@@ -5,6 +5,7 @@ The study's report, generated from its run records (``record.json`` under the st
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import pathlib
@@ -471,14 +472,16 @@ def timing_summary(timing: np.ndarray) -> dict[str, float]:
 def timing_rows(groups: dict[str, list[dict[str, Any]]]) -> list[list[str]]:
     """
     Request timing against the passive human's judgement on the same robot episodes (all seeds pooled): how often
-    each happened, which came first, and by how many steps the request led (passive step minus request step).
+    each happened, which came first, and by how many steps the request led (passive step minus request step). A
+    group whose runs noted requests in a dry run (``dry_run_timing``) gets a second row, "<name>, dry run".
     """
     rows = []
-    for name, records in groups.items():
-        timing = np.array([row for record in records for row in record.get("takeover_timing", [])], dtype=np.float64)
+    for (name, records), key in itertools.product(groups.items(), ("takeover_timing", "dry_run_timing")):
+        timing = np.array([row for record in records for row in record.get(key, [])], dtype=np.float64)
         timing = timing.reshape(-1, 4)
         if not len(timing) or not np.any(timing[:, 1] >= 0):
             continue
+        name = f"{name}, dry run" if key == "dry_run_timing" else name
         request, passive, success = timing[:, 1] >= 0, timing[:, 2] >= 0, timing[:, 3] > 0
         first, lead = request_first_and_lead({"takeover_timing": timing})  # over all the runs' episodes at once
         rows.append(
@@ -752,7 +755,9 @@ def write_report(
             "The judgement runs only while the robot acts: a request during a stall stops the judgement of that stall, so",
             'such an episode counts in "both" only if the human judges a later stall. "Request first" is therefore',
             "biased low; `benchmarks/request_timeline.py --output-json` replays a run with nothing honoured for the",
-            "counterfactual figure.",
+            "counterfactual figure. The dry-run rows are free of that bias: the run is the passive one, its human acting,",
+            "and the requests the trigger would make are only noted (`dry_run_requests=True`), on episodes they do not",
+            "change.",
             "",
             markdown_table(TIMING_COLUMNS, timing),
             "",

@@ -26,7 +26,9 @@ class Method:
 
 METHODS = {
     "RECAP": Method("recap", "recap_original.yml"),
-    "RECAP+FPD": Method("recap", "recap_fpd.yml"),
+    # the passive human acts; the requests RECAP+both's trigger would make are only noted (the same training, step for
+    # step), for the request timing on episodes the requests do not change
+    "RECAP+FPD": Method("recap", "recap_fpd.yml", (("dry_run_requests", True),)),
     "RECAP+AIR": Method("recap", "recap_air.yml"),
     "RECAP+both": Method("recap", "recap.yml"),
     "RECAP+both (flow)": Method("recap", "recap_flow.yml", minutes=3),

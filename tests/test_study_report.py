@@ -192,3 +192,14 @@ def test_provenance_rows_count_machines_and_commits_per_method():
 )
 def test_request_first_and_lead(timing, expected):
     np.testing.assert_allclose(report.request_first_and_lead({"takeover_timing": timing}), expected)
+
+
+def test_timing_rows_give_a_dry_run_its_own_row():
+    """Requests made and requests only noted (a dry run) are reported apart, each with the study's rule."""
+    requests = {"takeover_timing": [[20, 3, 10, 1], [30, -1, 10, 0]]}
+    passive = {"takeover_timing": [[20, -1, 10, 1], [30, -1, 10, 0]], "dry_run_timing": [[20, 4, 10, 1], [30, 12, 10, 0]]}
+    rows = report.timing_rows({"RECAP+both": [requests], "RECAP+FPD": [passive], "HG-DAgger": [{"takeover_timing": []}]})
+    assert rows == [
+        ["RECAP+both", "2", "0.50", "1.00", "0.50", "1.00", "+7", "0.50"],
+        ["RECAP+FPD, dry run", "2", "1.00", "1.00", "1.00", "0.50", "+2", "0.00"],  # leads +6 and -2
+    ]
