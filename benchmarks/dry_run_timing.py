@@ -74,7 +74,7 @@ def records_by_seed(folder: pathlib.Path, key: str) -> dict[int, np.ndarray]:
         runs[int(record["seed"])] = np.asarray(record[key], dtype=np.float64)
     if not runs:
         raise SystemExit(f"{folder} has no seed_*/record.json")
-    return runs
+    return dict(sorted(runs.items()))
 
 
 def cell(values: list[float], column: str, signed: bool = False) -> str:
@@ -92,12 +92,18 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folders", nargs="+", type=pathlib.Path, help="dry-run groups: folders of seed_*/record.json")
     parser.add_argument("--online", type=pathlib.Path, help="requests-mode runs of the same seeds, for their online figures")
+    parser.add_argument("--seeds", type=int, nargs="+", help="only these seeds (default: every run of the folder)")
     args = parser.parse_args(argv)
     online = records_by_seed(args.online, "takeover_timing") if args.online else None
     print("| group | runs | " + " | ".join(COLUMNS) + " |")
     print("|---|---|" + "---|" * len(COLUMNS))
     for folder in args.folders:
         runs = records_by_seed(folder, "dry_run_timing")
+        if args.seeds:
+            missing = sorted(set(args.seeds) - set(runs))
+            if missing:
+                raise SystemExit(f"{folder} lacks seeds {missing}")
+            runs = {seed: runs[seed] for seed in sorted(args.seeds)}
         figures = [run_figures(timing) for timing in runs.values()]
         cells = [cell([run[column] for run in figures], column) for column in COLUMNS]
         print(f"| {folder.name} | {len(runs)} (seeds {', '.join(map(str, runs))}) | " + " | ".join(cells) + " |")

@@ -49,6 +49,15 @@ def test_main_prints_each_group_and_its_online_twin(tmp_path, capsys):
     assert "| +0.50 [+0.50, +0.50] | +12.5 [+12.5, +12.5] |" in lines[4]  # first: 0.5 - 0; lead: 2.5 - (-10)
 
 
+def test_main_takes_only_the_seeds_asked_for(tmp_path, capsys):
+    write_run(tmp_path / "dry", 0, dry_run_timing=TIMING)
+    write_run(tmp_path / "dry", 1, dry_run_timing=[(50, 10, -1, True)])
+    main([str(tmp_path / "dry"), "--seeds", "1"])
+    assert capsys.readouterr().out.splitlines()[2].startswith("| dry | 1 (seeds 1) | 1.00 [1.00, 1.00] | 0.00 [0.00, 0.00] |")
+    with pytest.raises(SystemExit, match=r"lacks seeds \[2\]"):
+        main([str(tmp_path / "dry"), "--seeds", "1", "2"])
+
+
 @pytest.mark.parametrize("layout", ["no dry run", "empty", "online lacks a seed"])
 def test_main_refuses_what_it_cannot_judge(tmp_path, layout):
     (tmp_path / "dry").mkdir()
