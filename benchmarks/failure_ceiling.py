@@ -1,0 +1,144 @@
+"""
+How well can any signal foresee "this episode fails from here"? A Monte Carlo ceiling (issue 16, a diagnosis).
+
+A saved run's policy plays ``--episodes`` episodes as ``learn`` collects them (actions sampled at
+``collection_guidance``). At every ``--every``-th step of each, the simulator's whole state is copied into
+``--rollouts`` fresh copies of the env: joint positions and velocities, the servos' targets, the target, and the
+steps left. Each copy is played on to the time limit by the same policy, with its own pushes and action noise. The
+share that fail estimates P(fail | state, step). No predictor can do better on these episodes, since it knows the
+whole state and the clock, and the observation holds neither the servo targets nor the clock. Its AUROC for the
+episode's own outcome from that step (the event "this episode fails from here", on the robot's steps) is set beside
+the AUROC of the run's risk (the failure-bin probability) and novelty on the same states: over the first 30 steps
+(the issue's early bar, 0.85) and over every step sampled (its bar, 0.92).
+
+The estimate uses a finite number of copies, so its AUROC is a little below the true ceiling. The policy is the
+run's final one, on fresh episodes, not the changing policies of training.
+
+    python benchmarks/failure_ceiling.py logs/study5/main/RECAP_both/seed_0 --episodes 200 --rollouts 32
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from sb3_recap import RECAP
+from sb3_recap.envs.reach import RecapReachEnv
+from sb3_recap.recap.metrics import auroc
+
+EARLY_STEPS = 30
+
+
+def copy_state(source: RecapReachEnv, target: RecapReachEnv) -> None:
+    """Put ``target`` in ``source``'s simulator state: the arm, its servo targets, the target and the push count."""
+    target.set_state(source.data.qpos.copy(), source.data.qvel.copy())
+    target.data.ctrl[:] = source.data.ctrl
+    target._target = source._target.copy()
+    target.data.mocap_pos[target._target_mocap] = source._target
+    target._disturbed_steps = source._disturbed_steps
+
+
+def act(model: RECAP, observations: np.ndarray) -> np.ndarray:
+    """The policy's sampled actions, as ``collect_rollouts`` draws them."""
+    with th.no_grad():
+        actions = model.policy(th.as_tensor(observations, dtype=th.float32)).cpu().numpy()
+    return np.clip(actions, model.action_space.low, model.action_space.high)
+
+
+def failure_share(model: RECAP, source: RecapReachEnv, copies: list[RecapReachEnv], steps_left: int) -> float:
+    """The share of ``copies``, each started in ``source``'s state, that fail within ``steps_left`` steps."""
+    for copy in copies:
+        copy_state(source, copy)
+    observations = np.stack([copy._get_obs() for copy in copies])
+    running, failed = np.ones(len(copies), dtype=bool), np.zeros(len(copies), dtype=bool)
+    for _ in range(steps_left):
+        indices = np.flatnonzero(running)
+        if not len(indices):
+            break
+        actions = act(model, observations[indices])
+        for index, action in zip(indices, actions, strict=True):
+            observations[index], _, terminated, _, info = copies[index].step(action)
+            if terminated:
+                running[index], failed[index] = False, not info["is_success"]
+    failed |= running  # still running at the time limit: a time-out
+    return float(failed.mean())
+
+
+def measure(run: pathlib.Path, n_episodes: int, n_rollouts: int, every: int, seed: int) -> dict:
+    """Per sampled step of every episode: the Monte Carlo failure share, the risk, the novelty and the outcome."""
+    model = RECAP.load(run / "model.zip", device="cpu")
+    if model.collection_guidance is not None:
+        model.policy.guidance = model.collection_guidance
+    th.manual_seed(seed)
+    env = gym.make("RecapReach-v0")
+    limit = env.spec.max_episode_steps
+    copies = []
+    for index in range(n_rollouts):
+        copy = gym.make("RecapReach-v0").unwrapped
+        copy.reset(seed=seed * 1000 + index + 1)  # each copy its own pushes
+        copies.append(copy)
+    env.reset(seed=seed)
+    rows = {"step": [], "ceiling": [], "risk": [], "novelty": [], "fails": []}
+    for _ in range(n_episodes):
+        observation, _ = env.reset()
+        episode_rows, done, step, success = [], False, 0, False
+        while not done:
+            if step % every == 0:
+                novelty, risk, _ = model.critics.request_scores_numpy(observation[None])
+                share = failure_share(model, env.unwrapped, copies, limit - step)
+                episode_rows.append((step, share, float(risk[0]), float(novelty[0])))
+            observation, _, terminated, truncated, info = env.step(act(model, observation[None])[0])
+            done, success, step = terminated or truncated, bool(info["is_success"]), step + 1
+        for step_row in episode_rows:
+            for key, value in zip(("step", "ceiling", "risk", "novelty"), step_row, strict=True):
+                rows[key].append(value)
+            rows["fails"].append(not success)
+    return {key: np.array(values) for key, values in rows.items()}
+
+
+def aurocs(rows: dict) -> dict[str, float]:
+    """Each score's AUROC for "fails from here", over the first 30 steps and over every step sampled."""
+    figures = {}
+    for band, mask in (("early", rows["step"] < EARLY_STEPS), ("all", np.ones(len(rows["step"]), dtype=bool))):
+        for score in ("ceiling", "risk", "novelty"):
+            figures[f"{score}_{band}"] = auroc(rows[score][mask], rows["fails"][mask])
+        figures[f"states_{band}"] = int(mask.sum())
+        figures[f"failing_states_{band}"] = int(rows["fails"][mask].sum())
+    return figures
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=pathlib.Path, help="run folders with a model.zip")
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--rollouts", type=int, default=32, help="copies played on from each sampled state")
+    parser.add_argument("--every", type=int, default=5, help="sample every N-th step of each episode")
+    parser.add_argument("--seed", type=int, default=20_000, help="episode seeds: seed + the run's seed")
+    parser.add_argument("--output-json", type=pathlib.Path, help="append one row per run")
+    args = parser.parse_args(argv)
+    scores = "ceiling | risk | novelty"
+    print(f"| run | states (failing), first 30 steps | {scores} | states (failing), all | {scores} |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for run in args.runs:
+        run_seed = int(json.loads((run / "record.json").read_text())["seed"])
+        rows = measure(run, args.episodes, args.rollouts, args.every, args.seed + run_seed)
+        figures = aurocs(rows)
+        cells = [f"{figures['states_early']} ({figures['failing_states_early']})"]
+        cells += [f"{figures[f'{score}_early']:.3f}" for score in ("ceiling", "risk", "novelty")]
+        cells += [f"{figures['states_all']} ({figures['failing_states_all']})"]
+        cells += [f"{figures[f'{score}_all']:.3f}" for score in ("ceiling", "risk", "novelty")]
+        print(f"| {run} | " + " | ".join(cells) + " |", flush=True)
+        if args.output_json:
+            row = {"run": str(run), "seed": run_seed, "episodes": args.episodes, "rollouts": args.rollouts, **figures}
+            with args.output_json.open("a") as file:
+                file.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""benchmarks/failure_ceiling.py: the env copies start in the source's state, and the failure share counts outcomes."""
+
+import pathlib
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+from failure_ceiling import aurocs, copy_state, failure_share  # noqa: E402
+
+
+def reach(seed, **kwargs):
+    env = gym.make("RecapReach-v0", disturbance_probability=0.0, **kwargs).unwrapped
+    env.reset(seed=seed)
+    return env
+
+
+def test_a_copy_steps_as_its_source():
+    source, copy = reach(0), reach(1)  # different targets and arms until copied
+    generator = np.random.default_rng(0)
+    for _ in range(5):
+        source.step(generator.uniform(-1, 1, 7).astype(np.float32))
+    copy_state(source, copy)
+    np.testing.assert_allclose(copy._get_obs(), source._get_obs())
+    for _ in range(10):
+        action = generator.uniform(-1, 1, 7).astype(np.float32)
+        np.testing.assert_allclose(copy.step(action)[0], source.step(action)[0], atol=1e-9)
+
+
+class StillModel:
+    """A stand-in for RECAP: a policy that always holds the arm still."""
+
+    action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
+
+    def policy(self, observations):
+        return th.zeros(len(observations), 7)
+
+
+@pytest.mark.parametrize("target_at_hand, steps_left, expected", [(True, 5, 0.0), (False, 5, 1.0), (True, 0, 1.0)])
+def test_failure_share_counts_successes_time_outs_and_an_exhausted_clock(target_at_hand, steps_left, expected):
+    source = reach(0)
+    if target_at_hand:  # the hand is already there: the first step succeeds
+        source._target = source.end_effector.copy()
+    copies = [reach(index + 1) for index in range(3)]
+    assert failure_share(StillModel(), source, copies, steps_left) == expected
+
+
+def test_aurocs_by_band():
+    rows = {
+        "step": np.array([0, 10, 40, 0, 50]),
+        "ceiling": np.array([0.9, 0.8, 0.7, 0.1, 0.9]),
+        "risk": np.array([0.1, 0.2, 0.3, 0.9, 0.4]),
+        "novelty": np.array([0.5, 0.5, 0.5, 0.5, 0.5]),
+        "fails": np.array([True, True, True, False, False]),
+    }
+    figures = aurocs(rows)
+    assert figures["ceiling_early"] == 1.0 and figures["risk_early"] == 0.0 and figures["novelty_early"] == 0.5
+    assert figures["states_early"] == 3 and figures["failing_states_early"] == 2
+    assert figures["ceiling_all"] == pytest.approx(3.5 / 6) and figures["states_all"] == 5  # a tie counts half
