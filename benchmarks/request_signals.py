@@ -26,6 +26,10 @@ not stored, so its drift rule is left out: the replay fires a little less often 
 the failed episodes' hands came to their targets at the true closest approach (``metrics.closest_approach_steps``:
 are the failures near-misses?).
 
+``--by-iteration N`` adds, per signal, the AUROC for "fails from here" (all robot steps, and the first 30) on the
+episodes of the first N and of the last N iterations, and the share of those episodes that failed: whether the
+signal foresees the failures of the policy that is asking, or those of the early policies in the same buffer.
+
     python benchmarks/request_signals.py logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
 """
 
@@ -112,6 +116,27 @@ def by_position(scores: dict[str, np.ndarray], buffer: EpisodeBuffer) -> dict[st
     return row
 
 
+def by_iteration(scores: dict[str, np.ndarray], buffer: EpisodeBuffer, n_iterations: int) -> dict[str, float]:
+    """
+    Each signal's AUROC for "this episode fails from here" (all robot steps, and the first 30) on the rollout episodes
+    of the first and of the last ``n_iterations`` iterations, with the share of those episodes that failed.
+    """
+    episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    fails, robot = ~buffer.successes[episode_of_step], robot_steps(buffer)
+    rollouts = buffer.sources == SOURCE_ROLLOUT
+    iterations = np.unique(buffer.iterations[rollouts])
+    row = {}
+    for band, chosen in (("first", iterations[:n_iterations]), ("last", iterations[-n_iterations:])):
+        episodes = rollouts & np.isin(buffer.iterations, chosen)
+        row[f"failed episodes, {band} {n_iterations} iterations"] = float(np.mean(~buffer.successes[episodes]))
+        for name, score in scores.items():
+            for steps, judged in (("", robot), (f", first {EARLY_STEPS} steps", robot & (position < EARLY_STEPS))):
+                judged = judged & episodes[episode_of_step]
+                key = f"{name} | fails from here{steps}, {band} {n_iterations} iterations"
+                row[key] = auroc(score[judged], fails[judged])
+    return row
+
+
 def closest_approach_of_failures(buffer: EpisodeBuffer) -> np.ndarray:
     """Per failed rollout episode, the hand's distance to its target at the true closest approach K*."""
     closest = distances_before(buffer)[buffer.episode_starts + closest_approach_steps(buffer)]
@@ -127,6 +152,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--progress-tolerance", type=float, default=0.01, help="the watching human's, in metres")
     parser.add_argument("--output", help="append one JSON line per run here")
     parser.add_argument("--by-position", action="store_true", help="also 'fails from here' by band of episode steps")
+    parser.add_argument(
+        "--by-iteration", type=int, metavar="N", help="also 'fails from here' on the first and last N iterations"
+    )
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     table: dict[tuple[str, str], list[float]] = {}
@@ -147,6 +175,11 @@ def main(argv: list[str] | None = None) -> None:
                 table.setdefault(tuple(key.split(" | ")), []).append(value)
                 row[key] = value
             closest.append(closest_approach_of_failures(buffer))
+        if args.by_iteration:
+            for key, value in by_iteration(scores, buffer, args.by_iteration).items():
+                if " | " in key:
+                    table.setdefault(tuple(key.split(" | ")), []).append(value)
+                row[key] = value
         print(json.dumps(row), flush=True)
         if args.output:
             with open(args.output, "a") as file:
