@@ -11,10 +11,11 @@ episode's own outcome from that step (the event "this episode fails from here", 
 the AUROC of the run's risk (the failure-bin probability) and novelty on the same states: over the first 30 steps
 (the issue's early bar, 0.85) and over every step sampled (its bar, 0.92).
 
-The estimate uses a finite number of copies, so its AUROC is a little below the true ceiling. The policy is the
-run's final one, on fresh episodes, not the changing policies of training.
+The estimate uses a finite number of copies, and its noise lowers its AUROC: 16 copies gave 0.78 and 0.90 where 64
+gave 0.91 and 0.95 (seed 0). The policy is the run's final one, on fresh episodes, not the changing policies of
+training; its failures are rare (1–2% of the episodes), so ``--episodes`` must be large.
 
-    python benchmarks/failure_ceiling.py logs/study5/main/RECAP_both/seed_0 --episodes 200 --rollouts 32
+    python benchmarks/failure_ceiling.py logs/study5/main/RECAP_both/seed_0 --episodes 1000 --rollouts 64
 """
 
 from __future__ import annotations
@@ -116,8 +117,8 @@ def aurocs(rows: dict) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", type=pathlib.Path, help="run folders with a model.zip")
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--rollouts", type=int, default=32, help="copies played on from each sampled state")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--rollouts", type=int, default=64, help="copies played on from each sampled state")
     parser.add_argument("--every", type=int, default=5, help="sample every N-th step of each episode")
     parser.add_argument("--seed", type=int, default=20_000, help="episode seeds: seed + the run's seed")
     parser.add_argument("--output-json", type=pathlib.Path, help="append one row per run")

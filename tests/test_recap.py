@@ -986,6 +986,7 @@ def test_fixed_threshold_is_kept_and_infinite_means_no_requests():
         ({"dry_run_requests": "yes"}, "dry_run_requests must be a bool"),
         ({"dry_run_requests": True, "intervention": "requests"}, "dry_run_requests=True needs intervention='passive'"),
         ({"dry_run_requests": True, "intervention": "none"}, "dry_run_requests=True needs intervention='passive'"),
+        ({"dry_run_requests": True, "expert": None}, "and an expert .* got intervention='passive' and expert=None"),
     ],
 )
 def test_bad_request_arguments(kwargs, message):

@@ -262,10 +262,10 @@ class RECAP(EpisodicAlgorithm):
             raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
         check_choice("request_on", request_on, REQUEST_SIGNALS)
         check_bool("dry_run_requests", dry_run_requests)
-        if dry_run_requests and intervention != "passive":
+        if dry_run_requests and (intervention != "passive" or expert is None):
             raise ValueError(
-                f"dry_run_requests=True needs intervention='passive' (a watching human to time the requests against), "
-                f"got intervention={intervention!r}"
+                "dry_run_requests=True needs intervention='passive' and an expert (a watching human to time the requests "
+                f"against), got intervention={intervention!r} and expert={expert!r}"
             )
         if risk_threshold != "auto" and not (
             isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
