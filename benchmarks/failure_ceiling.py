@@ -8,7 +8,9 @@ steps left. Each copy is played on to the time limit by the same policy, with it
 share that fail estimates P(fail | state, step). No predictor can do better on these episodes, since it knows the
 whole state and the clock, and the observation holds neither the servo targets nor the clock. Its AUROC for the
 episode's own outcome from that step (the event "this episode fails from here", on the robot's steps) is set beside
-the AUROC of the run's risk (the failure-bin probability) and novelty on the same states: over the first 30 steps
+the AUROC on the same states of the run's risk (the failure-bin probability), its novelty, and two scores that know
+the clock, as the robot could: ``risk_time_left`` (the value's probability that the steps to success are at least
+the steps left, ``request_signals.py``'s) and the step itself: over the first 30 steps
 (the issue's early bar, 0.85) and over every step sampled (its bar, 0.92).
 
 The estimate uses a finite number of copies, and its noise lowers its AUROC: 16 copies gave 0.78 and 0.90 where 64
@@ -34,6 +36,7 @@ from sb3_recap.envs.reach import RecapReachEnv
 from sb3_recap.recap.metrics import auroc
 
 EARLY_STEPS = 30
+SCORES = ("ceiling", "risk", "novelty", "risk_time_left", "clock")
 
 
 def copy_state(source: RecapReachEnv, target: RecapReachEnv) -> None:
@@ -50,6 +53,13 @@ def act(model: RECAP, observations: np.ndarray) -> np.ndarray:
     with th.no_grad():
         actions = model.policy(th.as_tensor(observations, dtype=th.float32)).cpu().numpy()
     return np.clip(actions, model.action_space.low, model.action_space.high)
+
+
+def value_distribution(model: RECAP, observation: np.ndarray) -> np.ndarray:
+    """The value ensemble's members' mean probability of each bin, for one observation."""
+    with th.no_grad():
+        logits = model.critics(th.as_tensor(observation[None], dtype=th.float32))
+    return th.softmax(logits, dim=-1).mean(dim=0)[0].cpu().numpy()
 
 
 def failure_share(model: RECAP, source: RecapReachEnv, copies: list[RecapReachEnv], steps_left: int) -> float:
@@ -85,30 +95,34 @@ def measure(run: pathlib.Path, n_episodes: int, n_rollouts: int, every: int, see
         copy.reset(seed=seed * 1000 + index + 1)  # each copy its own pushes
         copies.append(copy)
     env.reset(seed=seed)
-    rows = {"step": [], "ceiling": [], "risk": [], "novelty": [], "fails": []}
+    steps_of_bin = -model.critics.bin_values.cpu().numpy() * model.max_episode_steps
+    rows = {"step": [], "ceiling": [], "risk": [], "novelty": [], "risk_time_left": [], "fails": []}
     for _ in range(n_episodes):
         observation, _ = env.reset()
         episode_rows, done, step, success = [], False, 0, False
         while not done:
             if step % every == 0:
                 novelty, risk, _ = model.critics.request_scores_numpy(observation[None])
-                share = failure_share(model, env.unwrapped, copies, limit - step)
-                episode_rows.append((step, share, float(risk[0]), float(novelty[0])))
+                share = failure_share(model, env.unwrapped, copies, limit - step) if copies else float("nan")
+                time_left = float(value_distribution(model, observation)[steps_of_bin >= limit - step].sum())
+                episode_rows.append((step, share, float(risk[0]), float(novelty[0]), time_left))
             observation, _, terminated, truncated, info = env.step(act(model, observation[None])[0])
             done, success, step = terminated or truncated, bool(info["is_success"]), step + 1
         for step_row in episode_rows:
-            for key, value in zip(("step", "ceiling", "risk", "novelty"), step_row, strict=True):
+            for key, value in zip(("step", "ceiling", "risk", "novelty", "risk_time_left"), step_row, strict=True):
                 rows[key].append(value)
             rows["fails"].append(not success)
-    return {key: np.array(values) for key, values in rows.items()}
+    rows = {key: np.array(values) for key, values in rows.items()}
+    return {**rows, "clock": rows["step"].astype(np.float64)}
 
 
 def aurocs(rows: dict) -> dict[str, float]:
     """Each score's AUROC for "fails from here", over the first 30 steps and over every step sampled."""
     figures = {}
     for band, mask in (("early", rows["step"] < EARLY_STEPS), ("all", np.ones(len(rows["step"]), dtype=bool))):
-        for score in ("ceiling", "risk", "novelty"):
-            figures[f"{score}_{band}"] = auroc(rows[score][mask], rows["fails"][mask])
+        for score in SCORES:  # the ceiling is NaN without copies (--rollouts 0)
+            values = rows[score][mask]
+            figures[f"{score}_{band}"] = auroc(values, rows["fails"][mask]) if np.isfinite(values).all() else float("nan")
         figures[f"states_{band}"] = int(mask.sum())
         figures[f"failing_states_{band}"] = int(rows["fails"][mask].sum())
     return figures
@@ -118,22 +132,22 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", type=pathlib.Path, help="run folders with a model.zip")
     parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--rollouts", type=int, default=64, help="copies played on from each sampled state")
+    parser.add_argument("--rollouts", type=int, default=64, help="copies played on from each state (0: no ceiling)")
     parser.add_argument("--every", type=int, default=5, help="sample every N-th step of each episode")
     parser.add_argument("--seed", type=int, default=20_000, help="episode seeds: seed + the run's seed")
     parser.add_argument("--output-json", type=pathlib.Path, help="append one row per run")
     args = parser.parse_args(argv)
-    scores = "ceiling | risk | novelty"
+    scores = " | ".join(SCORES)
     print(f"| run | states (failing), first 30 steps | {scores} | states (failing), all | {scores} |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|" + "---|" * len(SCORES) + "---|" + "---|" * len(SCORES))
     for run in args.runs:
         run_seed = int(json.loads((run / "record.json").read_text())["seed"])
         rows = measure(run, args.episodes, args.rollouts, args.every, args.seed + run_seed)
         figures = aurocs(rows)
         cells = [f"{figures['states_early']} ({figures['failing_states_early']})"]
-        cells += [f"{figures[f'{score}_early']:.3f}" for score in ("ceiling", "risk", "novelty")]
+        cells += [f"{figures[f'{score}_early']:.3f}" for score in SCORES]
         cells += [f"{figures['states_all']} ({figures['failing_states_all']})"]
-        cells += [f"{figures[f'{score}_all']:.3f}" for score in ("ceiling", "risk", "novelty")]
+        cells += [f"{figures[f'{score}_all']:.3f}" for score in SCORES]
         print(f"| {run} | " + " | ".join(cells) + " |", flush=True)
         if args.output_json:
             row = {"run": str(run), "seed": run_seed, "episodes": args.episodes, "rollouts": args.rollouts, **figures}

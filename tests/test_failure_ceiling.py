@@ -56,9 +56,13 @@ def test_aurocs_by_band():
         "ceiling": np.array([0.9, 0.8, 0.7, 0.1, 0.9]),
         "risk": np.array([0.1, 0.2, 0.3, 0.9, 0.4]),
         "novelty": np.array([0.5, 0.5, 0.5, 0.5, 0.5]),
+        "risk_time_left": np.array([0.5, 0.5, 0.5, 0.5, np.nan]),
+        "clock": np.array([0.0, 10.0, 40.0, 0.0, 50.0]),
         "fails": np.array([True, True, True, False, False]),
     }
     figures = aurocs(rows)
+    assert figures["risk_time_left_early"] == 0.5 and np.isnan(figures["risk_time_left_all"])  # a NaN score: none
+    assert figures["clock_all"] == pytest.approx(2.5 / 6)
     assert figures["ceiling_early"] == 1.0 and figures["risk_early"] == 0.0 and figures["novelty_early"] == 0.5
     assert figures["states_early"] == 3 and figures["failing_states_early"] == 2
     assert figures["ceiling_all"] == pytest.approx(3.5 / 6) and figures["states_all"] == 5  # a tie counts half
