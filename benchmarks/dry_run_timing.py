@@ -70,7 +70,10 @@ def records_by_seed(folder: pathlib.Path, key: str) -> dict[int, np.ndarray]:
     for path in sorted(folder.glob("seed_*/record.json")):
         record = json.loads(path.read_text())
         if key not in record:
-            raise SystemExit(f"{path} has no {key!r}: was it run with dry_run_requests=True?")
+            hint = ": was it run with dry_run_requests=True?" if key == "dry_run_timing" else ""
+            raise SystemExit(f"{path} has no {key!r}{hint}")
+        if not record[key]:
+            raise SystemExit(f"{path} has no robot episode in {key!r}")
         runs[int(record["seed"])] = np.asarray(record[key], dtype=np.float64)
     if not runs:
         raise SystemExit(f"{folder} has no seed_*/record.json")

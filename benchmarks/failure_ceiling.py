@@ -82,7 +82,10 @@ def failure_share(model: RECAP, source: RecapReachEnv, copies: list[RecapReachEn
 
 
 def measure(run: pathlib.Path, n_episodes: int, n_rollouts: int, every: int, seed: int) -> dict:
-    """Per sampled step of every episode: the Monte Carlo failure share, the risk, the novelty and the outcome."""
+    """
+    Per sampled step of every episode: the Monte Carlo failure share (NaN without copies), every score of
+    :data:`SCORES` and whether the episode failed.
+    """
     model = RECAP.load(run / "model.zip", device="cpu")
     if model.collection_guidance is not None:
         model.policy.guidance = model.collection_guidance

@@ -58,14 +58,18 @@ def test_main_takes_only_the_seeds_asked_for(tmp_path, capsys):
         main([str(tmp_path / "dry"), "--seeds", "1", "2"])
 
 
-@pytest.mark.parametrize("layout", ["no dry run", "empty", "online lacks a seed"])
+@pytest.mark.parametrize("layout", ["no dry run", "no episode", "empty", "online lacks a seed"])
 def test_main_refuses_what_it_cannot_judge(tmp_path, layout):
     (tmp_path / "dry").mkdir()
+    timings = {"no dry run": {"takeover_timing": TIMING}, "no episode": {"dry_run_timing": []}}
     if layout != "empty":
-        write_run(
-            tmp_path / "dry", 3, **({"takeover_timing": TIMING} if layout == "no dry run" else {"dry_run_timing": TIMING})
-        )
+        write_run(tmp_path / "dry", 3, **timings.get(layout, {"dry_run_timing": TIMING}))
     write_run(tmp_path / "online", 0, takeover_timing=TIMING)
-    message = {"no dry run": "dry_run_requests=True", "empty": "no seed_", "online lacks a seed": r"lacks seeds \[3\]"}[layout]
+    message = {
+        "no dry run": "dry_run_requests=True",
+        "no episode": "no robot episode in 'dry_run_timing'",
+        "empty": "no seed_",
+        "online lacks a seed": r"lacks seeds \[3\]",
+    }[layout]
     with pytest.raises(SystemExit, match=message):
         main([str(tmp_path / "dry"), "--online", str(tmp_path / "online")])
