@@ -2,11 +2,12 @@
 How well can any signal foresee "this episode fails from here"? A Monte Carlo ceiling (issue 16, a diagnosis).
 
 A saved run's policy plays ``--episodes`` episodes as ``learn`` collects them (actions sampled at
-``collection_guidance``). At every ``--every``-th step of each, the simulator's whole state is copied into
-``--rollouts`` fresh copies of the env: joint positions and velocities, the servos' targets, the target, and the
-steps left. Each copy is played on to the time limit by the same policy, with its own pushes and action noise. The
-share that fail estimates P(fail | state, step). No predictor can do better on these episodes, since it knows the
-whole state and the clock, and the observation holds neither the servo targets nor the clock. Its AUROC for the
+``collection_guidance``). At every ``--every``-th step of each, the simulator's state is copied into
+``--rollouts`` fresh copies of the env: joint positions and velocities, the target, and the steps left. Each copy is
+played on to the time limit by the same policy, with its own pushes and action noise. The share that fail
+estimates P(fail | state, step). No predictor that knows the state and the clock can do better on these episodes.
+The observation holds the state (the servos' targets are set afresh from it at every step), not the clock: the
+ceiling is what a trigger that also counts its steps could reach. Its AUROC for the
 episode's own outcome from that step (the event "this episode fails from here", on the robot's steps) is set beside
 the AUROC on the same states of the run's risk (the failure-bin probability), its novelty, and two scores that know
 the clock, as the robot could: ``risk_time_left`` (the value's probability that the steps to success are at least
@@ -40,9 +41,11 @@ SCORES = ("ceiling", "risk", "novelty", "risk_time_left", "clock")
 
 
 def copy_state(source: RecapReachEnv, target: RecapReachEnv) -> None:
-    """Put ``target`` in ``source``'s simulator state: the arm, its servo targets, the target and the push count."""
+    """
+    Put ``target`` in ``source``'s simulator state: the arm's joint positions and velocities, the target and the push
+    count. The servos' targets need no copy: every step sets them afresh from the joint positions and the action.
+    """
     target.set_state(source.data.qpos.copy(), source.data.qvel.copy())
-    target.data.ctrl[:] = source.data.ctrl
     target._target = source._target.copy()
     target.data.mocap_pos[target._target_mocap] = source._target
     target._disturbed_steps = source._disturbed_steps
