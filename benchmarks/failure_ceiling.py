@@ -58,11 +58,18 @@ def act(model: RECAP, observations: np.ndarray) -> np.ndarray:
     return np.clip(actions, model.action_space.low, model.action_space.high)
 
 
-def value_distribution(model: RECAP, observation: np.ndarray) -> np.ndarray:
-    """The value ensemble's members' mean probability of each bin, for one observation."""
+def scores(model: RECAP, observation: np.ndarray, steps_left: int, steps_of_bin: np.ndarray) -> tuple[float, float, float]:
+    """
+    One forward of the value ensemble for one observation: the risk (the members' mean failure-bin probability),
+    novelty (the variance of the members' values) and ``risk_time_left`` (the mean probability that the steps to
+    success are at least ``steps_left``).
+    """
     with th.no_grad():
-        logits = model.critics(th.as_tensor(observation[None], dtype=th.float32))
-    return th.softmax(logits, dim=-1).mean(dim=0)[0].cpu().numpy()
+        probabilities = th.softmax(model.critics(th.as_tensor(observation[None], dtype=th.float32)), dim=-1)[:, 0]
+    probabilities = probabilities.cpu().numpy()  # (members, bins)
+    members = probabilities @ model.critics.bin_values.cpu().numpy()
+    mean = probabilities.mean(axis=0)
+    return float(mean[0]), float(members.var()), float(mean[steps_of_bin >= steps_left].sum())
 
 
 def failure_share(model: RECAP, source: RecapReachEnv, copies: list[RecapReachEnv], steps_left: int) -> float:
@@ -108,10 +115,9 @@ def measure(run: pathlib.Path, n_episodes: int, n_rollouts: int, every: int, see
         episode_rows, done, step, success = [], False, 0, False
         while not done:
             if step % every == 0:
-                novelty, risk, _ = model.critics.request_scores_numpy(observation[None])
+                risk, novelty, time_left = scores(model, observation, limit - step, steps_of_bin)
                 share = failure_share(model, env.unwrapped, copies, limit - step) if copies else float("nan")
-                time_left = float(value_distribution(model, observation)[steps_of_bin >= limit - step].sum())
-                episode_rows.append((step, share, float(risk[0]), float(novelty[0]), time_left))
+                episode_rows.append((step, share, risk, novelty, time_left))
             observation, _, terminated, truncated, info = env.step(act(model, observation[None])[0])
             done, success, step = terminated or truncated, bool(info["is_success"]), step + 1
         for step_row in episode_rows:

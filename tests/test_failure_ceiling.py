@@ -2,6 +2,7 @@
 
 import pathlib
 import sys
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -9,9 +10,10 @@ import pytest
 import torch as th
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from sb3_recap.recap.critics import ValueEnsemble
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from failure_ceiling import aurocs, copy_state, failure_share  # noqa: E402
+from failure_ceiling import aurocs, copy_state, failure_share, scores  # noqa: E402
 
 
 def reach(seed, **kwargs):
@@ -66,3 +68,15 @@ def test_aurocs_by_band():
     assert figures["ceiling_early"] == 1.0 and figures["risk_early"] == 0.0 and figures["novelty_early"] == 0.5
     assert figures["states_early"] == 3 and figures["failing_states_early"] == 2
     assert figures["ceiling_all"] == pytest.approx(3.5 / 6) and figures["states_all"] == 5  # a tie counts half
+
+
+def test_scores_agree_with_the_request_path_and_read_the_clock():
+    """risk and novelty from the one forward equal the collection's numpy scores; time-left counts the slow bins."""
+    critics = ValueEnsemble(24, n_critics=3, net_arch=[16])
+    observation = np.random.default_rng(0).standard_normal(24)
+    steps_of_bin = -critics.bin_values.numpy() * 100
+    risk, novelty, time_left = scores(SimpleNamespace(critics=critics), observation, 100, steps_of_bin)
+    expected_novelty, expected_risk, _ = critics.request_scores_numpy(observation[None].astype(np.float32))
+    assert risk == pytest.approx(expected_risk[0], rel=1e-5) and novelty == pytest.approx(expected_novelty[0], rel=1e-4)
+    assert time_left == pytest.approx(risk, rel=1e-5)  # 100 steps left: only the failure bin is that slow
+    assert scores(SimpleNamespace(critics=critics), observation, 0, steps_of_bin)[2] == pytest.approx(1.0, rel=1e-5)

@@ -911,11 +911,18 @@ class DryRunNotes(BaseCallback):
         return True
 
 
-@pytest.mark.parametrize("request_on", ["novelty", "progress"])
-def test_dry_run_requests_note_where_the_robot_would_ask_and_change_nothing(request_on):
-    """The passive run's episodes, step for step; the thetas calibrated as in requests mode; notes, never requests."""
+@pytest.fixture(scope="module")
+def passive_run():
+    """A plain passive RECAP+FPD run, the twin every dry run must reproduce (read only)."""
     plain = fast_model(intervention="passive", labeling="failure_point")
     plain.learn(1000)
+    return plain
+
+
+@pytest.mark.parametrize("request_on", ["novelty", "progress"])
+def test_dry_run_requests_note_where_the_robot_would_ask_and_change_nothing(request_on, passive_run):
+    """The passive run's episodes, step for step; the thetas calibrated as in requests mode; notes, never requests."""
+    plain = passive_run
     dry_run = fast_model(
         intervention="passive", labeling="failure_point", dry_run_requests=True, request_on=request_on, target_request_rate=0.1
     )
