@@ -24,9 +24,11 @@ train: install
 	$(BIN)/python evaluate.py -f logs --algo recap --env RecapReach-v0
 
 # the suite without its end-to-end set (a few minutes); test-slow runs that set (the study pipeline, an Optuna search,
-# SACfD through train.py). CI runs both.
+# SACfD through train.py). CI runs both. The suite runs in TEST_WORKERS pytest-xdist processes (one per core here); the
+# Ray tests share one of them (--dist loadgroup), since a second local cluster may join the first.
+TEST_WORKERS ?= 2
 test: install
-	$(BIN)/python -m pytest tests -q -m "not slow"
+	$(BIN)/python -m pytest tests -q -m "not slow" -n $(TEST_WORKERS) --dist loadgroup
 
 test-slow: install
 	$(BIN)/python -m pytest tests -q -m slow

@@ -34,6 +34,10 @@ from sb3_recap.common.ray_vec_env import RayVecEnv  # noqa: E402
 # the actors unpickle this module's env functions and wrappers: by value, since the workers cannot import tests/
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
+# one pytest-xdist worker runs them all (make test's --dist loadgroup): one local Ray for the module, and no second
+# cluster for ray.init to find
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
