@@ -2,17 +2,17 @@
 How well can any signal foresee "this episode fails from here"? A Monte Carlo ceiling (issue 16, a diagnosis).
 
 A saved run's policy plays ``--episodes`` episodes as ``learn`` collects them (actions sampled at
-``collection_guidance``). At every ``--every``-th step of each, the simulator's state is copied into
-``--rollouts`` fresh copies of the env: joint positions and velocities, the target, and the steps left. Each copy is
-played on to the time limit by the same policy, with its own pushes and action noise. The share that fail
-estimates P(fail | state, step). No predictor that knows the state and the clock can do better on these episodes.
-The observation holds the state (the servos' targets are set afresh from it at every step), not the clock: the
-ceiling is what a trigger that also counts its steps could reach. Its AUROC for the
+``collection_guidance``). At every ``--every``-th step of each, the simulator's state is copied into ``--rollouts``
+fresh copies of the env (``RecapReachEnv.get_simulation_state``: joint positions and velocities, the servos, the
+target), and the steps left. Each copy is played on to the time limit by the same policy, with its own pushes and
+action noise. The share that fail estimates P(fail | state, step). No predictor that knows the state and the clock
+can do better on these episodes. The observation holds the state (the servos' targets are set afresh from it at
+every step), not the clock: the ceiling is what a trigger that also counts its steps could reach. Its AUROC for the
 episode's own outcome from that step (the event "this episode fails from here", on the robot's steps) is set beside
 the AUROC on the same states of the run's risk (the failure-bin probability), its novelty, and two scores that know
 the clock, as the robot could: ``risk_time_left`` (the value's probability that the steps to success are at least
-the steps left, ``request_signals.py``'s) and the step itself: over the first 30 steps
-(the issue's early bar, 0.85) and over every step sampled (its bar, 0.92).
+the steps left, ``request_signals.py``'s) and the step itself: over the first 30 steps (the issue's early bar,
+0.85) and over every step sampled (its bar, 0.92).
 
 The estimate uses a finite number of copies, and its noise lowers its AUROC: 16 copies gave 0.78 and 0.90 where 64
 gave 0.91 and 0.95 (seed 0). The policy is the run's final one, on fresh episodes, not the changing policies of
@@ -41,14 +41,8 @@ SCORES = ("ceiling", "risk", "novelty", "risk_time_left", "clock")
 
 
 def copy_state(source: RecapReachEnv, target: RecapReachEnv) -> None:
-    """
-    Put ``target`` in ``source``'s simulator state: the arm's joint positions and velocities, the target and the push
-    count. The servos' targets need no copy: every step sets them afresh from the joint positions and the action.
-    """
-    target.set_state(source.data.qpos.copy(), source.data.qvel.copy())
-    target._target = source._target.copy()
-    target.data.mocap_pos[target._target_mocap] = source._target
-    target._disturbed_steps = source._disturbed_steps
+    """Put ``target`` in ``source``'s simulator state (the arm, the servos, the target and the solver's warm start)."""
+    target.set_simulation_state(source.get_simulation_state())
 
 
 def act(model: RECAP, observations: np.ndarray) -> np.ndarray:

@@ -31,7 +31,7 @@ def test_a_copy_steps_as_its_source():
     np.testing.assert_allclose(copy._get_obs(), source._get_obs())
     for _ in range(10):
         action = generator.uniform(-1, 1, 7).astype(np.float32)
-        np.testing.assert_allclose(copy.step(action)[0], source.step(action)[0], atol=1e-9)
+        np.testing.assert_array_equal(copy.step(action)[0], source.step(action)[0])  # the whole state: bit for bit
 
 
 class StillModel:
@@ -47,7 +47,7 @@ class StillModel:
 def test_failure_share_counts_successes_time_outs_and_an_exhausted_clock(target_at_hand, steps_left, expected):
     source = reach(0)
     if target_at_hand:  # the hand is already there: the first step succeeds
-        source._target = source.end_effector.copy()
+        source.target = source.end_effector.copy()
     copies = [reach(index + 1) for index in range(3)]
     assert failure_share(StillModel(), source, copies, steps_left) == expected
 

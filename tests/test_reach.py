@@ -210,6 +210,51 @@ def test_bad_env_kwargs_raise(kwargs, error, message):
             gym.make("RecapReach-v0", **kwargs)
 
 
+def test_a_simulation_state_carries_the_episode_into_another_env():
+    source = RecapReachEnv(disturbance_probability=0.0)
+    other = RecapReachEnv(disturbance_probability=0.0)
+    source.reset(seed=0)
+    other.reset(seed=1)  # another arm pose and target until the state arrives
+    generator = np.random.default_rng(0)
+    for _ in range(5):
+        source.step(generator.uniform(-1, 1, 7).astype(np.float32))
+    state = source.get_simulation_state()
+    state_before = state.copy()
+    other.set_simulation_state(state)
+    np.testing.assert_array_equal(other.target, source.target)
+    np.testing.assert_array_equal(other._get_obs(), source._get_obs())
+    for _ in range(20):
+        action = generator.uniform(-1, 1, 7).astype(np.float32)
+        np.testing.assert_array_equal(other.step(action)[0], source.step(action)[0])
+    np.testing.assert_array_equal(state, state_before)  # a copy: stepping the env does not write into it
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda state: state[:-1], r"shape \(\d+,\) from get_simulation_state\(\), got shape"),
+        (lambda state: state * np.nan, "non-finite"),
+    ],
+)
+def test_bad_simulation_states_raise(change, message):
+    env = RecapReachEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.set_simulation_state(change(env.get_simulation_state()))
+
+
+def test_setting_the_target_moves_it_in_the_observation_and_the_scene():
+    env = RecapReachEnv()
+    env.reset(seed=0)
+    env.target = env.end_effector.copy()
+    assert env._get_obs()[OBS_DISTANCE] == 0.0
+    np.testing.assert_array_equal(env.data.mocap_pos[0], env.target)  # what a render and a copied state show
+    _, _, terminated, _, info = env.step(np.zeros(7, dtype=np.float32))
+    assert terminated and info["is_success"]  # the hand is there: the first step succeeds
+    with pytest.raises(ValueError, match=r"shape \(3,\)"):
+        env.target = np.zeros(2)
+
+
 def test_expert_batched_matches_single_and_checks_shape():
     env = RecapReachEnv()
     observations = np.stack([env.reset(seed=seed)[0] for seed in range(8)])

@@ -139,7 +139,6 @@ class RecapReachEnv(MujocoEnv):
         self._target_mocap = self.model.body("target").mocapid[0]
         self._table_geom = self.model.geom("table").id
         self._target = np.zeros(3)
-        self._disturbed_steps = 0
 
     # -- helpers -------------------------------------------------------------------------------------------------
 
@@ -152,6 +151,42 @@ class RecapReachEnv(MujocoEnv):
     def target(self) -> np.ndarray:
         """World position of this episode's target (metres)."""
         return self._target.copy()
+
+    @target.setter
+    def target(self, position: np.ndarray) -> None:
+        position = np.asarray(position, dtype=np.float64)
+        if position.shape != (3,) or not np.isfinite(position).all():
+            raise ValueError(f"the target must be a finite world position of shape (3,), got {position!r}")
+        self._target = position.copy()
+        self.data.mocap_pos[self._target_mocap] = position
+
+    def get_simulation_state(self) -> np.ndarray:
+        """
+        The whole simulator state, as MuJoCo's ``mj_getState`` gives it with ``mjSTATE_INTEGRATION``: the time, joint
+        positions and velocities, the servos' controls, the target (a mocap body) and the solver's warm start. An env
+        with the same settings put in it by :meth:`set_simulation_state` steps on exactly as this one would, with its
+        own pushes; the episode's step count lives in the ``TimeLimit`` wrapper, not here.
+        """
+        state = np.empty(mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        return state
+
+    def set_simulation_state(self, state: np.ndarray) -> None:
+        """
+        Restore a state from :meth:`get_simulation_state` (of this env or another with the same model).
+
+        :param state: the flat state vector
+        """
+        state = np.asarray(state, dtype=np.float64)
+        size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
+        if state.shape != (size,) or not np.isfinite(state).all():
+            raise ValueError(
+                f"a RecapReach-v0 simulation state is a finite vector of shape ({size},) from get_simulation_state(), "
+                f"got shape {state.shape}" + ("" if state.shape != (size,) else " with non-finite values")
+            )
+        mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)  # the derived quantities (hand position, contacts) of the new state
+        self._target = self.data.mocap_pos[self._target_mocap].copy()
 
     def _distance(self) -> float:
         return float(np.linalg.norm(self._target - self.end_effector))
@@ -213,7 +248,6 @@ class RecapReachEnv(MujocoEnv):
         self.data.ctrl[:] = qpos
         self._target = self._sample_target(self.end_effector.copy())
         self.data.mocap_pos[self._target_mocap] = self._target
-        self._disturbed_steps = 0
         return self._get_obs()
 
     def _get_reset_info(self) -> dict[str, Any]:
@@ -231,7 +265,6 @@ class RecapReachEnv(MujocoEnv):
             joint = self.np_random.integers(N_JOINTS)
             sign = self.np_random.choice((-1.0, 1.0))
             self.data.qvel[joint] += sign * self.disturbance_strength * self.np_random.uniform(0.5, 1.0)
-            self._disturbed_steps += 1
 
         # (minimum/maximum with out= instead of np.clip: this is the hot path, and np.clip's wrapper costs more here)
         joint_targets = np.minimum(np.maximum(action, -1.0), 1.0)
