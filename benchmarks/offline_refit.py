@@ -7,11 +7,18 @@ ensemble), ``bc`` (every step positive), ``n<N>`` (RECAP with N-step advantages 
 ranked too) and ``oracle`` (the top ``--positive-fraction`` of steps by how much the step brought the hand closer,
 an oracle RECAP never sees). Also prints how well each advantage tracks that oracle progress (Pearson r).
 
+``--cross-fit K`` labels with out-of-fold values instead of the run's own: the episodes are dealt into K folds
+(alternately) and each fold's steps are valued by a fresh ensemble with the run's settings fitted on the other folds
+(``--critic-steps`` minibatch steps, default 3,000). The run's critic was fitted on the very episodes it labels, and a
+critic that recalls each episode's outcome leaves no advantage to find; ``--fresh-critics --critic-steps N`` is the
+same fresh fit on every episode, its in-sample twin.
+
 ``--weight-within RADIUS WEIGHT`` also fits each labelling with the steps taken within RADIUS metres of the target
 (an oracle distance RECAP never sees) weighted WEIGHT in the loss: whether the final approach is short of data.
 
     python benchmarks/offline_refit.py logs/study/main/RECAP_both/seed_0 --seed 0 --gradient-steps 6500
     python benchmarks/offline_refit.py logs/study/main/RECAP/seed_0 --seed 0 --only hg_dagger --weight-within 0.12 4
+    python benchmarks/offline_refit.py logs/study5/main/RECAP_both/seed_5 --only recap --cross-fit 2
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.recap import labeling as labeling_module
+from sb3_recap.recap.critics import ValueEnsemble
 from sb3_recap.recap.metrics import distances_before
 
 
@@ -55,9 +63,35 @@ def ranked_labels(scores: np.ndarray, buffer: EpisodeBuffer, positive_fraction: 
     return labels
 
 
-def labellings(model: RECAP, buffer: EpisodeBuffer, positive_fraction: float, n_steps: list[int]) -> dict[str, np.ndarray]:
-    """Every labelling compared, by name."""
-    values, _, _ = model.values(buffer.observations)
+def cross_fitted_values(model: RECAP, buffer: EpisodeBuffer, folds: int, gradient_steps: int, seed: int) -> np.ndarray:
+    """
+    Each step's mean value from a fresh ensemble with ``model``'s settings fitted on the other folds' episodes only
+    (episode i in fold i mod ``folds``), so that no step is valued by a critic that saw its episode.
+    """
+    fold_of_step = (np.arange(buffer.n_episodes) % folds)[buffer.episode_index()]
+    targets, values = model.value_targets(buffer), np.empty(buffer.n_steps)
+    for fold in range(folds):
+        th.manual_seed(seed + fold)
+        critics = ValueEnsemble(
+            buffer.observations.shape[1],
+            n_critics=model.n_critics,
+            n_bins=model.n_bins,
+            net_arch=model.critic_net_arch,
+            learning_rate=model.critic_learning_rate,
+        )
+        fit_on = fold_of_step != fold
+        generator = np.random.default_rng(seed + fold)
+        critics.fit(buffer.observations[fit_on], targets[fit_on], gradient_steps, model.batch_size, generator)
+        values[~fit_on] = critics.values(buffer.observations[~fit_on])[0]
+    return values
+
+
+def labellings(
+    model: RECAP, buffer: EpisodeBuffer, positive_fraction: float, n_steps: list[int], values: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Every labelling compared, by name; ``values``: the steps' values to label with (default: the run's critics)."""
+    if values is None:
+        values, _, _ = model.values(buffer.observations)
     _, recap_labels, _ = model.compute_labels(values, model.value_targets(buffer), buffer)
     human = np.where(buffer.interventions & ~buffer.paused, labeling_module.POSITIVE, labeling_module.DISCARDED)
     every = np.where(buffer.paused, labeling_module.DISCARDED, labeling_module.POSITIVE)
@@ -92,10 +126,15 @@ def main(argv: list[str] | None = None) -> None:
         help="fit the run's value ensemble this many more minibatch steps on the whole buffer before labelling",
     )
     parser.add_argument("--fresh-critics", action="store_true", help="refit the value ensemble from fresh weights")
+    parser.add_argument("--cross-fit", type=int, metavar="K", help="label with out-of-fold values of K folds of episodes")
     parser.add_argument("--weight-within", type=float, nargs=2, metavar=("RADIUS", "WEIGHT"), help="also weighted fits")
     args = parser.parse_args(argv)
     if args.weight_within is not None and not (args.weight_within[0] > 0 and args.weight_within[1] >= 0):
         parser.error(f"--weight-within needs a radius > 0 (metres) and a weight >= 0, got {args.weight_within}")
+    if args.cross_fit is not None and (args.cross_fit < 2 or args.fresh_critics):
+        parser.error(
+            f"--cross-fit needs K >= 2 folds and fits its own fresh critics (no --fresh-critics), got {args.cross_fit}"
+        )
     th.set_num_threads(1)
     run = pathlib.Path(args.run)
     model = RECAP.load(run / "model.zip")
@@ -103,7 +142,11 @@ def main(argv: list[str] | None = None) -> None:
     model.episode_buffer = buffer
     if args.fresh_critics:
         model._setup_model()
-    if args.critic_steps:
+    values = None
+    if args.cross_fit is not None:
+        values = cross_fitted_values(model, buffer, args.cross_fit, args.critic_steps or 3000, args.seed)
+        print(f"labelling with out-of-fold values: {args.cross_fit} folds, {args.critic_steps or 3000} steps each")
+    elif args.critic_steps:
         model.set_random_seed(args.seed)
         loss = model._fit_critics(args.critic_steps)
         print(f"value ensemble fitted {args.critic_steps} more steps (fresh: {args.fresh_critics}), loss {loss:.4f}")
@@ -113,7 +156,7 @@ def main(argv: list[str] | None = None) -> None:
         weightings[f" x{weight:g} within {radius:g} m"] = np.where(distances_before(buffer) < radius, weight, 1.0)
     fits = [
         (name + suffix, labels, weights)
-        for name, labels in labellings(model, buffer, args.positive_fraction, args.n_steps).items()
+        for name, labels in labellings(model, buffer, args.positive_fraction, args.n_steps, values).items()
         if not args.only or name in args.only
         for suffix, weights in weightings.items()
     ]
@@ -127,6 +170,7 @@ def main(argv: list[str] | None = None) -> None:
             "labels": name,
             "critic_steps": args.critic_steps,
             "fresh_critics": args.fresh_critics,
+            "cross_fit": args.cross_fit,
             "positive": float(np.mean(labels == labeling_module.POSITIVE)),
             **figures,
         }

@@ -1,0 +1,53 @@
+"""benchmarks/offline_refit.py's out-of-fold values: no step is valued by a critic that was fitted on its episode."""
+
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+from sb3_recap import RECAP
+from sb3_recap.common.buffers import Episode, EpisodeBuffer
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+from offline_refit import cross_fitted_values, main  # noqa: E402
+
+
+def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:
+    """Each episode's own random states and a coin-flip outcome: a critic can recall an outcome, never foresee it."""
+    generator = np.random.default_rng(0)
+    buffer = EpisodeBuffer(observation_dim=24, action_dim=7)
+    for success in generator.random(n_episodes) < 0.5:
+        buffer.add(
+            Episode(
+                observations=np.repeat(generator.normal(size=(1, 24)), length, axis=0),
+                actions=np.zeros((length, 7)),
+                rewards=-np.ones(length),
+                interventions=np.zeros(length, dtype=bool),
+                attention=np.zeros(length, dtype=bool),
+                help_requested=np.zeros(length, dtype=bool),
+                distances=np.ones(length),
+                success=bool(success),
+                truncated=not success,
+            )
+        )
+    return buffer
+
+
+def test_out_of_fold_values_cannot_recall_the_outcome_that_in_sample_values_do():
+    model = RECAP("MlpPolicy", "RecapReach-v0", n_critics=2, critic_net_arch=[32], critic_learning_rate=3e-3, seed=0)
+    buffer = unrelated_outcomes(40)
+    model.episode_buffer = buffer
+    targets = model.value_targets(buffer)
+    model._fit_critics(1500)  # in-sample: fitted on every episode it values
+    in_sample = model.values(buffer.observations)[0]
+    out_of_fold = cross_fitted_values(model, buffer, folds=2, gradient_steps=1500, seed=0)
+    assert np.corrcoef(in_sample, targets)[0, 1] > 0.9  # it recalls each episode's coin flip
+    assert abs(np.corrcoef(out_of_fold, targets)[0, 1]) < 0.5  # the other fold's coin flips say nothing about these
+
+
+@pytest.mark.parametrize("argv", [["--cross-fit", "1"], ["--cross-fit", "2", "--fresh-critics"]])
+def test_bad_cross_fit_arguments_are_refused(tmp_path, capsys, argv):
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), *argv])
+    assert "--cross-fit needs K >= 2 folds" in capsys.readouterr().err
