@@ -246,8 +246,7 @@ class RecapReachEnv(MujocoEnv):
         qpos = np.clip(HOME_QPOS + noise, self._joint_low, self._joint_high)
         self.set_state(qpos, np.zeros(self.model.nv))
         self.data.ctrl[:] = qpos
-        self._target = self._sample_target(self.end_effector.copy())
-        self.data.mocap_pos[self._target_mocap] = self._target
+        self.target = self._sample_target(self.end_effector.copy())
         return self._get_obs()
 
     def _get_reset_info(self) -> dict[str, Any]:
