@@ -12,8 +12,9 @@ each half spans every iteration). Two fresh value ensembles with the run's setti
 steps with the run's own step-count targets, alike in everything else (the same generator seed, so the same
 minibatches): one on the observation, one on the observation and the remaining time, ``1 - step / time limit``
 (``TimeFeatureWrapper``'s feature). The AUROC of each one's risk (the members' mean probability of the failure bin)
-for the events of ``request_signals.py`` except the human's, on the robot steps of each half, and of the run's own
-critic on the second half. That last is in-sample, as ``request_signals.py``'s table is: the run's critic was fitted
+and novelty (the variance of the members' values, the default trigger's score) for the events of
+``request_signals.py`` except the human's, on the robot steps of each half, and of the run's own critic on the
+second half. That last is in-sample, as ``request_signals.py``'s table is: the run's critic was fitted
 on those episodes. A trigger scores states its critic has not been fitted on yet (each iteration's new ones), so the
 held-out half is the trigger's case. Paired over the runs: the clock minus without it (held out), held out minus
 in-sample (without the clock), and the fresh fit held out minus the run's critic in-sample.
@@ -53,16 +54,21 @@ def time_feature(buffer: EpisodeBuffer, max_episode_steps: int) -> np.ndarray:
     return 1.0 - position / max_episode_steps
 
 
-def fitted_risks(
+def scores(critics: ValueEnsemble, inputs: np.ndarray) -> dict[str, np.ndarray]:
+    """The risk (the members' mean failure-bin probability) and the novelty (the variance of their values)."""
+    return {"risk": critics.failure_probability(inputs), "novelty": critics.values(inputs)[1]}
+
+
+def fitted_scores(
     model: RECAP,
     train: EpisodeBuffer,
     scored: list[EpisodeBuffer],
     with_clock: bool,
     gradient_steps: int,
     seed: int,
-) -> list[np.ndarray]:
+) -> list[dict[str, np.ndarray]]:
     """
-    The failure-bin probability on each buffer of ``scored`` of a fresh ensemble with ``model``'s settings, fitted on
+    The risk and the novelty on each buffer of ``scored`` of a fresh ensemble with ``model``'s settings, fitted on
     ``train`` with or without the remaining time beside the observation.
     """
 
@@ -81,15 +87,16 @@ def fitted_risks(
         learning_rate=model.critic_learning_rate,
     )
     critics.fit(train_inputs, model.value_targets(train), gradient_steps, model.batch_size, np.random.default_rng(seed))
-    return [critics.failure_probability(inputs(buffer)) for buffer in scored]
+    return [scores(critics, inputs(buffer)) for buffer in scored]
 
 
-def event_aurocs(row: dict, prefix: str, risk: np.ndarray, buffer: EpisodeBuffer) -> None:
-    """Write into ``row`` the AUROC of ``risk`` for each event on ``buffer``'s robot steps."""
+def event_aurocs(row: dict, prefix: str, named_scores: dict[str, np.ndarray], buffer: EpisodeBuffer) -> None:
+    """Write into ``row`` each score's AUROC for each event on ``buffer``'s robot steps: ``"<score>: <prefix> | <event>"``."""
     judged = events(buffer, horizon=10)
-    for event in EVENTS:
-        steps, happens = judged[event]
-        row[f"{prefix} | {event}"] = auroc(risk[steps], happens[steps])
+    for name, score in named_scores.items():
+        for event in EVENTS:
+            steps, happens = judged[event]
+            row[f"{name}: {prefix} | {event}"] = auroc(score[steps], happens[steps])
 
 
 def measure(run: pathlib.Path, gradient_steps: int, seed: int) -> dict:
@@ -104,13 +111,10 @@ def measure(run: pathlib.Path, gradient_steps: int, seed: int) -> dict:
     train, held_out = buffer.subset(episodes[episodes % 2 == 0]), buffer.subset(episodes[episodes % 2 == 1])
     row: dict = {"run": str(run), "gradient_steps": gradient_steps, "seed": seed, "held_out_episodes": held_out.n_episodes}
     event_aurocs(
-        row,
-        "run's critic, held-out half (seen in its training)",
-        model.critics.failure_probability(held_out.observations),
-        held_out,
+        row, "run's critic, held-out half (seen in its training)", scores(model.critics, held_out.observations), held_out
     )
     for with_clock in (False, True):
-        on_train, on_held_out = fitted_risks(model, train, [train, held_out], with_clock, gradient_steps, seed)
+        on_train, on_held_out = fitted_scores(model, train, [train, held_out], with_clock, gradient_steps, seed)
         variant = "clock" if with_clock else "no clock"
         event_aurocs(row, f"{variant}, fitted-on half", on_train, train)
         event_aurocs(row, f"{variant}, held-out half", on_held_out, held_out)
@@ -147,9 +151,10 @@ def main(argv: list[str] | None = None) -> None:
         row = measure(run, args.gradient_steps, args.seed)
         rows.append(row)
         print(
-            f"{run}: "
+            f"{run}: risk held out, without -> with the clock: "
             + ", ".join(
-                f"{event}: {row[f'no clock, held-out half | {event}']:.3f} -> {row[f'clock, held-out half | {event}']:.3f}"
+                f"{event} {row[f'risk: no clock, held-out half | {event}']:.3f}"
+                f" -> {row[f'risk: clock, held-out half | {event}']:.3f}"
                 for event in EVENTS
             ),
             flush=True,
@@ -157,14 +162,16 @@ def main(argv: list[str] | None = None) -> None:
         if args.output_json is not None:
             with args.output_json.open("a") as file:
                 file.write(json.dumps(row) + "\n")
-    print(f"\nAUROC of the failure-bin risk, mean over {len(rows)} runs; paired differences [95% CI]:")
-    for event in EVENTS:
-        print(f"  {event}:")
-        print("    " + summary_line(rows, event, "clock, held-out half", "no clock, held-out half"))
-        print("    " + summary_line(rows, event, "no clock, held-out half", "no clock, fitted-on half"))
-        print(
-            "    " + summary_line(rows, event, "no clock, held-out half", "run's critic, held-out half (seen in its training)")
-        )
+    for score in ("risk", "novelty"):
+        print(f"\nAUROC of the {score}, mean over {len(rows)} runs; paired differences [95% CI]:")
+        for event in EVENTS:
+            print(f"  {event}:")
+            for minuend, subtrahend in (
+                ("clock, held-out half", "no clock, held-out half"),
+                ("no clock, held-out half", "no clock, fitted-on half"),
+                ("no clock, held-out half", "run's critic, held-out half (seen in its training)"),
+            ):
+                print("    " + summary_line(rows, event, f"{score}: {minuend}", f"{score}: {subtrahend}"))
 
 
 if __name__ == "__main__":

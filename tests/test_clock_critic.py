@@ -11,7 +11,7 @@ from sb3_recap import RECAP
 from sb3_recap.common.buffers import Episode, EpisodeBuffer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from clock_critic import EVENTS, fitted_risks, main, time_feature  # noqa: E402
+from clock_critic import EVENTS, fitted_scores, main, time_feature  # noqa: E402
 
 
 def episode(length, success):
@@ -57,8 +57,8 @@ def test_only_the_value_with_the_clock_tells_late_steps_of_time_outs_from_succes
     episodes = np.arange(buffer.n_episodes)
     train, held_out = buffer.subset(episodes[episodes % 2 == 0]), buffer.subset(episodes[episodes % 2 == 1])
     fails = ~held_out.successes[held_out.episode_index()]
-    (without,) = fitted_risks(model, train, [held_out], with_clock=False, gradient_steps=1000, seed=0)
-    (with_clock,) = fitted_risks(model, train, [held_out], with_clock=True, gradient_steps=1000, seed=0)
+    without = fitted_scores(model, train, [held_out], with_clock=False, gradient_steps=1000, seed=0)[0]["risk"]
+    with_clock = fitted_scores(model, train, [held_out], with_clock=True, gradient_steps=1000, seed=0)[0]["risk"]
     assert np.ptp(without) == 0.0  # one input for every step: one score, no ranking
     # only a time-out gets this far into an episode (a success ends by step 10): the clock says it will fail
     late = fails & (time_feature(held_out, 100) < 0.85)
@@ -77,12 +77,14 @@ def test_main_writes_a_row_per_run_and_the_paired_summary(model, tmp_path, capsy
     rows = [json.loads(line) for line in (tmp_path / "rows.jsonl").read_text().splitlines()]
     assert [row["run"] for row in rows] == [str(run) for run in runs]
     assert all(row["held_out_episodes"] == 4 and row["held_out_failing_episodes"] == 2 for row in rows)
-    summary = capsys.readouterr().out.split("paired differences [95% CI]:")[1]
+    output = capsys.readouterr().out
     prefixes = ["run's critic, held-out half (seen in its training)"]
     prefixes += [f"{clock}, {half} half" for clock in ("clock", "no clock") for half in ("fitted-on", "held-out")]
-    for event in EVENTS:
-        assert all(0.0 <= row[f"{prefix} | {event}"] <= 1.0 for row in rows for prefix in prefixes)
-        assert f"  {event}:\n    clock, held-out half " in summary
+    for score in ("risk", "novelty"):
+        summary = output.split(f"AUROC of the {score}, mean over 2 runs; paired differences [95% CI]:")[1]
+        for event in EVENTS:
+            assert all(0.0 <= row[f"{score}: {prefix} | {event}"] <= 1.0 for row in rows for prefix in prefixes)
+            assert f"  {event}:\n    {score}: clock, held-out half " in summary
 
 
 @pytest.mark.parametrize("argv, message", [(["--gradient-steps", "0"], "--gradient-steps must be >= 1")])
