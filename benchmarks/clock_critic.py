@@ -79,14 +79,11 @@ def fitted_scores(
 
     train_inputs = inputs(train)
     th.manual_seed(seed)
-    critics = ValueEnsemble(
-        train_inputs.shape[1],
-        n_critics=model.n_critics,
-        n_bins=model.n_bins,
-        net_arch=model.critic_net_arch,
-        learning_rate=model.critic_learning_rate,
+    critics = model.new_value_ensemble(train_inputs.shape[1])
+    generator = np.random.default_rng(seed)
+    critics.fit(
+        train_inputs, model.value_targets(train), gradient_steps, model.batch_size, generator, episodes=train.episode_index()
     )
-    critics.fit(train_inputs, model.value_targets(train), gradient_steps, model.batch_size, np.random.default_rng(seed))
     return [scores(critics, inputs(buffer)) for buffer in scored]
 
 

@@ -36,7 +36,6 @@ from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.recap import labeling as labeling_module
-from sb3_recap.recap.critics import ValueEnsemble
 from sb3_recap.recap.metrics import distances_before
 
 
@@ -72,16 +71,13 @@ def cross_fitted_values(model: RECAP, buffer: EpisodeBuffer, folds: int, gradien
     targets, values = model.value_targets(buffer), np.empty(buffer.n_steps)
     for fold in range(folds):
         th.manual_seed(seed + fold)
-        critics = ValueEnsemble(
-            buffer.observations.shape[1],
-            n_critics=model.n_critics,
-            n_bins=model.n_bins,
-            net_arch=model.critic_net_arch,
-            learning_rate=model.critic_learning_rate,
-        )
+        critics = model.new_value_ensemble(buffer.observations.shape[1])
         fit_on = fold_of_step != fold
         generator = np.random.default_rng(seed + fold)
-        critics.fit(buffer.observations[fit_on], targets[fit_on], gradient_steps, model.batch_size, generator)
+        episodes = buffer.episode_index()[fit_on]
+        critics.fit(
+            buffer.observations[fit_on], targets[fit_on], gradient_steps, model.batch_size, generator, episodes=episodes
+        )
         values[~fit_on] = critics.values(buffer.observations[~fit_on])[0]
     return values
 

@@ -254,9 +254,68 @@ def test_bootstrap_makes_members_differ_beyond_their_initialisation(bootstrap):
     ensemble.fit(observations, targets, gradient_steps=50, batch_size=16, generator=np.random.default_rng(1))
     _, variance, _ = ensemble.values(observations)
     if bootstrap:
-        assert variance.mean() > 1e-6  # each member weighed the minibatches its own way
+        assert variance.mean() > 1e-6  # each member weighed the samples its own way
     else:
         np.testing.assert_allclose(variance, 0.0, atol=1e-10)  # same start, same minibatches: the same member
+
+
+def test_each_bootstrapped_member_fits_the_episodes_as_it_weighs_them():
+    """
+    One observation, two episodes that disagree about its value. A member fits the mixture its own fixed weights of
+    the two episodes make; weights drawn afresh every minibatch would average out to the same mixture for all.
+    """
+    th.manual_seed(3)
+    ensemble = ValueEnsemble(2, n_critics=8, n_bins=11, net_arch=[8], learning_rate=1e-2, bootstrap=True)
+    observations = np.zeros((40, 2), dtype=np.float32)
+    episodes = np.repeat([0, 1], 20)
+    targets = np.where(episodes == 0, -0.2, -0.8)
+    weights = ensemble.bootstrap_weights(np.array([0, 1]))  # (member, episode)
+    informative = weights.sum(axis=1) > 0
+    assert len({tuple(pair) for pair in weights[informative]}) >= 3  # the draws differ between members
+    ensemble.fit(observations, targets, 600, batch_size=40, generator=np.random.default_rng(0), episodes=episodes)
+    members = ensemble.values(observations[:1])[2][:, 0]
+    mixture = (weights[:, 0] * -0.2 + weights[:, 1] * -0.8) / np.maximum(weights.sum(axis=1), 1)
+    np.testing.assert_allclose(members[informative], mixture[informative], atol=0.05)
+    assert np.ptp(members[informative]) > 0.2
+
+
+def test_bootstrap_weights_are_fixed_per_episode_as_the_data_grows_and_saved():
+    th.manual_seed(0)
+    ensemble = ValueEnsemble(6, n_critics=4, bootstrap=True)
+    few = ensemble.bootstrap_weights(np.arange(10))
+    assert few.shape == (4, 10) and set(np.unique(few)) <= set(range(20))
+    np.testing.assert_array_equal(ensemble.bootstrap_weights(np.arange(5000))[:, :10], few)  # grown: same draws
+    np.testing.assert_array_equal(ensemble.bootstrap_weights(np.array([7, 7, 2])), few[:, [7, 7, 2]])
+    copy = ValueEnsemble(6, n_critics=4, bootstrap=True)  # another seed from torch's generator
+    assert not np.array_equal(copy.bootstrap_weights(np.arange(10)), few)
+    copy.load_state_dict(ensemble.state_dict())
+    np.testing.assert_array_equal(copy.bootstrap_weights(np.arange(10)), few)
+    with pytest.raises(ValueError, match="bootstrap=True"):
+        ValueEnsemble(6).bootstrap_weights(np.arange(3))
+
+
+@pytest.mark.parametrize(
+    "episodes",
+    [np.zeros(4, dtype=int), np.zeros((5, 1), dtype=int), np.zeros(5), np.array([0, 1, 2, -1, 3])],
+    ids=["too short", "two-dimensional", "floats", "negative"],
+)
+@pytest.mark.parametrize("bootstrap", [False, True])
+def test_bad_episodes(episodes, bootstrap):
+    ensemble = ValueEnsemble(6, n_critics=2, bootstrap=bootstrap)
+    with pytest.raises(ValueError, match=r"episodes must be one integer id >= 0 per observation, shape \(5,\)"):
+        ensemble.fit(np.zeros((5, 6)), -np.ones(5), 1, 5, np.random.default_rng(0), episodes=episodes)
+
+
+def test_episodes_change_nothing_without_bootstrap():
+    rng = np.random.default_rng(0)
+    observations, targets = rng.normal(size=(30, 6)).astype(np.float32), -rng.random(30)
+    fits = []
+    for episodes in (None, np.repeat(np.arange(3), 10)):
+        th.manual_seed(0)
+        ensemble = ValueEnsemble(6, n_critics=3, net_arch=[16])
+        ensemble.fit(observations, targets, 20, 8, np.random.default_rng(1), episodes=episodes)
+        fits.append(ensemble.values(observations)[2])
+    np.testing.assert_array_equal(*fits)
 
 
 def test_randomized_priors_are_fixed_saved_and_shift_the_logits():

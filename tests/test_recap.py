@@ -410,6 +410,30 @@ def test_a_zip_saved_before_an_argument_existed_loads_as_it_was_saved(name, tmp_
     assert getattr(RECAP.load(tmp_path / "old", expert=ReachExpert()), name) == RECAP.added_since_first_save[name]
 
 
+def test_critic_bootstrap_and_priors_reach_the_ensemble_its_fit_and_a_saved_model(tmp_path, monkeypatch):
+    model = fast_model(critic_bootstrap=True, critic_prior_scale=2.0)
+    assert model.critics.bootstrap and model.critics.prior_scale == 2.0
+    fitted_with = []
+    fit = model.critics.fit
+    monkeypatch.setattr(model.critics, "fit", lambda *args, **kwargs: fitted_with.append(kwargs) or fit(*args, **kwargs))
+    model.learn(600)
+    buffer = model.episode_buffer
+    # every iteration's fit weighs the steps by their episodes, so that a member's draw of an episode holds for all its
+    # steps and every later fit: each fit's ids are the start of the final buffer's
+    sizes = [len(kwargs["episodes"]) for kwargs in fitted_with]
+    assert len(sizes) >= 2 and sizes == sorted(sizes) and sizes[-1] <= buffer.n_steps
+    assert all(np.array_equal(kwargs["episodes"], buffer.episode_index()[: len(kwargs["episodes"])]) for kwargs in fitted_with)
+    model.save(tmp_path / "bootstrapped")
+    loaded = RECAP.load(tmp_path / "bootstrapped", expert=ReachExpert())
+    assert loaded.critic_bootstrap and loaded.critic_prior_scale == 2.0
+    np.testing.assert_array_equal(
+        loaded.critics.bootstrap_weights(np.arange(50)), model.critics.bootstrap_weights(np.arange(50))
+    )
+    # the per-member values: the fixed priors came back with the trained weights
+    np.testing.assert_array_equal(loaded.values(buffer.observations[:20])[2], model.values(buffer.observations[:20])[2])
+    assert not fast_model().critics.bootstrap  # the default: members differ by their initialisations only
+
+
 def test_save_load_identical_actions_and_values(shared, tmp_path):
     trained = shared
     observations = np.stack([gym.make("RecapReach-v0").reset(seed=seed)[0] for seed in range(8)])
@@ -663,6 +687,11 @@ class DictObservations(gym.Env):
         ({"n_iterations": -1}, "n_iterations"),
         ({"n_iterations": 1.5}, "n_iterations"),
         ({"expert": object()}, "predict"),
+        ({"critic_bootstrap": "yes"}, "critic_bootstrap must be True or False"),
+        ({"critic_bootstrap": 1}, "critic_bootstrap must be True or False"),
+        ({"critic_prior_scale": -1.0}, "critic_prior_scale must be a finite number >= 0"),
+        ({"critic_prior_scale": float("nan")}, "critic_prior_scale"),
+        ({"critic_prior_scale": True}, "critic_prior_scale"),
     ],
 )
 def test_bad_arguments(kwargs, message):

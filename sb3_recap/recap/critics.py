@@ -28,8 +28,9 @@ class ValueEnsemble(nn.Module):
     :param net_arch: hidden layer sizes of each member.
     :param activation_fn: activation between layers.
     :param learning_rate: Adam learning rate.
-    :param bootstrap: members see the minibatches with their own Poisson(1) weight per sample (an online bootstrap,
-        as bootstrapped DQN's masks), so that they disagree where the data is thin, not only by initialisation.
+    :param bootstrap: each member weighs each episode (each sample, where :meth:`fit` is given no episodes) by its
+        own Poisson(1) draw, made once and kept as the data grows (bootstrapped DQN's masks), so that members
+        disagree where few episodes go, not only by initialisation. The draws follow a seed saved with the ensemble.
     :param prior_scale: beta of randomized prior functions (Osband et al. 2018): each member's logits add beta times
         those of its own fixed, untrained random network of the same shape; 0: none.
     """
@@ -66,6 +67,9 @@ class ValueEnsemble(nn.Module):
                 prior_weight, prior_bias = self._initial_layer(fan_in, fan_out)
                 self.register_buffer(f"prior_weight_{layer}", prior_weight)
                 self.register_buffer(f"prior_bias_{layer}", prior_bias)
+        if self.bootstrap:  # drawn from torch's generator, as the weights are, so th.manual_seed fixes both
+            self.register_buffer("bootstrap_seed", th.randint(0, 2**62, ()))
+        self._bootstrap_table: np.ndarray | None = None
         self.activation = activation_fn()
         self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
         self._bin_values_numpy = self.bin_values.numpy().astype(np.float32)
@@ -176,8 +180,26 @@ class ValueEnsemble(nn.Module):
             chunks = [th.softmax(self.forward(chunk), dim=-1)[..., 0].mean(dim=0) for chunk in observations.split(batch_size)]
         return (th.cat(chunks) if chunks else th.zeros(0, device=self.device)).cpu().numpy()
 
+    def bootstrap_weights(self, groups: np.ndarray) -> np.ndarray:
+        """
+        Each member's fixed Poisson(1) weight of each group (episode) id, shape (M, len(groups)). An id gets the same
+        weights on every call, however many ids the data has grown to: the draws come in id order from the saved seed.
+
+        :param groups: integer ids >= 0.
+        """
+        if not self.bootstrap:
+            raise ValueError("bootstrap_weights needs an ensemble made with bootstrap=True")
+        needed = int(groups.max()) + 1 if len(groups) else 0
+        if self._bootstrap_table is None or self._bootstrap_table.shape[1] < needed:
+            # grown geometrically, so that a growing buffer redraws the table only a logarithmic number of times
+            size = max(needed, 2 * (0 if self._bootstrap_table is None else self._bootstrap_table.shape[1]), 1024)
+            draws = np.random.default_rng(int(self.bootstrap_seed)).poisson(1.0, size=(size, self.n_critics))
+            self._bootstrap_table = np.ascontiguousarray(draws.T, dtype=np.float32)
+        return self._bootstrap_table[:, groups]
+
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # noqa: D102 (nn.Module's)
         self._numpy_weights = None
+        self._bootstrap_table = None
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def two_hot(self, targets: th.Tensor) -> th.Tensor:
@@ -234,27 +256,38 @@ class ValueEnsemble(nn.Module):
         gradient_steps: int,
         batch_size: int,
         generator: np.random.Generator,
+        episodes: np.ndarray | None = None,
     ) -> float:
         """
         Train all members on (observation, normalised return) pairs for a number of minibatch steps.
 
         Every member sees the same minibatches: their diversity comes from their initialisations, as in the method,
-        and with ``bootstrap`` from each member's own Poisson(1) weights of the samples.
+        and with ``bootstrap`` from each member's own fixed weights of the episodes (:meth:`bootstrap_weights`).
 
+        :param episodes: with ``bootstrap``, each sample's episode id (``EpisodeBuffer.episode_index``), shape (n,);
+            None: each sample is its own episode, its id its position.
         :return: mean loss per member over the steps.
         """
         if len(observations) == 0:
             raise ValueError("cannot fit the value ensemble on an empty buffer")
+        if episodes is not None:
+            episodes = np.asarray(episodes)
+            if episodes.shape != (len(observations),) or not np.issubdtype(episodes.dtype, np.integer) or episodes.min() < 0:
+                raise ValueError(
+                    f"episodes must be one integer id >= 0 per observation, shape ({len(observations)},); "
+                    f"got shape {episodes.shape}, dtype {episodes.dtype}"
+                )
+        sample_weights = None
+        if self.bootstrap:
+            groups = np.arange(len(observations)) if episodes is None else episodes
+            sample_weights = th.as_tensor(self.bootstrap_weights(groups), device=self.device)
         observations_t = self._as_tensor(observations)
         targets_t = th.as_tensor(targets, dtype=th.float32, device=self.device)
         losses = []
         self.train()
         for _ in range(gradient_steps):
             batch = th.as_tensor(generator.integers(0, len(observations_t), size=batch_size), device=self.device)
-            weights = None
-            if self.bootstrap:
-                draws = generator.poisson(1.0, size=(self.n_critics, batch_size))
-                weights = th.as_tensor(draws, dtype=th.float32, device=self.device)
+            weights = None if sample_weights is None else sample_weights[:, batch]
             loss = self.loss(observations_t[batch], targets_t[batch], weights)
             self.optimizer.zero_grad()
             loss.backward()

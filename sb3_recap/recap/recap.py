@@ -79,6 +79,10 @@ class RECAP(EpisodicAlgorithm):
     :param n_critics: ensemble size M.
     :param n_bins: value bins on [-1, 0].
     :param critic_net_arch: hidden layers of each critic.
+    :param critic_bootstrap: each critic weighs each episode by its own fixed Poisson(1) draw (bootstrapped DQN), so
+        that the members' disagreement, the novelty, comes from the data as well as from their initialisations.
+    :param critic_prior_scale: beta >= 0 of randomized prior functions (Osband et al. 2018): each critic's logits add
+        beta times those of its own fixed random network; 0: none (the collection's scores then stay in numpy).
     :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
     :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
@@ -174,7 +178,12 @@ class RECAP(EpisodicAlgorithm):
     }
     policy: IndicatorConditionedPolicy
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth", "critics.pth")  # the policy and the value ensemble
-    added_since_first_save: ClassVar[dict[str, Any]] = {**EpisodicAlgorithm.added_since_first_save, "dry_run_requests": False}
+    added_since_first_save: ClassVar[dict[str, Any]] = {
+        **EpisodicAlgorithm.added_since_first_save,
+        "dry_run_requests": False,
+        "critic_bootstrap": False,
+        "critic_prior_scale": 0.0,
+    }
 
     def __init__(
         self,
@@ -194,6 +203,8 @@ class RECAP(EpisodicAlgorithm):
         n_critics: int = 5,
         n_bins: int = 201,
         critic_net_arch: list[int] | None = None,
+        critic_bootstrap: bool = False,
+        critic_prior_scale: float = 0.0,
         positive_fraction: float = 0.4,
         indicator_dropout: float = 0.2,
         policy_ema_decay: float = 0.99,
@@ -241,6 +252,14 @@ class RECAP(EpisodicAlgorithm):
     ):
         check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
         check_int("n_critics", n_critics)
+        if not isinstance(critic_bootstrap, (bool, np.bool_)):
+            raise ValueError(f"critic_bootstrap must be True or False, got {critic_bootstrap!r}")
+        if (
+            isinstance(critic_prior_scale, bool)
+            or not isinstance(critic_prior_scale, (int, float))
+            or not (0 <= critic_prior_scale < np.inf)
+        ):
+            raise ValueError(f"critic_prior_scale must be a finite number >= 0, got {critic_prior_scale!r}")
         check_fraction("positive_fraction", positive_fraction)
         if advantage_n_steps is not None:
             check_int("advantage_n_steps", advantage_n_steps)
@@ -330,6 +349,8 @@ class RECAP(EpisodicAlgorithm):
         self.n_critics = n_critics
         self.n_bins = n_bins
         self.critic_net_arch = list(DEFAULT_CRITIC_NET_ARCH if critic_net_arch is None else critic_net_arch)
+        self.critic_bootstrap = bool(critic_bootstrap)
+        self.critic_prior_scale = float(critic_prior_scale)
         self.positive_fraction = positive_fraction
         self.advantage_n_steps = advantage_n_steps
         self.failure_cost = float(failure_cost)
@@ -365,12 +386,22 @@ class RECAP(EpisodicAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self.critics = ValueEnsemble(
-            int(np.prod(self.observation_space.shape)),
+        self.critics = self.new_value_ensemble()
+
+    def new_value_ensemble(self, observation_dim: int | None = None) -> ValueEnsemble:
+        """
+        A fresh, unfitted value ensemble with this model's critic settings, on its device.
+
+        :param observation_dim: its input size; None: the flat observation's (another, e.g. with a time feature).
+        """
+        return ValueEnsemble(
+            int(np.prod(self.observation_space.shape)) if observation_dim is None else observation_dim,
             n_critics=self.n_critics,
             n_bins=self.n_bins,
             net_arch=self.critic_net_arch,
             learning_rate=self.critic_learning_rate,
+            bootstrap=self.critic_bootstrap,
+            prior_scale=self.critic_prior_scale,
         ).to(self.device)
 
     def _excluded_save_params(self) -> list[str]:
@@ -573,12 +604,15 @@ class RECAP(EpisodicAlgorithm):
             # held out: the newest episodes, scored by the critics before they are refitted on them
             self._calibrate_false_negative_rate()
         targets, fit_on = self.value_targets(), self.value_training_steps()
+        episodes = buffer.episode_index() if self.critic_bootstrap else None
         # fitting on everything takes the buffer's arrays as they are: a masked copy would double the peak memory
-        observations, targets = (
-            (buffer.observations, targets) if fit_on.all() else (buffer.observations[fit_on], targets[fit_on])
-        )
+        if not fit_on.all():
+            observations, targets = buffer.observations[fit_on], targets[fit_on]
+            episodes = None if episodes is None else episodes[fit_on]
+        else:
+            observations = buffer.observations
         steps = self.critic_gradient_steps if gradient_steps is None else gradient_steps
-        return self.critics.fit(observations, targets, steps, self.batch_size, self._rng)
+        return self.critics.fit(observations, targets, steps, self.batch_size, self._rng, episodes=episodes)
 
     def _calibrating(self) -> bool:
         return self._scores_requests() and "auto" in (self.threshold, self.risk_threshold, self.progress_threshold)
