@@ -4,12 +4,12 @@ Offline, per saved run (``model.zip`` and ``episodes.npz``): a fresh value ensem
 less a random ``--held-out-fraction`` of its rollout episodes (the run's own step-count targets), and scored on the
 robot's steps of the held-out ones: states the ensemble has not been fitted on, as at collection time. (Holding out
 the newest iterations instead leaves no failures to foresee: with the human correcting, the last iterations'
-episodes all succeed.) Variants: plain
-ensembles of 2, 5 and 10 members, an online bootstrap (Poisson(1) sample weights per member), randomized prior
-functions, and both. For each: the AUROC of the novelty ``u = Var_i V_i(s)`` and of the risk (failure-bin
+episodes all succeed.) Variants: plain ensembles of 2, 5 and 10 members, a bootstrap of episodes (each member's
+fixed Poisson(1) weight per episode, ``RECAP(critic_bootstrap=True)``) of 5 and 10, randomized prior functions, and
+the bootstrap with priors. For each: the AUROC of the novelty ``u = Var_i V_i(s)`` and of the risk (failure-bin
 probability) for the three failure events of ``benchmarks/request_signals.py``.
 
-    python benchmarks/novelty_ensembles.py logs/study3/main/RECAP_both/seed_0 logs/study3/main/RECAP_both/seed_1
+    python benchmarks/novelty_ensembles.py logs/study5/main/RECAP_both/seed_0 logs/study5/main/RECAP_both/seed_5
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ VARIANTS = {
     "plain, 5 members": dict(n_critics=5),
     "plain, 10 members": dict(n_critics=10),
     "bootstrap, 5 members": dict(n_critics=5, bootstrap=True),
+    "bootstrap, 10 members": dict(n_critics=10, bootstrap=True),
     "prior 3, 5 members": dict(n_critics=5, prior_scale=3.0),
     "bootstrap + prior 3, 5 members": dict(n_critics=5, bootstrap=True, prior_scale=3.0),
 }
@@ -45,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", help="append one JSON line per run and variant here")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), help="only these")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     for run in args.runs:
@@ -58,7 +60,8 @@ def main(argv: list[str] | None = None) -> None:
         held_out_steps = held_out_episodes[buffer.episode_index()]
         test = buffer.subset(np.flatnonzero(held_out_episodes))
         judged_events = events(test, args.horizon)
-        for name, kwargs in VARIANTS.items():
+        for name in args.variants:
+            kwargs = VARIANTS[name]
             th.manual_seed(args.seed)
             ensemble = ValueEnsemble(
                 buffer.observations.shape[1],
@@ -72,6 +75,7 @@ def main(argv: list[str] | None = None) -> None:
                 args.gradient_steps,
                 model.batch_size,
                 np.random.default_rng(args.seed),
+                episodes=buffer.episode_index()[~held_out_steps],
             )
             _, novelty, _ = ensemble.values(test.observations)
             risk = ensemble.failure_probability(test.observations)
