@@ -4,6 +4,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_recap.common.buffers import Episode
+
 
 class StopAt(BaseCallback):
     """Stops learn at ``limit`` env steps: a collection loop that ignores the budget fails the test, not hangs it."""
@@ -55,3 +57,24 @@ def assert_steps_as(venv, reference, steps: int, seed: int = 0) -> int:
                 assert info["TimeLimit.truncated"] == other["TimeLimit.truncated"]
         ended += int(dones.sum())
     return ended
+
+
+def robot_episode(observations: np.ndarray, success: bool, action_dim: int = 7, **fields) -> Episode:
+    """
+    An episode the robot ran alone (no human, no request) with these observations: a success, or a time-out.
+
+    :param fields: any other :class:`Episode` field (``source``, ``iteration``).
+    """
+    length = len(observations)
+    return Episode(
+        observations=observations,
+        actions=np.zeros((length, action_dim)),
+        rewards=-np.ones(length),
+        interventions=np.zeros(length, dtype=bool),
+        attention=np.zeros(length, dtype=bool),
+        help_requested=np.zeros(length, dtype=bool),
+        distances=np.ones(length),
+        success=success,
+        truncated=not success,
+        **fields,
+    )

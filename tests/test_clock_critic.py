@@ -6,26 +6,17 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import robot_episode
 
 from sb3_recap import RECAP
-from sb3_recap.common.buffers import Episode, EpisodeBuffer
+from sb3_recap.common.buffers import EpisodeBuffer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
 from clock_critic import EVENTS, fitted_scores, main, time_feature  # noqa: E402
 
 
 def episode(length, success):
-    return Episode(
-        observations=np.zeros((length, 24)),  # every state looks the same: only the clock tells them apart
-        actions=np.zeros((length, 7)),
-        rewards=-np.ones(length),
-        interventions=np.zeros(length, dtype=bool),
-        attention=np.zeros(length, dtype=bool),
-        help_requested=np.zeros(length, dtype=bool),
-        distances=np.ones(length),
-        success=success,
-        truncated=not success,
-    )
+    return robot_episode(np.zeros((length, 24)), success)  # every state looks the same: only the clock tells them apart
 
 
 def short_successes_and_time_outs(n_repeats: int) -> EpisodeBuffer:

@@ -6,9 +6,10 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import robot_episode
 
 from sb3_recap import RECAP
-from sb3_recap.common.buffers import Episode, EpisodeBuffer
+from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -16,17 +17,7 @@ from novelty_ensembles import VARIANTS, main  # noqa: E402
 
 
 def episode(length, success, offset):
-    return Episode(
-        observations=np.full((length, 24), offset, dtype=np.float32) + np.arange(length)[:, None] / length,
-        actions=np.zeros((length, 7)),
-        rewards=-np.ones(length),
-        interventions=np.zeros(length, dtype=bool),
-        attention=np.zeros(length, dtype=bool),
-        help_requested=np.zeros(length, dtype=bool),
-        distances=np.ones(length),
-        success=success,
-        truncated=not success,
-    )
+    return robot_episode(np.full((length, 24), offset, dtype=np.float32) + np.arange(length)[:, None] / length, success)
 
 
 @pytest.fixture

@@ -5,9 +5,10 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import robot_episode
 
 from sb3_recap import RECAP
-from sb3_recap.common.buffers import Episode, EpisodeBuffer
+from sb3_recap.common.buffers import EpisodeBuffer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
 from offline_refit import cross_fitted_values, main  # noqa: E402
@@ -18,19 +19,7 @@ def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:
     generator = np.random.default_rng(0)
     buffer = EpisodeBuffer(observation_dim=24, action_dim=7)
     for success in generator.random(n_episodes) < 0.5:
-        buffer.add(
-            Episode(
-                observations=np.repeat(generator.normal(size=(1, 24)), length, axis=0),
-                actions=np.zeros((length, 7)),
-                rewards=-np.ones(length),
-                interventions=np.zeros(length, dtype=bool),
-                attention=np.zeros(length, dtype=bool),
-                help_requested=np.zeros(length, dtype=bool),
-                distances=np.ones(length),
-                success=bool(success),
-                truncated=not success,
-            )
-        )
+        buffer.add(robot_episode(np.repeat(generator.normal(size=(1, 24)), length, axis=0), bool(success)))
     return buffer
 
 

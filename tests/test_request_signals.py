@@ -5,27 +5,16 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import robot_episode
 
-from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, EpisodeBuffer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
 from request_signals import by_iteration  # noqa: E402
 
 
 def episode(length, success, iteration, source=SOURCE_ROLLOUT):
-    return Episode(
-        observations=np.zeros((length, 2)),
-        actions=np.zeros((length, 1)),
-        rewards=-np.ones(length),
-        interventions=np.zeros(length, dtype=bool),
-        attention=np.zeros(length, dtype=bool),
-        help_requested=np.zeros(length, dtype=bool),
-        distances=np.ones(length),
-        success=success,
-        truncated=not success,
-        source=source,
-        iteration=iteration,
-    )
+    return robot_episode(np.zeros((length, 2)), success, action_dim=1, source=source, iteration=iteration)
 
 
 def test_by_iteration_judges_the_first_and_last_iterations_apart():
