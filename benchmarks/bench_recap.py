@@ -5,7 +5,8 @@
 2. ``RECAP.learn`` env steps per second against SB3 PPO's ``learn`` on RecapReach-v0 at the same budget.
 3. Collection env steps per second with ``intervention="requests"`` (the ensemble's u(s) on every step, theta set
    so high that nobody is called: the cost of asking, not of the expert) against ``intervention="none"``, both on
-   the same InterventionWrapper-ed envs.
+   the same InterventionWrapper-ed envs, in alternated pairs; the median ratio and its range over the pairs, and the
+   share of the collection's time spent asking (timed inside the loop: steadier than the ratio on a drifting host).
 
 4. ``RECAP.learn`` for RECAP+both (failure points + requests) with the searched defaults against the same run with
    the first study's fitting and labelling settings (``FIRST_STUDY_SETTINGS``): what the longer policy fit costs.
@@ -18,6 +19,7 @@ import platform
 import time
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
@@ -61,21 +63,39 @@ def learn_fps(model, timesteps: int) -> float:
     return model.num_timesteps / (time.perf_counter() - start)
 
 
-def collection_fps(model: RECAP, n_steps: int) -> float:
-    """Env steps per second of collect_rollouts alone (no training), after a warm-up."""
+def collection_fps(model: RECAP, n_steps: int) -> tuple[float, float]:
+    """
+    Env steps per second of collect_rollouts alone (no training), after a warm-up, and the share of that time spent in
+    the robot's decision before each step (``_before_env_step``: the request signals and their test).
+    """
     model._setup_learn(n_steps, None)
     callback = model._init_callback(None)
     model.collect_rollouts(model.env, callback, 200)
-    start = time.perf_counter()
-    model.collect_rollouts(model.env, callback, n_steps)
-    return n_steps / (time.perf_counter() - start)
+    decision_seconds = 0.0
+    decide = model._before_env_step
+
+    def timed_decision(*args, **kwargs) -> None:
+        nonlocal decision_seconds
+        start = time.perf_counter()
+        decide(*args, **kwargs)
+        decision_seconds += time.perf_counter() - start
+
+    model._before_env_step = timed_decision
+    try:
+        start = time.perf_counter()
+        model.collect_rollouts(model.env, callback, n_steps)
+        seconds = time.perf_counter() - start
+    finally:
+        del model._before_env_step
+    return n_steps / seconds, decision_seconds / seconds
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=300)
-    parser.add_argument("--collection-steps", type=int, default=4000)
+    parser.add_argument("--collection-steps", type=int, default=2000)
+    parser.add_argument("--collection-repeats", type=int, default=9, help="alternated pairs of collection runs")
     parser.add_argument("--learn-only", action="store_true", help="only the learn() comparisons (3 and 4)")
     parser.add_argument("--micro-only", action="store_true", help="only the forward and collection comparisons (1 and 3)")
     args = parser.parse_args()
@@ -110,10 +130,22 @@ def micro_benchmarks(args: argparse.Namespace) -> None:
 
         none = RECAP("MlpPolicy", wrapped_envs(), intervention="none", seed=0)
         requests = RECAP("MlpPolicy", wrapped_envs(), intervention="requests", expert=ReachExpert(), threshold=1e9, seed=0)
-        fps_none, fps_requests = collection_fps(none, args.collection_steps), collection_fps(requests, args.collection_steps)
+        # alternated pairs, the order swapped each time: the host's speed drifts by more than the difference measured
+        ratios, speeds, shares = [], [], []
+        for repeat in range(args.collection_repeats):
+            order = (none, requests) if repeat % 2 == 0 else (requests, none)
+            measured = {id(model): collection_fps(model, args.collection_steps) for model in order}
+            speeds.append((measured[id(none)][0], measured[id(requests)][0]))
+            ratios.append(measured[id(requests)][0] / measured[id(none)][0])
+            shares.append(measured[id(requests)][1])
+        fps_none, fps_requests = np.median(speeds, axis=0)
         print(
-            f"  {n_envs} env(s): none {fps_none:7.0f} steps/s, requests {fps_requests:7.0f} steps/s, "
-            f"ratio {fps_requests / fps_none:.2f}  (target >= 0.9)"
+            f"  {n_envs} env(s): none {fps_none:7.0f} steps/s, requests {fps_requests:7.0f} steps/s (medians); ratio median "
+            f"{np.median(ratios):.2f}, {min(ratios):.2f}-{max(ratios):.2f} over {len(ratios)} pairs  (target >= 0.9)"
+        )
+        print(
+            f"    asking's share of the collection with requests: median {np.median(shares):.3f}, "
+            f"{min(shares):.3f}-{max(shares):.3f}; {np.median(shares) / fps_requests * n_envs * 1e6:.0f} us a vector step"
         )
 
 

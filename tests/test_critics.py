@@ -228,8 +228,9 @@ def test_failure_probability_is_the_members_mean_lowest_bin_mass():
 
 @pytest.mark.parametrize("net_arch", [[16, 16], [16], []])  # the first layer's product is the last one with no hidden layer
 @pytest.mark.parametrize("n_observations", [1, 9])
-def test_numpy_request_scores_match_the_torch_ones(net_arch, n_observations):
-    ensemble = ValueEnsemble(6, n_critics=4, net_arch=net_arch)
+@pytest.mark.parametrize("n_critics", [1, 4])
+def test_numpy_request_scores_match_the_torch_ones(net_arch, n_observations, n_critics):
+    ensemble = ValueEnsemble(6, n_critics=n_critics, net_arch=net_arch)
     observations = np.random.default_rng(0).normal(size=(n_observations, 6)).astype(np.float32)
     novelty, risk, value = ensemble.request_scores_numpy(observations)
     np.testing.assert_allclose(novelty, ensemble.values(observations)[1], rtol=1e-4, atol=1e-9)

@@ -72,7 +72,14 @@ class ValueEnsemble(nn.Module):
         self._bootstrap_table: np.ndarray | None = None
         self.activation = activation_fn()
         self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
-        self._bin_values_numpy = self.bin_values.numpy().astype(np.float32)
+        # request_scores_numpy's read-outs, products with fixed matrices: columns ones, bin values, the lowest bin; and
+        # column 0 the members' mean, columns 1..M each member's deviation from it over sqrt(M)
+        self._softmax_readout = np.zeros((self.n_bins, 3), dtype=np.float32)
+        self._softmax_readout[:, 0] = 1.0
+        self._softmax_readout[:, 1] = self.bin_values.numpy()
+        self._softmax_readout[0, 2] = 1.0
+        centring = (np.eye(self.n_critics) - 1.0 / self.n_critics) / math.sqrt(self.n_critics)
+        self._member_spread = np.hstack([np.full((self.n_critics, 1), 1.0 / self.n_critics), centring]).astype(np.float32)
         self._numpy_weights: list[tuple[np.ndarray, np.ndarray]] | None = None
         self.optimizer = th.optim.Adam(self.parameters(), lr=learning_rate)
 
@@ -143,13 +150,13 @@ class ValueEnsemble(nn.Module):
             hidden += bias
         hidden -= hidden.max(axis=-1, keepdims=True)
         np.exp(hidden, out=hidden)
-        totals = hidden.sum(axis=-1)
-        members = (hidden @ self._bin_values_numpy) / totals
-        mean = members.sum(axis=0) / self.n_critics
-        squared_deviation = members - mean
-        squared_deviation *= squared_deviation
-        risk = (hidden[..., 0] / totals).sum(axis=0) / self.n_critics
-        return squared_deviation.sum(axis=0) / self.n_critics, risk, mean
+        # one product reads each member's softmax total, its sum of bin values weighed by exp(logit) and its lowest bin
+        sums = hidden @ self._softmax_readout
+        members = sums[..., 1:] / sums[..., :1]  # (M, n, 2): each member's value and its P(fail)
+        # one product gives the members' mean and their deviations from it over sqrt(M), of both
+        spread = members.transpose(1, 2, 0) @ self._member_spread  # (n, 2, 1 + M)
+        deviations = spread[:, 0, 1:]
+        return (deviations * deviations).sum(axis=1), spread[:, 1, 0], spread[:, 0, 0]
 
     def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """

@@ -441,14 +441,14 @@ class RECAP(EpisodicAlgorithm):
         if self.request_on == "progress":
             name = f"no progress: steps lost over {self.progress_window}"
             fired.append((name, self.steps_lost(value), self.steps_lost_threshold))
-        above_any = np.zeros(len(self._human_busy), dtype=bool)
-        for _, score, theta in fired:
+        above_any = fired[0][1] > fired[0][2]
+        for _, score, theta in fired[1:]:
             above_any |= score > theta
-        for index in np.flatnonzero(above_any & ~self._human_busy):  # a vector test first: most steps ask nobody
+        for index in np.flatnonzero(above_any):  # a vector test first: most steps ask nobody
+            if self._human_busy[index]:
+                continue
             above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
             above = [entry for entry in above if entry[2] > entry[3]]
-            if not above:
-                continue
             ratio, name, score, theta = max(above)
             reason = f"{name}={score:.4f} > θ={theta:.4f}"
             if self.dry_run_requests:
