@@ -567,9 +567,10 @@ def interval_lines(
     success: dict[str, dict[str, float]],
     images: pathlib.Path,
     plots_written: dict[str, str],
+    repetitions: int = statistics.REPETITIONS,
 ) -> list[str]:
     """The rliable section: IQM and mean with stratified bootstrap intervals, probabilities of improvement, profiles."""
-    speed = statistics.interval_estimates(main, "successes_per_1000_steps")
+    speed = statistics.interval_estimates(main, "successes_per_1000_steps", repetitions)
     if not success:
         return []
     rows = [
@@ -586,7 +587,7 @@ def interval_lines(
     claims = []
     for method, peer, name, higher in statistics.CLAIMS:
         if method in main and peer in main:
-            estimate = statistics.probability_of_improvement(main[method], main[peer], name, higher)
+            estimate = statistics.probability_of_improvement(main[method], main[peer], name, higher, repetitions)
             if estimate is not None:
                 better = "higher" if higher else "fewer"
                 claims.append(
@@ -601,7 +602,7 @@ def interval_lines(
         "## Interval estimates (rliable)",
         "",
         "With rliable (Agarwal et al. 2021): the interquartile mean (IQM) and the mean over the seeds, each with its",
-        f"95% stratified bootstrap interval ({statistics.REPETITIONS:,} resamples, seed {statistics.SEED}, per row). One",
+        f"95% stratified bootstrap interval ({repetitions:,} resamples, seed {statistics.SEED}, per row). One",
         "task, so a method's scores are its seeds' final success rates (or throughputs).",
         "",
         markdown_table(INTERVAL_COLUMNS, rows),
@@ -617,7 +618,8 @@ def interval_lines(
         ]
     profiled = {name: main[name] for name in PROFILED if name in main}
     try:
-        output = statistics.plot_performance_profiles(profiled, images / "study_performance_profile.png")
+        output = images / "study_performance_profile.png"
+        output = statistics.plot_performance_profiles(profiled, output, repetitions=repetitions)
         plots_written["profile"] = output.name
     except ValueError:  # no method with two seeds (a --quick study)
         pass
@@ -630,6 +632,7 @@ def write_report(
     command: str = "",
     settings: dict[str, Any] | None = None,
     readme: str | pathlib.Path | None = None,
+    repetitions: int = statistics.REPETITIONS,
 ) -> pathlib.Path:
     """
     Write ``docs/results.md`` and ``docs/images/study_*.png`` from the runs under ``folder``.
@@ -639,6 +642,7 @@ def write_report(
     :param command: the command that ran the study.
     :param settings: the study's shared settings (budget, seeds, evaluation).
     :param readme: also refresh this README's headline block (between the study markers).
+    :param repetitions: resamples of each rliable bootstrap (fewer: a quicker, coarser report).
     :return: the path of results.md.
     """
 
@@ -721,8 +725,8 @@ def write_report(
             markdown_table(COMPARISON_COLUMNS, comparisons),
             "",
         ]
-    success = statistics.interval_estimates(main, "success")  # the intervals section and the README's headline
-    lines += interval_lines(main, success, images, plots_written)
+    success = statistics.interval_estimates(main, "success", repetitions)  # the intervals section and the README's headline
+    lines += interval_lines(main, success, images, plots_written, repetitions)
     experts = expert_rows([record for runs in main.values() for record in runs])
     if experts:
         lines += [

@@ -145,7 +145,11 @@ def probability_of_improvement(
 
 
 def plot_performance_profiles(
-    groups: dict[str, list[dict[str, Any]]], output: str | pathlib.Path, name: str = "success", seed: int = SEED
+    groups: dict[str, list[dict[str, Any]]],
+    output: str | pathlib.Path,
+    name: str = "success",
+    seed: int = SEED,
+    repetitions: int = REPETITIONS,
 ) -> pathlib.Path:
     """
     rliable's performance profile of ``name``: per threshold tau, the share of a method's runs scoring above tau,
@@ -159,7 +163,7 @@ def plot_performance_profiles(
     thresholds = np.linspace(0.0, 1.0, 201)
     with seeded_numpy(seed):
         distributions, bands = library.create_performance_profile(
-            scores, thresholds, reps=2000, confidence_interval_size=CONFIDENCE
+            scores, thresholds, reps=repetitions, confidence_interval_size=CONFIDENCE
         )
     figure_, axis = plt.subplots(figsize=(7, 4.5))
     colors = dict(zip(scores, plt.rcParams["axes.prop_cycle"].by_key()["color"] * 3, strict=False))

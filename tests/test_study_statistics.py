@@ -12,6 +12,11 @@ from study import report, statistics
 
 RECORDS = pathlib.Path(__file__).resolve().parents[1] / "docs" / "study_records"
 
+# one pytest-xdist worker for the module, so that the report (the module fixture) is written once; with fewer
+# resamples than the study's, which the report's cells are recomputed with below
+pytestmark = pytest.mark.xdist_group("study_statistics")
+REPETITIONS = 200
+
 
 def runs(*successes, attention=None):
     return [
@@ -22,12 +27,12 @@ def runs(*successes, attention=None):
 
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
-    """The report of four of the committed study's rows, written once (the bootstrap is the slow part)."""
+    """The report of four of the committed study's rows, written once (the bootstraps are the slow part)."""
     folder, docs = tmp_path_factory.mktemp("records"), tmp_path_factory.mktemp("docs")
     for row in ("RECAP_both", "HG-DAgger", "RECAP", "RECAP_AIR"):
         shutil.copytree(RECORDS / "main" / row, folder / "main" / row)
     (docs / "README.md").write_text(f"# x\n\n{report.README_START}\n{report.README_END}\n")
-    report.write_report(folder, docs, readme=docs / "README.md")
+    report.write_report(folder, docs, readme=docs / "README.md", repetitions=REPETITIONS)
     return docs
 
 
@@ -48,13 +53,14 @@ def test_one_iqm_cell_recomputed_with_rliable_matches_the_table(written):
     section = text[text.index("## Interval estimates (rliable)") :]
     row = next(line for line in section.splitlines() if line.startswith("| RECAP+both | "))
     cells = [cell.strip() for cell in row.strip("|").split("|")]
-    successes = [r["success"] for r in report.load_records(RECORDS) if r["name"] == "RECAP+both" and r["group"] == "main"]
+    rows = [r for r in report.load_records(RECORDS) if r["name"] == "RECAP+both" and r["group"] == "main"]
+    successes = [r["success"] for r in sorted(rows, key=lambda r: r["seed"])]  # the report's order: the same resamples
     assert cells[1] == str(len(successes)) and len(successes) >= 2
     np.random.seed(statistics.SEED)  # rliable 1.2 resamples with numpy's global generator
     points, intervals = library.get_interval_estimates(
         {"x": np.asarray(successes).reshape(-1, 1)},
         lambda scores: np.array([metrics.aggregate_iqm(scores)]),
-        reps=statistics.REPETITIONS,
+        reps=REPETITIONS,
     )
     expected = f"{points['x'][0]:.3f} [{intervals['x'][0, 0]:.3f}, {intervals['x'][1, 0]:.3f}]"
     assert cells[2] == expected
@@ -105,6 +111,7 @@ def test_an_unknown_figure_is_an_error():
 def test_the_report_has_the_claims_and_the_profile(written):
     text = (written / "results.md").read_text()
     assert "## Interval estimates (rliable)" in text and "| RECAP+both vs HG-DAgger | success" in text
+    assert f"({REPETITIONS:,} resamples, seed {statistics.SEED}" in text  # the resamples it was given, not the default
     assert re.search(r"images/study_performance_profile\.png", text)
     assert (written / "images" / "study_performance_profile.png").stat().st_size > 0
 
