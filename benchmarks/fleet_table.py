@@ -1,6 +1,7 @@
 """
 The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate,
-whether a waiting robot holds still or acts: ``-w act_while_waiting=true``, the request signal ``request_on``), the
+whether a waiting robot holds still or acts: ``-w act_while_waiting=true``, the request signal ``request_on``, the
+longest takeover ``-w max_takeover_steps=N``), the
 success, its paired difference from the reference group (the same seeds and evaluation episodes) with a 95%
 bootstrap interval over the seeds, the waiting steps per request, the human utilisation, the successes per 1k env
 steps and the attended steps.
@@ -8,11 +9,13 @@ steps and the attended steps.
     python benchmarks/active_requests.py --seeds 0 1 2 3 4 --interventions requests --fleet 10 1 \
         -p labeling=failure_point -p target_request_rate=0.02 --output logs/fleet.jsonl     # and 10 humans, ...
     python benchmarks/fleet_table.py logs/fleet.jsonl logs/fleet_act.jsonl --reference-humans 10 --reference-rate 0.02
+    python benchmarks/fleet_table.py logs/fleet_act.jsonl --reference-humans 1 --reference-acts   # against 1 human acting
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import pathlib
 import sys
@@ -20,25 +23,30 @@ import sys
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from study.report import paired_difference  # noqa: E402
 
-Group = tuple[int, float, bool, str]  # humans, target request rate, a waiting robot acts, request signal
+# humans, target request rate, a waiting robot acts, request signal, longest takeover
+Group = tuple[int, float, bool, str, int]
+DEFAULT_MAX_TAKEOVER = inspect.signature(InterventionWrapper).parameters["max_takeover_steps"].default
 
 
 def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
     """
-    The rows by (humans, target request rate, a waiting robot acts, request signal), each by seed.
+    The rows by (humans, target request rate, a waiting robot acts, request signal, longest takeover), each by seed.
 
     :raises SystemExit: a seed twice in one group (a rerun appended to the same file): which to keep is the user's call.
     """
     grouped: dict[Group, dict[int, dict]] = {}
     for row in rows:
-        acts = bool(row.get("wrapper_params", {}).get("act_while_waiting", False))
+        wrapper = row.get("wrapper_params", {})
+        acts = bool(wrapper.get("act_while_waiting", False))
         params = row["params"]
-        key = (int(row["fleet"][1]), float(params.get("target_request_rate", 0.02)), acts, params.get("request_on", "novelty"))
+        rate, signal = float(params.get("target_request_rate", 0.02)), params.get("request_on", "novelty")
+        key = (int(row["fleet"][1]), rate, acts, signal, int(wrapper.get("max_takeover_steps", DEFAULT_MAX_TAKEOVER)))
         seed = int(row["seed"])
         if seed in grouped.setdefault(key, {}):
-            raise SystemExit(f"seed {seed} is in the rows twice for (humans, rate, acts, signal) = {key}; keep one")
+            raise SystemExit(f"seed {seed} is in the rows twice for (humans, rate, acts, signal, takeover) = {key}; keep one")
         grouped[key][seed] = row
     return grouped
 
@@ -48,13 +56,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("rows", nargs="+", help="files of JSON lines of active_requests.py --fleet")
     parser.add_argument("--reference-humans", type=int, default=10)
     parser.add_argument("--reference-rate", type=float, default=0.02)
+    parser.add_argument("--reference-acts", action="store_true", help="the reference's waiting robots act")
+    parser.add_argument("--reference-takeover", type=int, default=DEFAULT_MAX_TAKEOVER, help="its longest takeover")
     args = parser.parse_args(argv)
     rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line.strip()]
     grouped = groups(rows)
-    reference_key = (args.reference_humans, args.reference_rate, False, "novelty")
+    reference_key = (args.reference_humans, args.reference_rate, args.reference_acts, "novelty", args.reference_takeover)
     if reference_key not in grouped:
         raise SystemExit(
-            f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots holding still, novelty requests"
+            f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots "
+            f"{'acting' if args.reference_acts else 'holding still'}, novelty requests, takeovers of at most "
+            f"{args.reference_takeover} steps"
         )
     reference = grouped[reference_key]
     robot_counts = {int(row["fleet"][0]) for row in rows}
@@ -62,21 +74,21 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"the rows mix fleets of {sorted(robot_counts)} robots; give one fleet size at a time")
     robots = robot_counts.pop()
     print(
-        f"| humans for {robots} robots | request rate | signal | a waiting robot | seeds | success | "
+        f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | seeds | success | "
         f"− {args.reference_humans} humans at {args.reference_rate:g} [95% CI] | seeds below | "
         "waiting steps per request | human utilisation | successes per 1k env steps | attended steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
-    def place(group: Group) -> tuple:  # novelty first, then by rate (highest first), holding still first, humans
-        humans, rate, acts, signal = group
-        return signal != "novelty", signal, -rate, acts, humans
+    def place(group: Group) -> tuple:  # novelty first, then by rate (highest first), holding still first, humans, takeover
+        humans, rate, acts, signal, takeover = group
+        return signal != "novelty", signal, -rate, acts, humans, -takeover
 
-    for (humans, rate, acts, signal), by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
+    for (humans, rate, acts, signal, takeover), by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
         seeds = sorted(by_seed)
         runs = [by_seed[seed] for seed in seeds]
         paired = sorted(set(seeds) & set(reference))
-        if (humans, rate, acts, signal) == reference_key:
+        if (humans, rate, acts, signal, takeover) == reference_key:
             difference, below = "—", "—"
         else:
             differences = [by_seed[seed]["success"] - reference[seed]["success"] for seed in paired]
@@ -88,7 +100,8 @@ def main(argv: list[str] | None = None) -> None:
             return float(np.mean([run[key] for run in runs]))
 
         print(
-            f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {', '.join(map(str, seeds))} | "
+            f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {takeover} | "
+            f"{', '.join(map(str, seeds))} | "
             f"{mean_of('success'):.2f} ± {np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
             f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "
             f"{mean_of('fleet_successes_per_1k_steps'):.1f} | {mean_of('attention_steps'):,.0f} |"

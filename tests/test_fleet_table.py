@@ -1,0 +1,66 @@
+"""benchmarks/fleet_table.py: the fleet rows grouped by their settings, each against a reference on the same seeds."""
+
+import json
+import pathlib
+import sys
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+from fleet_table import DEFAULT_MAX_TAKEOVER, groups, main  # noqa: E402
+
+
+def row(seed, humans, success, **wrapper):
+    return {
+        "seed": seed,
+        "fleet": [10, humans],
+        "params": {"labeling": "failure_point"},
+        "wrapper_params": wrapper,
+        "success": success,
+        "attention_steps": 100,
+        "fleet_waiting_steps_per_request": 1.0,
+        "fleet_human_utilisation": 0.5,
+        "fleet_successes_per_1k_steps": 10.0,
+    }
+
+
+@pytest.fixture
+def rows(tmp_path):
+    rows = [row(seed, 10, 0.9) for seed in (0, 1, 2)]
+    rows += [row(seed, 1, 0.8, act_while_waiting=True) for seed in (0, 1, 2)]
+    rows += [row(seed, 1, 0.85, act_while_waiting=True, max_takeover_steps=10) for seed in (0, 1, 2)]
+    path = tmp_path / "rows.jsonl"
+    path.write_text("".join(json.dumps(entry) + "\n" for entry in rows))
+    return rows, path
+
+
+def test_the_longest_takeover_makes_its_own_group(rows):
+    grouped = groups(rows[0])
+    assert set(grouped) == {
+        (10, 0.02, False, "novelty", DEFAULT_MAX_TAKEOVER),
+        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER),
+        (1, 0.02, True, "novelty", 10),
+    }
+    assert all(sorted(by_seed) == [0, 1, 2] for by_seed in grouped.values())
+
+
+@pytest.mark.parametrize(
+    "arguments, expected",
+    [
+        ([], {f"1 | 0.02 | novelty | acts | {DEFAULT_MAX_TAKEOVER}": "-0.10", "1 | 0.02 | novelty | acts | 10": "-0.05"}),
+        (["--reference-humans", "1", "--reference-acts"], {"10 | 0.02 | novelty | holds": "+0.10", "acts | 10": "+0.05"}),
+    ],
+)
+def test_each_group_is_paired_with_the_reference_it_is_given(rows, capsys, arguments, expected):
+    main([str(rows[1]), *arguments])
+    lines = capsys.readouterr().out.splitlines()[2:]
+    assert len(lines) == 3
+    for start, difference in expected.items():
+        line = next(line for line in lines if start in line)
+        assert f"| {difference} [" in line, line
+    assert sum("| — |" in line for line in lines) == 1  # the reference itself
+
+
+def test_a_missing_reference_is_named(rows):
+    with pytest.raises(SystemExit, match=f"no rows of 2 humans .* takeovers of at most {DEFAULT_MAX_TAKEOVER} steps"):
+        main([str(rows[1]), "--reference-humans", "2"])
