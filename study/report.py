@@ -618,8 +618,9 @@ def interval_lines(
         ]
     profiled = {name: main[name] for name in PROFILED if name in main}
     try:
-        output = images / "study_performance_profile.png"
-        output = statistics.plot_performance_profiles(profiled, output, repetitions=repetitions)
+        output = statistics.plot_performance_profiles(
+            profiled, images / "study_performance_profile.png", repetitions=repetitions
+        )
         plots_written["profile"] = output.name
     except ValueError:  # no method with two seeds (a --quick study)
         pass
