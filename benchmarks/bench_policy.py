@@ -63,7 +63,7 @@ def main() -> None:
         rows[name] = {
             "variant": name,
             "predict_us": predict_seconds(model, observation, args.calls) * 1e6,
-            "collection_fps": collection_fps(model, args.collection_steps),
+            "collection_fps": collection_fps(model, args.collection_steps)[0],
         }
     gaussian = rows["MlpPolicy"]
     for row in rows.values():
