@@ -55,15 +55,9 @@ def time_feature(buffer: EpisodeBuffer, max_episode_steps: int) -> np.ndarray:
 
 
 def scores(critics: ValueEnsemble, inputs: np.ndarray) -> dict[str, np.ndarray]:
-    """
-    The risk (the members' mean failure-bin probability) and the novelty (the variance of their values), from one
-    forward of the ensemble (as ``failure_probability`` and ``values`` compute them, each with a forward of its own).
-    """
-    with th.no_grad():
-        probabilities = th.softmax(critics(th.as_tensor(inputs, dtype=th.float32, device=critics.device)), dim=-1)
-        members = (probabilities @ critics.bin_values).cpu().numpy()
-        risk = probabilities[..., 0].mean(dim=0).cpu().numpy()
-    return {"risk": risk, "novelty": members.var(axis=0)}
+    """The risk (the members' mean failure-bin probability) and the novelty (the variance of their values)."""
+    _, novelty, _, risk = critics.values_and_risk(inputs)
+    return {"risk": risk, "novelty": novelty}
 
 
 def fitted_scores(

@@ -77,8 +77,7 @@ def main(argv: list[str] | None = None) -> None:
                 np.random.default_rng(args.seed),
                 episodes=buffer.episode_index()[~held_out_steps],
             )
-            _, novelty, _ = ensemble.values(test.observations)
-            risk = ensemble.failure_probability(test.observations)
+            _, novelty, _, risk = ensemble.values_and_risk(test.observations)
             row = {"run": run, "variant": name}
             for event, (judged, happens) in judged_events.items():
                 row[f"novelty | {event}"] = auroc(novelty[judged], happens[judged])

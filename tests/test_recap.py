@@ -759,8 +759,13 @@ def test_relabel_steps_caps_the_labelled_steps(labeling, monkeypatch):
     buffer = model.episode_buffer
     assert buffer.n_steps > 2 * model.relabel_steps
     seen = []
-    values = model.critics.values
-    monkeypatch.setattr(model.critics, "values", lambda observations: seen.append(len(observations)) or values(observations))
+    forward = model.critics.values_and_risk  # values() and failure_probability() read it
+
+    def counted(observations, *args):
+        seen.append(len(observations))
+        return forward(observations, *args)
+
+    monkeypatch.setattr(model.critics, "values_and_risk", counted)
     figures = model.train()
     chosen = model.last_relabelled
     newest = np.flatnonzero(buffer.iterations == buffer.iterations.max())

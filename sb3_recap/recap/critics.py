@@ -135,8 +135,8 @@ class ValueEnsemble(nn.Module):
         :return: ``(novelty, risk, value)``, each shape (n,).
         """
         if not isinstance(self.activation, nn.ReLU) or self.prior_scale > 0:
-            mean, variance, _ = self.values(observations)
-            return variance, self.failure_probability(observations), mean
+            mean, variance, _, risk = self.values_and_risk(observations)
+            return variance, risk, mean
         if self._numpy_weights is None:
             self._numpy_weights = self._numpy_layers()
         (first_weight, first_bias), *layers = self._numpy_weights
@@ -182,10 +182,7 @@ class ValueEnsemble(nn.Module):
         :param batch_size: largest batch evaluated at once.
         :return: shape (n,).
         """
-        observations = self._as_tensor(observations)
-        with th.no_grad():
-            chunks = [th.softmax(self.forward(chunk), dim=-1)[..., 0].mean(dim=0) for chunk in observations.split(batch_size)]
-        return (th.cat(chunks) if chunks else th.zeros(0, device=self.device)).cpu().numpy()
+        return self.values_and_risk(observations, batch_size)[3]
 
     def bootstrap_weights(self, groups: np.ndarray) -> np.ndarray:
         """
@@ -241,7 +238,6 @@ class ValueEnsemble(nn.Module):
             )
         return observations
 
-    @th.no_grad()
     def values(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> tuple[np.ndarray, ...]:
         """
         Normalised values of observations, without gradients.
@@ -251,10 +247,25 @@ class ValueEnsemble(nn.Module):
         :return: ``(mean, variance, per_member)``: mean and variance over members (population variance,
             ``u(s) = Var_i V_i(s)``), each shape (n,), and the members' values of shape (M, n).
         """
+        return self.values_and_risk(observations, batch_size)[:3]
+
+    @th.no_grad()
+    def values_and_risk(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> tuple[np.ndarray, ...]:
+        """
+        :meth:`values` and :meth:`failure_probability` from one forward of the ensemble.
+
+        :return: ``(mean, variance, per_member, risk)``.
+        """
         observations = self._as_tensor(observations)
-        chunks = [self.member_values(chunk) for chunk in th.split(observations, batch_size)]
-        members = (th.cat(chunks, dim=1) if chunks else th.zeros(self.n_critics, 0, device=self.device)).cpu().numpy()
-        return members.mean(axis=0), members.var(axis=0), members
+        members, risks = [], []
+        for chunk in th.split(observations, batch_size):
+            probabilities = th.softmax(self.forward(chunk), dim=-1)
+            members.append(probabilities @ self.bin_values)
+            risks.append(probabilities[..., 0].mean(dim=0))
+        if not members:
+            members, risks = [th.zeros(self.n_critics, 0, device=self.device)], [th.zeros(0, device=self.device)]
+        members, risk = th.cat(members, dim=1).cpu().numpy(), th.cat(risks).cpu().numpy()
+        return members.mean(axis=0), members.var(axis=0), members, risk
 
     def fit(
         self,

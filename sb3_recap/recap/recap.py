@@ -584,8 +584,8 @@ class RECAP(EpisodicAlgorithm):
         value_loss = self._fit_critics(critic_gradient_steps)
         self._progress_history = None  # the refitted value's steps are not the old one's
         relabelled, buffer = self._relabel_set()
-        values, uncertainties, _ = self.critics.values(buffer.observations)
-        risks = self.critics.failure_probability(buffer.observations) if self._scores_requests() else None
+        values, uncertainties, _, risks = self.critics.values_and_risk(buffer.observations)
+        risks = risks if self._scores_requests() else None
         self._calibrate_request_rate(buffer, uncertainties, risks, values)
         _, labels, threshold = self.compute_labels(values, self.value_targets(buffer), buffer)
         if self.iteration == 0:
@@ -693,16 +693,17 @@ class RECAP(EpisodicAlgorithm):
         return used and own == "auto"
 
     def _calibrate_false_negative_rate(self) -> None:
+        if not (self._calibrates("novelty") or self._calibrates("risk")):
+            return
         buffer = self.episode_buffer
         recent = self._recent_robot_steps()
         fails_soon = metrics.fails_within(buffer, self.failure_horizon)[recent]
         target = self.target_false_negative_rate
+        _, uncertainties, _, risks = self.critics.values_and_risk(buffer.observations[recent])  # one forward for both
         if self._calibrates("novelty"):
-            _, uncertainties, _ = self.critics.values(buffer.observations[recent])
             theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, target)
             self.uncertainty_threshold = theta if np.isfinite(theta) else self.uncertainty_threshold
         if self._calibrates("risk"):
-            risks = self.critics.failure_probability(buffer.observations[recent])
             theta = calibration.threshold_for_false_negative_rate(risks, fails_soon, target)
             self.failure_risk_threshold = theta if np.isfinite(theta) else self.failure_risk_threshold
 
