@@ -7,6 +7,7 @@ policy is evaluated (100 seeded episodes, deterministic, no human). Human effort
     python benchmarks/active_requests.py --seeds 0 1 2 --timesteps 20000 --interventions passive requests
     python benchmarks/active_requests.py --seeds 0 --timesteps 20000 --interventions requests --fleet 10 1
     python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -w act_while_waiting=true
+    python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -f allow_withdrawal=true
 """
 
 import argparse
@@ -38,6 +39,7 @@ def main() -> None:
     parser.add_argument(
         "-w", "--wrapper-param", action="append", default=[], help="InterventionWrapper keyword as key=value (YAML value)"
     )
+    parser.add_argument("-f", "--fleet-param", action="append", default=[], help="Fleet keyword as key=value (YAML value)")
     parser.add_argument("--output", help="append one JSON line per run to this file")
     threads_help = "1, as the study's runs: side by side on 2 cores, a fleet run took 60 s with 1 thread, 557 s with 2"
     parser.add_argument("--torch-threads", type=int, default=1, help=threads_help)
@@ -45,6 +47,9 @@ def main() -> None:
     th.set_num_threads(args.torch_threads)
     params = key_values(args.param, "-p")
     wrapper_params = key_values(args.wrapper_param, "-w")
+    fleet_params = key_values(args.fleet_param, "-f")
+    if fleet_params and not args.fleet:
+        raise SystemExit("-f sets a Fleet's keywords: it needs --fleet ROBOTS HUMANS")
     if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes
         params["intervention_kwargs"] = {**params.get("intervention_kwargs", {}), **wrapper_params}
 
@@ -62,7 +67,7 @@ def main() -> None:
                     wrapper_class=InterventionWrapper,
                     wrapper_kwargs={"expert": expert, "trigger": intervention, **wrapper_params},
                 )
-                env = fleet = Fleet(venv, humans) if intervention == "requests" else venv
+                env = fleet = Fleet(venv, humans, **fleet_params) if intervention == "requests" else venv
             model = RECAP("MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **params)
             model.learn(args.timesteps)
             buffer = model.episode_buffer
@@ -74,6 +79,7 @@ def main() -> None:
                 "params": params,
                 "wrapper_params": wrapper_params,
                 "fleet": args.fleet,
+                **({"fleet_params": fleet_params} if fleet_params else {}),  # the rows before the flag have none
                 "env_steps": model.num_timesteps,
                 "success": evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed),
                 "rollout_success": float(np.mean(buffer.successes[buffer.iterations > 0])),

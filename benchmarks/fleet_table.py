@@ -1,8 +1,8 @@
 """
 The fleet table from ``active_requests.py --fleet ROBOTS HUMANS --output FILE`` rows: per (humans, request rate,
 whether a waiting robot holds still or acts: ``-w act_while_waiting=true``, the request signal ``request_on``, the
-longest takeover ``-w max_takeover_steps=N``), the
-success, its paired difference from the reference group (the same seeds and evaluation episodes) with a 95%
+longest takeover ``-w max_takeover_steps=N``, the queue: ``-f update_priorities=true``, ``-f allow_withdrawal=true``),
+the success, its paired difference from the reference group (the same seeds and evaluation episodes) with a 95%
 bootstrap interval over the seeds, the waiting steps per request, the human utilisation, the successes per 1k env
 steps and the attended steps.
 
@@ -26,14 +26,23 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the stud
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from study.report import paired_difference  # noqa: E402
 
-# humans, target request rate, a waiting robot acts, request signal, longest takeover
-Group = tuple[int, float, bool, str, int]
+# humans, target request rate, a waiting robot acts, request signal, longest takeover, queue
+Group = tuple[int, float, bool, str, int, str]
 DEFAULT_MAX_TAKEOVER = inspect.signature(InterventionWrapper).parameters["max_takeover_steps"].default
+FIXED_QUEUE = "fixed"
+
+
+def queue_name(fleet_params: dict) -> str:
+    """How the fleet's queue treats a waiting request: ``fixed`` (the Fleet's default), or what its keywords change."""
+    keywords = (("update_priorities", "re-ranked"), ("allow_withdrawal", "withdrawn"))
+    changes = [name for key, name in keywords if fleet_params.get(key)]
+    return ", ".join(changes) or FIXED_QUEUE
 
 
 def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
     """
-    The rows by (humans, target request rate, a waiting robot acts, request signal, longest takeover), each by seed.
+    The rows by (humans, target request rate, a waiting robot acts, request signal, longest takeover, queue), each
+    by seed.
 
     :raises SystemExit: a seed twice in one group (a rerun appended to the same file): which to keep is the user's call.
     """
@@ -43,10 +52,12 @@ def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
         acts = bool(wrapper.get("act_while_waiting", False))
         params = row["params"]
         rate, signal = float(params.get("target_request_rate", 0.02)), params.get("request_on", "novelty")
-        key = (int(row["fleet"][1]), rate, acts, signal, int(wrapper.get("max_takeover_steps", DEFAULT_MAX_TAKEOVER)))
+        takeover = int(wrapper.get("max_takeover_steps", DEFAULT_MAX_TAKEOVER))
+        key = (int(row["fleet"][1]), rate, acts, signal, takeover, queue_name(row.get("fleet_params", {})))
         seed = int(row["seed"])
         if seed in grouped.setdefault(key, {}):
-            raise SystemExit(f"seed {seed} is in the rows twice for (humans, rate, acts, signal, takeover) = {key}; keep one")
+            names = "(humans, rate, acts, signal, takeover, queue)"
+            raise SystemExit(f"seed {seed} is in the rows twice for {names} = {key}; keep one")
         grouped[key][seed] = row
     return grouped
 
@@ -58,15 +69,23 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reference-rate", type=float, default=0.02)
     parser.add_argument("--reference-acts", action="store_true", help="the reference's waiting robots act")
     parser.add_argument("--reference-takeover", type=int, default=DEFAULT_MAX_TAKEOVER, help="its longest takeover")
+    parser.add_argument("--reference-queue", default=FIXED_QUEUE, help="its queue, as the table names it")
     args = parser.parse_args(argv)
     rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line.strip()]
     grouped = groups(rows)
-    reference_key = (args.reference_humans, args.reference_rate, args.reference_acts, "novelty", args.reference_takeover)
+    reference_key = (
+        args.reference_humans,
+        args.reference_rate,
+        args.reference_acts,
+        "novelty",
+        args.reference_takeover,
+        args.reference_queue,
+    )
     if reference_key not in grouped:
         raise SystemExit(
             f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots "
             f"{'acting' if args.reference_acts else 'holding still'}, novelty requests, takeovers of at most "
-            f"{args.reference_takeover} steps"
+            f"{args.reference_takeover} steps, a {args.reference_queue} queue"
         )
     reference = grouped[reference_key]
     robot_counts = {int(row["fleet"][0]) for row in rows}
@@ -74,21 +93,22 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"the rows mix fleets of {sorted(robot_counts)} robots; give one fleet size at a time")
     robots = robot_counts.pop()
     print(
-        f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | seeds | success | "
+        f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | queue | seeds | "
+        "success | "
         f"− {args.reference_humans} humans at {args.reference_rate:g} [95% CI] | seeds below | "
         "waiting steps per request | human utilisation | successes per 1k env steps | attended steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
-    def place(group: Group) -> tuple:  # novelty first, then by rate (highest first), holding still first, humans, takeover
-        humans, rate, acts, signal, takeover = group
-        return signal != "novelty", signal, -rate, acts, humans, -takeover
+    def place(group: Group) -> tuple:  # novelty first, by rate (highest first), holding still first, humans, takeover, queue
+        humans, rate, acts, signal, takeover, queue = group
+        return signal != "novelty", signal, -rate, acts, humans, -takeover, queue != FIXED_QUEUE, queue
 
-    for (humans, rate, acts, signal, takeover), by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
+    for (humans, rate, acts, signal, takeover, queue), by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
         seeds = sorted(by_seed)
         runs = [by_seed[seed] for seed in seeds]
         paired = sorted(set(seeds) & set(reference))
-        if (humans, rate, acts, signal, takeover) == reference_key:
+        if (humans, rate, acts, signal, takeover, queue) == reference_key:
             difference, below = "—", "—"
         else:
             differences = [by_seed[seed]["success"] - reference[seed]["success"] for seed in paired]
@@ -100,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
             return float(np.mean([run[key] for run in runs]))
 
         print(
-            f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {takeover} | "
+            f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {takeover} | {queue} | "
             f"{', '.join(map(str, seeds))} | "
             f"{mean_of('success'):.2f} ± {np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
             f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "

@@ -188,3 +188,74 @@ def test_recap_does_not_ask_again_while_its_request_waits():
     model.learn(800)
     assert fleet.statistics()["waiting_steps"] > 0 and fleet.statistics()["requests"] > 0
     assert fleet.asked_while_waiting == 0
+
+
+@pytest.mark.parametrize(
+    "fleet_kwargs, served_next, withdrawn",
+    [
+        ({}, [1, 2], 0),  # the priorities of the requests stand; an update changes nothing
+        ({"update_priorities": True}, [2, 1], 0),  # robot 2's latest priority is now the highest
+        ({"allow_withdrawal": True}, [2], 1),  # robot 1 no longer needs the human
+        ({"update_priorities": True, "allow_withdrawal": True}, [2], 1),
+    ],
+)
+def test_waiting_requests_are_re_ranked_or_withdrawn_only_when_asked(fleet_kwargs, served_next, withdrawn):
+    fleet = Fleet(robots(3, act_while_waiting=True), n_humans=1, **fleet_kwargs)
+    fleet.reset()
+    for robot, priority in enumerate([0.9, 0.5, 0.2]):  # robot 0 gets the human; 1 waits before 2
+        fleet.env_method("request_help", "why", priority=priority, indices=[robot])
+    assert fleet.waiting_robots == [1, 2]
+    changed = [
+        fleet.env_method("update_request", 0.4, still_needed=False, indices=[1])[0],
+        fleet.env_method("update_request", 3.0, still_needed=True, indices=[2])[0],
+        fleet.env_method("update_request", 5.0, still_needed=True, indices=[0])[0],  # served, not waiting: ignored
+    ]
+    assert fleet.waiting_robots == served_next
+    assert fleet.statistics()["withdrawn_requests"] == withdrawn
+    assert changed[2] is False and any(changed) is bool(fleet_kwargs)
+    modes = fleet.get_attr("mode")
+    assert modes[1] == ("robot" if withdrawn else "waiting")  # a withdrawn robot is in control again, and may ask anew
+    if withdrawn:
+        assert fleet.env_method("request_help", "again", priority=2.0, indices=[1]) == [True]
+        assert fleet.waiting_robots == [2, 1] if "update_priorities" in fleet_kwargs else [1, 2]
+
+
+def test_an_update_needs_a_finite_priority():
+    fleet = Fleet(robots(2), n_humans=1, update_priorities=True)
+    fleet.reset()
+    with pytest.raises(ValueError, match="robot 1's updated priority must be finite, got nan"):
+        fleet.env_method("update_request", float("nan"), indices=[1])
+
+
+def test_the_wrapper_withdraws_only_a_waiting_request():
+    env = InterventionWrapper(gym.make("RecapReach-v0"), expert=ReachExpert(), trigger="requests", response_delay=1)
+    env.reset(seed=0)
+    assert env.withdraw_request() is False  # nothing asked
+    env.request_help("why", defer=True)
+    assert env.mode == "waiting" and env.withdraw_request() is True and env.mode == "robot"
+    env.request_help("why", defer=True)
+    env.grant_human()
+    assert env.withdraw_request() is False and env.mode == "paused"  # the human is on the way: it comes
+
+
+@pytest.mark.parametrize("allow_withdrawal", [False, True])
+def test_recap_tells_the_fleet_how_its_waiting_robots_stand(allow_withdrawal):
+    """RECAP sends every waiting robot's latest ratio to theta each step; with withdrawal, those below theta leave."""
+
+    class RecordingFleet(Fleet):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.updates = []
+
+        def update_request(self, robot, priority, still_needed=True):
+            self.updates.append((robot, robot in self.waiting_robots, priority, still_needed))
+            return super().update_request(robot, priority, still_needed)
+
+    fleet = RecordingFleet(robots(4, act_while_waiting=True), n_humans=1, allow_withdrawal=allow_withdrawal)
+    model = small_recap(fleet, target_request_rate=0.2)
+    model.learn(1200)
+    # a robot hears while its last info said it waits; one granted at the end of that step is ignored (tested above)
+    assert fleet.updates and any(waiting for _, waiting, _, _ in fleet.updates)
+    assert all((priority > 1) is needed for _, _, priority, needed in fleet.updates)  # novelty alone: ratio > 1 is above
+    assert any(not needed for *_, needed in fleet.updates)  # some fall back below theta while they wait
+    assert (fleet.statistics()["withdrawn_requests"] > 0) is allow_withdrawal

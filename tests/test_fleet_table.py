@@ -7,15 +7,16 @@ import sys
 import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from fleet_table import DEFAULT_MAX_TAKEOVER, groups, main  # noqa: E402
+from fleet_table import DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, groups, main  # noqa: E402
 
 
-def row(seed, humans, success, **wrapper):
+def row(seed, humans, success, fleet_params=None, **wrapper):
     return {
         "seed": seed,
         "fleet": [10, humans],
         "params": {"labeling": "failure_point"},
         "wrapper_params": wrapper,
+        **({"fleet_params": fleet_params} if fleet_params is not None else {}),
         "success": success,
         "attention_steps": 100,
         "fleet_waiting_steps_per_request": 1.0,
@@ -29,32 +30,51 @@ def rows(tmp_path):
     rows = [row(seed, 10, 0.9) for seed in (0, 1, 2)]
     rows += [row(seed, 1, 0.8, act_while_waiting=True) for seed in (0, 1, 2)]
     rows += [row(seed, 1, 0.85, act_while_waiting=True, max_takeover_steps=10) for seed in (0, 1, 2)]
+    withdrawing = {"update_priorities": True, "allow_withdrawal": True}
+    rows += [row(seed, 1, 0.95, withdrawing, act_while_waiting=True) for seed in (0, 1, 2)]
+    rows += [row(seed, 1, 0.75, {"update_priorities": False}, act_while_waiting=True) for seed in (3, 4)]  # fixed, too
     path = tmp_path / "rows.jsonl"
     path.write_text("".join(json.dumps(entry) + "\n" for entry in rows))
     return rows, path
 
 
-def test_the_longest_takeover_makes_its_own_group(rows):
+def test_the_longest_takeover_and_the_queue_make_their_own_groups(rows):
     grouped = groups(rows[0])
     assert set(grouped) == {
-        (10, 0.02, False, "novelty", DEFAULT_MAX_TAKEOVER),
-        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER),
-        (1, 0.02, True, "novelty", 10),
+        (10, 0.02, False, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE),
+        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE),
+        (1, 0.02, True, "novelty", 10, FIXED_QUEUE),
+        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, "re-ranked, withdrawn"),
     }
-    assert all(sorted(by_seed) == [0, 1, 2] for by_seed in grouped.values())
+    # a Fleet keyword left at its default is the default queue: its rows join the ones without the keyword
+    assert sorted(grouped[(1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE)]) == [0, 1, 2, 3, 4]
 
 
 @pytest.mark.parametrize(
     "arguments, expected",
     [
-        ([], {f"1 | 0.02 | novelty | acts | {DEFAULT_MAX_TAKEOVER}": "-0.10", "1 | 0.02 | novelty | acts | 10": "-0.05"}),
-        (["--reference-humans", "1", "--reference-acts"], {"10 | 0.02 | novelty | holds": "+0.10", "acts | 10": "+0.05"}),
+        (
+            [],
+            {
+                f"1 | 0.02 | novelty | acts | {DEFAULT_MAX_TAKEOVER} | fixed": "-0.10",
+                "1 | 0.02 | novelty | acts | 10": "-0.05",
+                "re-ranked, withdrawn": "+0.05",
+            },
+        ),
+        (
+            ["--reference-humans", "1", "--reference-acts"],
+            {"10 | 0.02 | novelty | holds": "+0.10", "acts | 10": "+0.05", "re-ranked, withdrawn": "+0.15"},
+        ),
+        (
+            ["--reference-humans", "1", "--reference-acts", "--reference-queue", "re-ranked, withdrawn"],
+            {"10 | 0.02 | novelty | holds": "-0.05", f"acts | {DEFAULT_MAX_TAKEOVER} | fixed": "-0.15"},
+        ),
     ],
 )
 def test_each_group_is_paired_with_the_reference_it_is_given(rows, capsys, arguments, expected):
     main([str(rows[1]), *arguments])
     lines = capsys.readouterr().out.splitlines()[2:]
-    assert len(lines) == 3
+    assert len(lines) == 4
     for start, difference in expected.items():
         line = next(line for line in lines if start in line)
         assert f"| {difference} [" in line, line

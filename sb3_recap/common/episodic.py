@@ -225,6 +225,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.episode_buffer: EpisodeBuffer | None = None
         self._in_progress: list[dict[str, Any]] = []
         self._human_busy = np.zeros(0, dtype=bool)
+        self._waiting_for_human = np.zeros(0, dtype=bool)  # in a Fleet's queue, no human granted yet
         # the last train()'s labels and values, for inspection: of the steps of episode_buffer.subset(last_relabelled)
         self.last_labels: np.ndarray | None = None
         self.last_values: np.ndarray | None = None
@@ -338,6 +339,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             "last_values",
             "last_relabelled",
             "_human_busy",
+            "_waiting_for_human",
             "_chunk_state",
         ]
 
@@ -495,6 +497,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._in_progress = [self._new_episode_record() for _ in range(env.num_envs)]
         if len(self._human_busy) != env.num_envs:
             self._human_busy = np.zeros(env.num_envs, dtype=bool)
+            self._waiting_for_human = np.zeros(env.num_envs, dtype=bool)
         self.policy.set_training_mode(False)
         # the policy changed since the last rollout: the plans it queued then are dropped
         self._chunk_state = chunking.empty_chunk_state(env.num_envs, self.action_chunk, int(self.action_space.shape[0]))
@@ -548,6 +551,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 # a robot waiting in a fleet's queue has asked already, whether it holds still or acts meanwhile
                 busy = bool(info.get("paused", False) or info.get("intervention", False) or info.get("waiting_for_human"))
                 self._human_busy[index] = busy and not info.get("human_released", False) and not dones[index]
+                self._waiting_for_human[index] = bool(info.get("waiting_for_human", False)) and not dones[index]
                 record["distances"].append(info.get("distance", np.nan))
                 if dones[index] and info.get("lost_episode", False):
                     # its robot's actor died (RayVecEnv): the episode was cut short by the fault, not by the task

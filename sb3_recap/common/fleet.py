@@ -5,10 +5,11 @@ from __future__ import annotations
 import heapq
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-from sb3_recap.common.utils import check_int, episode_success
+from sb3_recap.common.utils import check_bool, check_int, episode_success
 from sb3_recap.common.wrappers import InterventionWrapper
 
 
@@ -22,21 +23,33 @@ class Fleet(VecEnvWrapper):
     robot until that robot's takeover ends (or its episode does).
     Works with DummyVecEnv and SubprocVecEnv: everything goes through ``env_method``.
 
+    A waiting robot's asker may send its latest priority every step (``env_method("update_request", priority=p,
+    still_needed=b, indices=[i])``, as RECAP does in a fleet). By default the queue keeps the priority of the request
+    and never withdraws one; ``update_priorities`` ranks the waiting robots by their latest priority instead, and
+    ``allow_withdrawal`` takes back a request whose robot says it no longer needs the human (its signal fell back
+    below theta), so the human goes where the need is now.
+
     ``info`` gains ``waiting_for_human``. :meth:`statistics` reports robots per human, waiting steps, the human
-    utilisation, and throughput (successes per 1,000 env steps).
+    utilisation, the withdrawn requests, and throughput (successes per 1,000 env steps).
 
     :param venv: the robots.
     :param n_humans: number of humans, >= 1.
+    :param update_priorities: rank the waiting robots by the priority they last sent, not the one they asked with.
+    :param allow_withdrawal: withdraw a waiting request when its robot's update says it is no longer needed.
     """
 
-    def __init__(self, venv: VecEnv, n_humans: int):
+    def __init__(self, venv: VecEnv, n_humans: int, update_priorities: bool = False, allow_withdrawal: bool = False):
         super().__init__(venv)
         check_int("n_humans", n_humans)
+        check_bool("update_priorities", update_priorities)
+        check_bool("allow_withdrawal", allow_withdrawal)
         if not all(venv.env_is_wrapped(InterventionWrapper)):
             raise ValueError("every robot of a Fleet must be wrapped in InterventionWrapper(trigger='requests')")
         if any(trigger != "requests" for trigger in venv.get_attr("trigger")):
             raise ValueError("a Fleet's robots ask for help: their InterventionWrapper needs trigger='requests'")
         self.n_humans = int(n_humans)
+        self.update_priorities = bool(update_priorities)
+        self.allow_withdrawal = bool(allow_withdrawal)
         self._queue: list[tuple[float, int, int]] = []  # (-priority, arrival, robot)
         self._arrivals = 0
         self._served: set[int] = set()
@@ -44,6 +57,7 @@ class Fleet(VecEnvWrapper):
         self.waiting_steps = 0
         self.busy_human_steps = 0
         self.requests = 0
+        self.withdrawn = 0
         self.successes = 0
         self.episodes = 0
 
@@ -57,6 +71,8 @@ class Fleet(VecEnvWrapper):
         return [robot for _, _, robot in sorted(self._queue)]
 
     def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        if method_name == "update_request":
+            return [self.update_request(robot, *method_args, **method_kwargs) for robot in self._get_indices(indices)]
         if method_name != "request_help":
             return self.venv.env_method(method_name, *method_args, indices=indices, **method_kwargs)
         robots = self._get_indices(indices)
@@ -70,6 +86,34 @@ class Fleet(VecEnvWrapper):
                 self.requests += 1
         self._assign_humans()
         return accepted
+
+    def update_request(self, robot: int, priority: float, still_needed: bool = True) -> bool:
+        """
+        A waiting robot's latest view of its request. Without ``update_priorities`` and ``allow_withdrawal`` it is
+        ignored; a robot that is not waiting is ignored too.
+
+        :param robot: the robot's index.
+        :param priority: its latest priority (RECAP: the signal's ratio to its theta).
+        :param still_needed: False when the robot no longer needs the human (its signal is below theta).
+        :return: whether the queue changed.
+        """
+        if not np.isfinite(priority):
+            raise ValueError(f"robot {robot}'s updated priority must be finite, got {priority}")
+        position = next((at for at, entry in enumerate(self._queue) if entry[2] == robot), None)
+        if position is None:
+            return False
+        if self.allow_withdrawal and not still_needed:
+            self._queue.pop(position)
+            heapq.heapify(self._queue)
+            self.venv.env_method("withdraw_request", indices=[robot])
+            self.withdrawn += 1
+            return True
+        if self.update_priorities:
+            _, arrival, _ = self._queue[position]
+            self._queue[position] = (-float(priority), arrival, robot)
+            heapq.heapify(self._queue)
+            return True
+        return False
 
     def _assign_humans(self) -> None:
         while self.free_humans > 0 and self._queue:
@@ -107,6 +151,7 @@ class Fleet(VecEnvWrapper):
         return {
             "robots_per_human": self.num_envs / self.n_humans,
             "requests": self.requests,
+            "withdrawn_requests": self.withdrawn,
             "waiting_steps": self.waiting_steps,
             "waiting_steps_per_request": self.waiting_steps / self.requests if self.requests else 0.0,
             "human_utilisation": self.busy_human_steps / (self.n_humans * max(self.steps // self.num_envs, 1)),

@@ -228,6 +228,18 @@ class InterventionWrapper(gym.Wrapper):
         self._pending_note = reason or "help requested"
         return True
 
+    def withdraw_request(self) -> bool:
+        """
+        Take back a request still waiting for a human (a fleet's robot whose signal fell back below its theta): the
+        robot is in control again and may ask anew. Ignored once a human has been granted.
+
+        :return: whether a waiting request was withdrawn.
+        """
+        if self.mode != WAITING:
+            return False
+        self._set_mode(ROBOT)
+        return True
+
     def grant_human(self) -> None:
         """A human becomes free for a waiting robot: the response delay starts."""
         if self.mode == WAITING:

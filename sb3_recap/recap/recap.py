@@ -430,8 +430,10 @@ class RECAP(EpisodicAlgorithm):
         """
         Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
         names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
-        fleet serves the robot most beyond its threshold first. In a dry run the request is only noted and the robot
-        goes on acting, so it may be noted again on later steps.
+        fleet serves the robot most beyond its threshold first. A robot waiting in a fleet's queue sends its ratio
+        every step, and whether a signal is still above its theta (``update_request``): the :class:`Fleet` may re-rank
+        or withdraw its request. In a dry run the request is only noted and the robot goes on acting, so it may be
+        noted again on later steps.
         """
         fired = []
         if self.request_on in ("novelty", "either"):
@@ -444,6 +446,12 @@ class RECAP(EpisodicAlgorithm):
         above_any = fired[0][1] > fired[0][2]
         for _, score, theta in fired[1:]:
             above_any |= score > theta
+        if not self.dry_run_requests and self._waiting_for_human.any():
+            # a fleet's waiting robots tell it how they stand now; the Fleet decides whether to re-rank or withdraw
+            for index in np.flatnonzero(self._waiting_for_human):
+                ratio = max(score[index] / max(theta, 1e-12) for _, score, theta in fired)
+                if np.isfinite(ratio):  # progress has no window while the robot waits: it keeps its request as it is
+                    env.env_method("update_request", float(ratio), still_needed=bool(above_any[index]), indices=[int(index)])
         for index in np.flatnonzero(above_any):  # a vector test first: most steps ask nobody
             if self._human_busy[index]:
                 continue
