@@ -54,6 +54,7 @@ from study.spec import (
     Run,
     Settings,
 )
+from study.statistics import REPETITIONS
 
 CONFIG_FOLDER = ROOT / "zoo_configs"
 ENV_ID = "RecapReach-v0"
@@ -358,9 +359,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--report-only", action="store_true", help="only rewrite the report from finished runs")
     parser.add_argument("--readme", help="refresh this README's headline block (default: README.md, not with --quick)")
     parser.add_argument("--no-readme", action="store_true", help="leave the README alone (a partial study elsewhere)")
+    parser.add_argument(
+        "--repetitions",
+        type=int,
+        default=REPETITIONS,
+        help=f"resamples of each rliable bootstrap in the report (default {REPETITIONS:,}; fewer: quicker and coarser)",
+    )
     args = parser.parse_args(argv)
-    if args.jobs < 1:
-        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    for name in ("jobs", "repetitions"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     settings = Settings.quick_settings() if args.quick else Settings()
     for name in ("budget", "eval_freq"):
         value = getattr(args, name)
@@ -388,7 +396,9 @@ def main(argv: list[str] | None = None) -> None:
         print(f"study: {seconds / 60:.1f} min")
 
     readme = None if args.no_readme else args.readme or (None if args.quick else str(ROOT / "README.md"))
-    report = write_report(study_folder, pathlib.Path(args.docs), command, dataclasses.asdict(settings), readme)
+    report = write_report(
+        study_folder, pathlib.Path(args.docs), command, dataclasses.asdict(settings), readme, repetitions=args.repetitions
+    )
     print(f"report: {report}")
 
 

@@ -3,6 +3,7 @@
 import json
 import pathlib
 import re
+import shutil
 import sys
 
 import numpy as np
@@ -157,7 +158,9 @@ def test_a_failing_run_is_reported(tmp_path):
     assert (tmp_path / run.folder_name / "train.log").exists()
 
 
-@pytest.mark.parametrize("argv", [["--jobs", "0"], ["--methods", "TRPO"], ["--budget", "0"], ["--eval-freq", "-5"]])
+@pytest.mark.parametrize(
+    "argv", [["--jobs", "0"], ["--methods", "TRPO"], ["--budget", "0"], ["--eval-freq", "-5"], ["--repetitions", "0"]]
+)
 def test_bad_arguments(argv):
     with pytest.raises(SystemExit):
         runner.main(argv)
@@ -193,6 +196,17 @@ def test_ray_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
     with pytest.raises(SystemExit, match=re.escape("pip install 'sb3-recap[fleet]'")):
         runner.main(["--quick", "--ray", "local", "-f", str(tmp_path / "study"), "--docs", str(tmp_path / "docs")])
     assert not list((tmp_path / "study").iterdir())  # no run started
+
+
+def test_report_only_takes_the_resamples_it_is_given(tmp_path):
+    """--report-only rewrites the report from finished runs; --repetitions sets its bootstraps' resamples."""
+    records = pathlib.Path(__file__).resolve().parents[1] / "docs" / "study_records" / "main"
+    for row in ("RECAP_both", "HG-DAgger"):
+        shutil.copytree(records / row, tmp_path / "study" / "main" / row)
+    folder, docs = str(tmp_path / "study"), str(tmp_path / "docs")
+    runner.main(["--report-only", "-f", folder, "--docs", docs, "--no-readme", "--repetitions", "50"])
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "(50 resamples, seed" in text and "(2,000 resamples" not in text
 
 
 def test_report_needs_runs(tmp_path):
