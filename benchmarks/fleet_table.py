@@ -92,10 +92,12 @@ def main(argv: list[str] | None = None) -> None:
     if len(robot_counts) != 1:
         raise SystemExit(f"the rows mix fleets of {sorted(robot_counts)} robots; give one fleet size at a time")
     robots = robot_counts.pop()
+    reference_name = f"{args.reference_humans} human{'s' if args.reference_humans > 1 else ''}"
+    reference_name += f"{', acting' if args.reference_acts else ''} at {args.reference_rate:g}"
     print(
         f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | queue | seeds | "
         "success | "
-        f"− {args.reference_humans} humans at {args.reference_rate:g} [95% CI] | seeds below | "
+        f"− {reference_name} [95% CI] | seeds below | "
         "waiting steps per request | human utilisation | successes per 1k env steps | attended steps |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
