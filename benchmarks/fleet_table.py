@@ -70,8 +70,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reference-acts", action="store_true", help="the reference's waiting robots act")
     parser.add_argument("--reference-takeover", type=int, default=DEFAULT_MAX_TAKEOVER, help="its longest takeover")
     parser.add_argument("--reference-queue", default=FIXED_QUEUE, help="its queue, as the table names it")
+    parser.add_argument("--seeds", type=int, nargs="+", help="only these seeds (e.g. a search's, or its confirmation's)")
     args = parser.parse_args(argv)
     rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line.strip()]
+    if args.seeds is not None:
+        rows = [row for row in rows if int(row["seed"]) in set(args.seeds)]
     grouped = groups(rows)
     reference_key = (
         args.reference_humans,

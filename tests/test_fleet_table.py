@@ -84,3 +84,9 @@ def test_each_group_is_paired_with_the_reference_it_is_given(rows, capsys, argum
 def test_a_missing_reference_is_named(rows):
     with pytest.raises(SystemExit, match=f"no rows of 2 humans .* takeovers of at most {DEFAULT_MAX_TAKEOVER} steps"):
         main([str(rows[1]), "--reference-humans", "2"])
+
+
+def test_only_the_seeds_asked_for_are_tabled(rows, capsys):
+    main([str(rows[1]), "--seeds", "0", "1"])
+    lines = capsys.readouterr().out.splitlines()[2:]
+    assert lines and all("| 0, 1 |" in line for line in lines)
