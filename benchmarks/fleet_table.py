@@ -26,8 +26,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the stud
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from study.report import paired_difference  # noqa: E402
 
-# humans, target request rate, a waiting robot acts, request signal, longest takeover, queue
-Group = tuple[int, float, bool, str, int, str]
+# humans, target request rate, a waiting robot acts, request signal, longest takeover, queue, RECAP's human_weight
+Group = tuple[int, float, bool, str, int, str, float]
 DEFAULT_MAX_TAKEOVER = inspect.signature(InterventionWrapper).parameters["max_takeover_steps"].default
 FIXED_QUEUE = "fixed"
 
@@ -41,8 +41,8 @@ def queue_name(fleet_params: dict) -> str:
 
 def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
     """
-    The rows by (humans, target request rate, a waiting robot acts, request signal, longest takeover, queue), each
-    by seed.
+    The rows by (humans, target request rate, a waiting robot acts, request signal, longest takeover, queue,
+    ``human_weight``), each by seed.
 
     :raises SystemExit: a seed twice in one group (a rerun appended to the same file): which to keep is the user's call.
     """
@@ -53,10 +53,11 @@ def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
         params = row["params"]
         rate, signal = float(params.get("target_request_rate", 0.02)), params.get("request_on", "novelty")
         takeover = int(wrapper.get("max_takeover_steps", DEFAULT_MAX_TAKEOVER))
-        key = (int(row["fleet"][1]), rate, acts, signal, takeover, queue_name(row.get("fleet_params", {})))
+        queue, human_weight = queue_name(row.get("fleet_params", {})), float(params.get("human_weight", 1.0))
+        key = (int(row["fleet"][1]), rate, acts, signal, takeover, queue, human_weight)
         seed = int(row["seed"])
         if seed in grouped.setdefault(key, {}):
-            names = "(humans, rate, acts, signal, takeover, queue)"
+            names = "(humans, rate, acts, signal, takeover, queue, human_weight)"
             raise SystemExit(f"seed {seed} is in the rows twice for {names} = {key}; keep one")
         grouped[key][seed] = row
     return grouped
@@ -70,6 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reference-acts", action="store_true", help="the reference's waiting robots act")
     parser.add_argument("--reference-takeover", type=int, default=DEFAULT_MAX_TAKEOVER, help="its longest takeover")
     parser.add_argument("--reference-queue", default=FIXED_QUEUE, help="its queue, as the table names it")
+    parser.add_argument("--reference-human-weight", type=float, default=1.0, help="its RECAP human_weight")
     parser.add_argument("--seeds", type=int, nargs="+", help="only these seeds (e.g. a search's, or its confirmation's)")
     args = parser.parse_args(argv)
     rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line.strip()]
@@ -83,6 +85,7 @@ def main(argv: list[str] | None = None) -> None:
         "novelty",
         args.reference_takeover,
         args.reference_queue,
+        args.reference_human_weight,
     )
     if reference_key not in grouped:
         raise SystemExit(
@@ -98,22 +101,23 @@ def main(argv: list[str] | None = None) -> None:
     reference_name = f"{args.reference_humans} human{'s' if args.reference_humans > 1 else ''}"
     reference_name += f"{', acting' if args.reference_acts else ''} at {args.reference_rate:g}"
     print(
-        f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | queue | seeds | "
-        "success | "
+        f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | queue | human weight | "
+        "seeds | success | "
         f"− {reference_name} [95% CI] | seeds below | "
         "waiting steps per request | human utilisation | successes per 1k env steps | attended steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
     def place(group: Group) -> tuple:  # novelty first, by rate (highest first), holding still first, humans, takeover, queue
-        humans, rate, acts, signal, takeover, queue = group
-        return signal != "novelty", signal, -rate, acts, humans, -takeover, queue != FIXED_QUEUE, queue
+        humans, rate, acts, signal, takeover, queue, human_weight = group
+        return signal != "novelty", signal, -rate, acts, humans, -takeover, queue != FIXED_QUEUE, queue, human_weight
 
-    for (humans, rate, acts, signal, takeover, queue), by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
+    for group, by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
+        humans, rate, acts, signal, takeover, queue, human_weight = group
         seeds = sorted(by_seed)
         runs = [by_seed[seed] for seed in seeds]
         paired = sorted(set(seeds) & set(reference))
-        if (humans, rate, acts, signal, takeover, queue) == reference_key:
+        if group == reference_key:
             difference, below = "—", "—"
         else:
             differences = [by_seed[seed]["success"] - reference[seed]["success"] for seed in paired]
@@ -126,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
 
         print(
             f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {takeover} | {queue} | "
-            f"{', '.join(map(str, seeds))} | "
+            f"{human_weight:g} | {', '.join(map(str, seeds))} | "
             f"{mean_of('success'):.2f} ± {np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
             f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "
             f"{mean_of('fleet_successes_per_1k_steps'):.1f} | {mean_of('attention_steps'):,.0f} |"

@@ -33,6 +33,10 @@ def rows(tmp_path):
     withdrawing = {"update_priorities": True, "allow_withdrawal": True}
     rows += [row(seed, 1, 0.95, withdrawing, act_while_waiting=True) for seed in (0, 1, 2)]
     rows += [row(seed, 1, 0.75, {"update_priorities": False}, act_while_waiting=True) for seed in (3, 4)]  # fixed, too
+    weighted = [row(seed, 1, 0.97, act_while_waiting=True) for seed in (0, 1, 2)]
+    for entry in weighted:
+        entry["params"] = {**entry["params"], "human_weight": 3.0}
+    rows += weighted
     path = tmp_path / "rows.jsonl"
     path.write_text("".join(json.dumps(entry) + "\n" for entry in rows))
     return rows, path
@@ -41,13 +45,14 @@ def rows(tmp_path):
 def test_the_longest_takeover_and_the_queue_make_their_own_groups(rows):
     grouped = groups(rows[0])
     assert set(grouped) == {
-        (10, 0.02, False, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE),
-        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE),
-        (1, 0.02, True, "novelty", 10, FIXED_QUEUE),
-        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, "re-ranked, withdrawn"),
+        (10, 0.02, False, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, 1.0),
+        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, 1.0),
+        (1, 0.02, True, "novelty", 10, FIXED_QUEUE, 1.0),
+        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, "re-ranked, withdrawn", 1.0),
+        (1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, 3.0),
     }
     # a Fleet keyword left at its default is the default queue: its rows join the ones without the keyword
-    assert sorted(grouped[(1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE)]) == [0, 1, 2, 3, 4]
+    assert sorted(grouped[(1, 0.02, True, "novelty", DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, 1.0)]) == [0, 1, 2, 3, 4]
 
 
 @pytest.mark.parametrize(
@@ -59,6 +64,7 @@ def test_the_longest_takeover_and_the_queue_make_their_own_groups(rows):
                 f"1 | 0.02 | novelty | acts | {DEFAULT_MAX_TAKEOVER} | fixed": "-0.10",
                 "1 | 0.02 | novelty | acts | 10": "-0.05",
                 "re-ranked, withdrawn": "+0.05",
+                "| fixed | 3 |": "+0.07",
             },
         ),
         (
@@ -74,7 +80,7 @@ def test_the_longest_takeover_and_the_queue_make_their_own_groups(rows):
 def test_each_group_is_paired_with_the_reference_it_is_given(rows, capsys, arguments, expected):
     main([str(rows[1]), *arguments])
     lines = capsys.readouterr().out.splitlines()[2:]
-    assert len(lines) == 4
+    assert len(lines) == 5
     for start, difference in expected.items():
         line = next(line for line in lines if start in line)
         assert f"| {difference} [" in line, line
