@@ -217,7 +217,8 @@ def test_waiting_requests_are_re_ranked_or_withdrawn_only_when_asked(fleet_kwarg
     assert modes[1] == ("robot" if withdrawn else "waiting")  # a withdrawn robot is in control again, and may ask anew
     if withdrawn:
         assert fleet.env_method("request_help", "again", priority=2.0, indices=[1]) == [True]
-        assert fleet.waiting_robots == [2, 1] if "update_priorities" in fleet_kwargs else [1, 2]
+        # robot 2 at 3.0 (its update) or 0.2 (its request), robot 1 asked anew at 2.0
+        assert fleet.waiting_robots == ([2, 1] if "update_priorities" in fleet_kwargs else [1, 2])
 
 
 def test_an_update_needs_a_finite_priority():
