@@ -446,17 +446,21 @@ class RECAP(EpisodicAlgorithm):
         above_any = fired[0][1] > fired[0][2]
         for _, score, theta in fired[1:]:
             above_any |= score > theta
+
+        def ratios(index: int) -> list[tuple[float, str, float, float]]:
+            """Each signal's (ratio to its theta, name, score, theta) at env ``index``."""
+            return [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
+
         if not self.dry_run_requests and self._waiting_for_human.any():
             # a fleet's waiting robots tell it how they stand now; the Fleet decides whether to re-rank or withdraw
             for index in np.flatnonzero(self._waiting_for_human):
-                ratio = max(score[index] / max(theta, 1e-12) for _, score, theta in fired)
+                ratio = max(ratios(index))[0]
                 if np.isfinite(ratio):  # progress has no window while the robot waits: it keeps its request as it is
                     env.env_method("update_request", float(ratio), still_needed=bool(above_any[index]), indices=[int(index)])
         for index in np.flatnonzero(above_any):  # a vector test first: most steps ask nobody
             if self._human_busy[index]:
                 continue
-            above = [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
-            above = [entry for entry in above if entry[2] > entry[3]]
+            above = [entry for entry in ratios(index) if entry[2] > entry[3]]
             ratio, name, score, theta = max(above)
             reason = f"{name}={score:.4f} > θ={theta:.4f}"
             if self.dry_run_requests:
