@@ -10,6 +10,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_recap.common.utils import check_int
+from sb3_recap.recap import request_kernel
 
 DEFAULT_CRITIC_NET_ARCH = (128, 128)
 
@@ -72,15 +73,7 @@ class ValueEnsemble(nn.Module):
         self._bootstrap_table: np.ndarray | None = None
         self.activation = activation_fn()
         self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
-        # request_scores_numpy's read-outs, products with fixed matrices: columns ones, bin values, the lowest bin; and
-        # column 0 the members' mean, columns 1..M each member's deviation from it over sqrt(M)
-        self._softmax_readout = np.zeros((self.n_bins, 3), dtype=np.float32)
-        self._softmax_readout[:, 0] = 1.0
-        self._softmax_readout[:, 1] = self.bin_values.numpy()
-        self._softmax_readout[0, 2] = 1.0
-        centring = (np.eye(self.n_critics) - 1.0 / self.n_critics) / math.sqrt(self.n_critics)
-        self._member_spread = np.hstack([np.full((self.n_critics, 1), 1.0 / self.n_critics), centring]).astype(np.float32)
-        self._numpy_weights: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._numpy_weights: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray] | None = None
         self.optimizer = th.optim.Adam(self.parameters(), lr=learning_rate)
 
     @property
@@ -123,9 +116,10 @@ class ValueEnsemble(nn.Module):
 
     def request_scores_numpy(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
-        What the request signals read from a few observations, evaluated in numpy: the collection step's hot path,
-        where torch's per-operation overhead is several times the arithmetic. The weights are copied once after each
-        change (``fit``, ``load_state_dict``).
+        What the request signals read from a few observations, numpy arrays in and out: the collection step's hot
+        path, where torch's per-operation overhead is several times the arithmetic. With ReLU and no priors it is one
+        compiled call (:func:`~sb3_recap.recap.request_kernel.request_scores`) on a float32 copy of the weights, made
+        once after each change (``fit``, ``load_state_dict``); otherwise it is :meth:`values_and_risk`.
 
         - novelty ``u(s) = Var_i V_i(s)``, equal to :meth:`values`' variance up to float32 rounding;
         - risk: the members' mean probability of the lowest bin, :meth:`failure_probability`;
@@ -139,38 +133,22 @@ class ValueEnsemble(nn.Module):
             return variance, risk, mean
         if self._numpy_weights is None:
             self._numpy_weights = self._numpy_layers()
-        (first_weight, first_bias), *layers = self._numpy_weights
-        # fewer numpy operations is what makes it faster here: each costs microseconds once the caches are cold
-        hidden = np.asarray(observations, dtype=np.float32) @ first_weight
-        hidden += first_bias
-        hidden = hidden.reshape(len(hidden), self.n_critics, -1).swapaxes(0, 1)
-        for weight, bias in layers:
-            np.maximum(hidden, 0.0, out=hidden)
-            hidden = hidden @ weight
-            hidden += bias
-        hidden -= hidden.max(axis=-1, keepdims=True)
-        np.exp(hidden, out=hidden)
-        # one product reads each member's softmax total, its sum of bin values weighed by exp(logit) and its lowest bin
-        sums = hidden @ self._softmax_readout
-        members = sums[..., 1:] / sums[..., :1]  # (M, n, 2): each member's value and its P(fail)
-        # one product gives the members' mean and their deviations from it over sqrt(M), of both
-        spread = members.transpose(1, 2, 0) @ self._member_spread  # (n, 2, 1 + M)
-        deviations = spread[:, 0, 1:]
-        return (deviations * deviations).sum(axis=1), spread[:, 1, 0], spread[:, 0, 0]
+        observations = np.ascontiguousarray(observations, dtype=np.float32)
+        if observations.ndim != 2 or observations.shape[1] != self.observation_dim:
+            raise ValueError(f"expected observations of shape (n, {self.observation_dim}), got shape {observations.shape}")
+        return request_kernel.request_scores(observations, *self._numpy_weights)
 
-    def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _numpy_layers(self) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray]:
         """
-        The weights as numpy arrays for :meth:`request_scores_numpy`: the first layer's members side by side,
-        shapes (in, M * out) and (1, M * out), so that one matrix product computes them all; the others stacked,
-        (M, in, out) and (M, 1, out).
+        For the kernel: every layer's float32 weights, transposed to (M, out, in), and biases (M, 1, out), and the bin
+        values. Copies: the kernel must not see the weights change under it.
         """
-        layers = [
-            (weight.detach().cpu().numpy().copy(), bias.detach().cpu().numpy().copy())
-            for weight, bias in zip(self.weights, self.biases, strict=True)
-        ]
-        first_weight, first_bias = layers[0]
-        side_by_side = np.ascontiguousarray(first_weight.transpose(1, 0, 2).reshape(self.observation_dim, -1))
-        return [(side_by_side, first_bias.reshape(1, -1)), *layers[1:]]
+
+        def snapshot(tensor: th.Tensor) -> np.ndarray:
+            return tensor.detach().cpu().numpy().astype(np.float32, order="C", copy=True)
+
+        weights = tuple(snapshot(weight.transpose(1, 2)) for weight in self.weights)
+        return weights, tuple(map(snapshot, self.biases)), snapshot(self.bin_values)
 
     def failure_probability(self, observations: np.ndarray | th.Tensor, batch_size: int = 65_536) -> np.ndarray:
         """

@@ -451,22 +451,24 @@ class RECAP(EpisodicAlgorithm):
             """Each signal's (ratio to its theta, name, score, theta) at env ``index``."""
             return [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
 
-        if not self.dry_run_requests and self._waiting_for_human.any():
+        # lists, not numpy reductions: on a cold cache each of those costs microseconds, and most steps ask nobody
+        above_any, waiting = above_any.tolist(), self._waiting_for_human.tolist()
+        if not self.dry_run_requests and any(waiting):
             # a fleet's waiting robots tell it how they stand now; the Fleet decides whether to re-rank or withdraw
-            for index in np.flatnonzero(self._waiting_for_human):
+            for index in (index for index, robot_waits in enumerate(waiting) if robot_waits):
                 ratio = max(ratios(index))[0]
                 if np.isfinite(ratio):  # progress has no window while the robot waits: it keeps its request as it is
-                    env.env_method("update_request", float(ratio), still_needed=bool(above_any[index]), indices=[int(index)])
-        for index in np.flatnonzero(above_any):  # a vector test first: most steps ask nobody
+                    env.env_method("update_request", float(ratio), still_needed=above_any[index], indices=[index])
+        for index in (index for index, robot_asks in enumerate(above_any) if robot_asks):
             if self._human_busy[index]:
                 continue
             above = [entry for entry in ratios(index) if entry[2] > entry[3]]
             ratio, name, score, theta = max(above)
             reason = f"{name}={score:.4f} > θ={theta:.4f}"
             if self.dry_run_requests:
-                env.env_method("note_request", reason, indices=[int(index)])
+                env.env_method("note_request", reason, indices=[index])
                 continue
-            env.env_method("request_help", reason, priority=float(ratio), indices=[int(index)])
+            env.env_method("request_help", reason, priority=float(ratio), indices=[index])
             self._human_busy[index] = True
 
     def steps_lost(self, value: np.ndarray) -> np.ndarray:

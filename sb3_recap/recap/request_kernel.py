@@ -1,0 +1,97 @@
+"""
+The request signals of a few observations in one compiled call: the collection step's hot path.
+
+Each collection step asks the value ensemble about one observation per env. In numpy that forward was some twenty
+array operations, each a few microseconds once the env and the policy have pushed numpy's code and data out of the
+caches: most of the cost of asking (README, "the cost of asking"). Compiled with numba, the same arithmetic is one
+call. It runs in float32, as the numpy and torch forwards do.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+# reassociation lets LLVM split each dot product over SIMD lanes (as BLAS does); NaN and infinity keep their meaning
+@numba.njit(nogil=True, cache=True, fastmath={"reassoc", "contract"})
+def _dense(inputs: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, relu: bool) -> np.ndarray:
+    """
+    ``inputs @ weight_t.T + bias``, then ReLU if ``relu``. Four output units at a time share each load of an input:
+    one pass over the inputs feeds four dot products, about twice the speed of one at a time here.
+
+    :param inputs: (n, in). :param weight_t: the transposed weights, (out, in), C-contiguous. :param bias: (out,).
+    """
+    n, n_out = inputs.shape[0], weight_t.shape[0]
+    out = np.empty((n, n_out), dtype=np.float32)
+    blocked = n_out - n_out % 4
+    for i in range(n):
+        x = inputs[i]
+        for j in range(0, blocked, 4):
+            w0, w1, w2, w3 = weight_t[j], weight_t[j + 1], weight_t[j + 2], weight_t[j + 3]
+            s0 = s1 = s2 = s3 = np.float32(0.0)
+            for k in range(x.shape[0]):
+                s0 += x[k] * w0[k]
+                s1 += x[k] * w1[k]
+                s2 += x[k] * w2[k]
+                s3 += x[k] * w3[k]
+            out[i, j], out[i, j + 1], out[i, j + 2], out[i, j + 3] = s0, s1, s2, s3
+        for j in range(blocked, n_out):
+            w0 = weight_t[j]
+            s0 = np.float32(0.0)
+            for k in range(x.shape[0]):
+                s0 += x[k] * w0[k]
+            out[i, j] = s0
+        for j in range(n_out):
+            out[i, j] += bias[j]
+            if relu and out[i, j] < 0.0:
+                out[i, j] = 0.0
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def request_scores(
+    observations: np.ndarray, weights: tuple, biases: tuple, bin_values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    The value ensemble's request signals, ReLU between layers.
+
+    :param observations: float32, C-contiguous, shape (n, observation_dim).
+    :param weights: each layer's stacked, transposed weights, float32 (M, out, in), C-contiguous; the last layer's
+        ``out`` are the bins.
+    :param biases: each layer's stacked biases, float32 (M, 1, out).
+    :param bin_values: float32 (n_bins,), the bins' normalised returns; bin 0 is the failure bin.
+    :return: ``(novelty, risk, value)``, float32 (n,) each: the members' variance of their expected value, their mean
+        probability of the failure bin, and their mean expected value.
+    """
+    n_members, n = weights[0].shape[0], observations.shape[0]
+    member_values = np.empty((n_members, n), dtype=np.float32)
+    risk = np.zeros(n, dtype=np.float32)
+    for member in range(n_members):
+        hidden = observations
+        for layer in range(len(weights)):
+            hidden = _dense(hidden, weights[layer][member], biases[layer][member, 0], layer < len(weights) - 1)
+        for i in range(n):
+            logits = hidden[i]
+            largest = logits.max()
+            total = np.float32(0.0)
+            weighed = np.float32(0.0)
+            for j in range(logits.shape[0]):
+                exponential = np.exp(logits[j] - largest)
+                total += exponential
+                weighed += exponential * bin_values[j]
+            member_values[member, i] = weighed / total
+            risk[i] += np.exp(logits[0] - largest) / total
+    value = np.empty(n, dtype=np.float32)
+    novelty = np.empty(n, dtype=np.float32)
+    for i in range(n):
+        mean = np.float32(0.0)
+        for member in range(n_members):
+            mean += member_values[member, i]
+        mean /= n_members
+        spread = np.float32(0.0)
+        for member in range(n_members):
+            spread += (member_values[member, i] - mean) ** 2
+        value[i] = mean
+        novelty[i] = spread / n_members
+    return novelty, risk / n_members, value

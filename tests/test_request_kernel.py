@@ -1,0 +1,71 @@
+"""The compiled request-signal forward: the same numbers as the torch ensemble, for every shape it is given."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_recap.recap import request_kernel
+from sb3_recap.recap.critics import ValueEnsemble
+
+
+def torch_scores(ensemble: ValueEnsemble, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    mean, variance, _, risk = ensemble.values_and_risk(observations)
+    return variance, risk, mean
+
+
+# layer widths and bin counts on either side of the kernel's blocks of four output units
+@pytest.mark.parametrize("net_arch, n_bins", [((16, 16), 201), ((7, 5), 11), ((3,), 6), ((), 4), ((9, 2, 13), 2)])
+@pytest.mark.parametrize("n_observations", [1, 3, 8])
+def test_kernel_matches_the_torch_forward(net_arch, n_bins, n_observations):
+    th.manual_seed(n_observations)
+    ensemble = ValueEnsemble(5, n_critics=3, n_bins=n_bins, net_arch=net_arch)
+    with th.no_grad():  # logits far apart, so that the softmax is not near uniform and a wrong bin would show
+        for weight in ensemble.weights:
+            weight.mul_(4.0)
+    observations = np.random.default_rng(0).normal(size=(n_observations, 5)).astype(np.float32)
+    kernel = request_kernel.request_scores(observations, *ensemble._numpy_layers())
+    for computed, expected in zip(kernel, torch_scores(ensemble, observations), strict=True):
+        assert computed.dtype == np.float32 and computed.shape == (n_observations,)
+        np.testing.assert_allclose(computed, expected, rtol=1e-4, atol=1e-7)
+
+
+def test_kernel_reads_each_member_and_the_failure_bin():
+    """Members made to differ by hand: the novelty is their variance and the risk their mean failure-bin mass."""
+    ensemble = ValueEnsemble(2, n_critics=2, n_bins=3, net_arch=())
+    with th.no_grad():
+        ensemble.weights[0].zero_()
+        # member 0 all in bin 0, member 1 all in bin 2
+        ensemble.biases[0].copy_(th.tensor([[[50.0, 0.0, 0.0]], [[0.0, 0.0, 50.0]]]))
+    novelty, risk, value = ensemble.request_scores_numpy(np.zeros((1, 2), dtype=np.float32))
+    np.testing.assert_allclose(value, [-0.5], atol=1e-6)  # bins -1, -0.5, 0: the members' values -1 and 0
+    np.testing.assert_allclose(novelty, [0.25], atol=1e-6)
+    np.testing.assert_allclose(risk, [0.5], atol=1e-6)
+
+
+def test_a_non_finite_observation_gives_non_finite_scores():
+    """NaN in, NaN out: the kernel is not compiled with fastmath's no-NaN assumption, so nothing reads as a number."""
+    ensemble = ValueEnsemble(4, n_critics=2)
+    observations = np.zeros((2, 4), dtype=np.float32)
+    observations[1, 2] = np.nan
+    for score in ensemble.request_scores_numpy(observations):
+        assert np.isfinite(score[0]) and np.isnan(score[1])
+
+
+@pytest.mark.parametrize("shape", [(4,), (1, 3), (2, 5), (1, 4, 1)])
+def test_wrong_shaped_observations_are_refused(shape):
+    ensemble = ValueEnsemble(4, n_critics=2)
+    with pytest.raises(ValueError, match=r"shape \(n, 4\)"):
+        ensemble.request_scores_numpy(np.zeros(shape, dtype=np.float32))
+
+
+def test_the_kernel_reads_a_copy_of_the_weights():
+    """The snapshot is a copy: a change to the weights outside fit() and load_state_dict() is not half-seen."""
+    ensemble = ValueEnsemble(4, n_critics=2, net_arch=(8,))
+    observations = np.random.default_rng(0).normal(size=(3, 4)).astype(np.float32)
+    before = ensemble.request_scores_numpy(observations)
+    layers = ensemble._numpy_weights
+    with th.no_grad():
+        ensemble.weights[0].add_(1.0)
+    for array in (*layers[0], *layers[1], layers[2]):
+        assert not np.shares_memory(array, ensemble.weights[0].detach().numpy())
+    np.testing.assert_array_equal(ensemble.request_scores_numpy(observations)[0], before[0])
