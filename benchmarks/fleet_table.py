@@ -19,6 +19,7 @@ import inspect
 import json
 import pathlib
 import sys
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,8 +27,19 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the stud
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from study.report import paired_difference  # noqa: E402
 
-# humans, target request rate, a waiting robot acts, request signal, longest takeover, queue, RECAP's human_weight
-Group = tuple[int, float, bool, str, int, str, float]
+
+class Group(NamedTuple):
+    """What the rows of one group share: the fleet's set-up and RECAP's settings that the table compares."""
+
+    humans: int
+    rate: float  # target request rate
+    acts: bool  # a waiting robot acts
+    signal: str  # request_on
+    takeover: int  # longest takeover
+    queue: str
+    human_weight: float
+
+
 DEFAULT_MAX_TAKEOVER = inspect.signature(InterventionWrapper).parameters["max_takeover_steps"].default
 FIXED_QUEUE = "fixed"
 
@@ -54,11 +66,10 @@ def groups(rows: list[dict]) -> dict[Group, dict[int, dict]]:
         rate, signal = float(params.get("target_request_rate", 0.02)), params.get("request_on", "novelty")
         takeover = int(wrapper.get("max_takeover_steps", DEFAULT_MAX_TAKEOVER))
         queue, human_weight = queue_name(row.get("fleet_params", {})), float(params.get("human_weight", 1.0))
-        key = (int(row["fleet"][1]), rate, acts, signal, takeover, queue, human_weight)
+        key = Group(int(row["fleet"][1]), rate, acts, signal, takeover, queue, human_weight)
         seed = int(row["seed"])
         if seed in grouped.setdefault(key, {}):
-            names = "(humans, rate, acts, signal, takeover, queue, human_weight)"
-            raise SystemExit(f"seed {seed} is in the rows twice for {names} = {key}; keep one")
+            raise SystemExit(f"seed {seed} is in the rows twice for {key}; keep one")
         grouped[key][seed] = row
     return grouped
 
@@ -78,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.seeds is not None:
         rows = [row for row in rows if int(row["seed"]) in set(args.seeds)]
     grouped = groups(rows)
-    reference_key = (
+    reference_key = Group(
         args.reference_humans,
         args.reference_rate,
         args.reference_acts,
@@ -91,7 +102,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(
             f"no rows of {args.reference_humans} humans at rate {args.reference_rate}, robots "
             f"{'acting' if args.reference_acts else 'holding still'}, novelty requests, takeovers of at most "
-            f"{args.reference_takeover} steps, a {args.reference_queue} queue"
+            f"{args.reference_takeover} steps, a {args.reference_queue} queue, human_weight {args.reference_human_weight:g}"
         )
     reference = grouped[reference_key]
     robot_counts = {int(row["fleet"][0]) for row in rows}
@@ -100,6 +111,8 @@ def main(argv: list[str] | None = None) -> None:
     robots = robot_counts.pop()
     reference_name = f"{args.reference_humans} human{'s' if args.reference_humans > 1 else ''}"
     reference_name += f"{', acting' if args.reference_acts else ''} at {args.reference_rate:g}"
+    if args.reference_human_weight != 1.0:
+        reference_name += f", human_weight {args.reference_human_weight:g}"
     print(
         f"| humans for {robots} robots | request rate | signal | a waiting robot | longest takeover | queue | human weight | "
         "seeds | success | "
@@ -109,11 +122,19 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
     def place(group: Group) -> tuple:  # novelty first, by rate (highest first), holding still first, humans, takeover, queue
-        humans, rate, acts, signal, takeover, queue, human_weight = group
-        return signal != "novelty", signal, -rate, acts, humans, -takeover, queue != FIXED_QUEUE, queue, human_weight
+        return (
+            group.signal != "novelty",
+            group.signal,
+            -group.rate,
+            group.acts,
+            group.humans,
+            -group.takeover,
+            group.queue != FIXED_QUEUE,
+            group.queue,
+            group.human_weight,
+        )
 
     for group, by_seed in sorted(grouped.items(), key=lambda item: place(item[0])):
-        humans, rate, acts, signal, takeover, queue, human_weight = group
         seeds = sorted(by_seed)
         runs = [by_seed[seed] for seed in seeds]
         paired = sorted(set(seeds) & set(reference))
@@ -129,8 +150,8 @@ def main(argv: list[str] | None = None) -> None:
             return float(np.mean([run[key] for run in runs]))
 
         print(
-            f"| {humans} | {rate:g} | {signal} | {'acts' if acts else 'holds still'} | {takeover} | {queue} | "
-            f"{human_weight:g} | {', '.join(map(str, seeds))} | "
+            f"| {group.humans} | {group.rate:g} | {group.signal} | {'acts' if group.acts else 'holds still'} | "
+            f"{group.takeover} | {group.queue} | {group.human_weight:g} | {', '.join(map(str, seeds))} | "
             f"{mean_of('success'):.2f} ± {np.std([run['success'] for run in runs]):.2f} | {difference} | {below} | "
             f"{mean_of('fleet_waiting_steps_per_request'):.1f} | {mean_of('fleet_human_utilisation'):.2f} | "
             f"{mean_of('fleet_successes_per_1k_steps'):.1f} | {mean_of('attention_steps'):,.0f} |"
