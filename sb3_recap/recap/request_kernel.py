@@ -1,10 +1,11 @@
 """
 The request signals of a few observations in one compiled call: the collection step's hot path.
 
-Each collection step asks the value ensemble about one observation per env. In numpy that forward was some twenty
+Each collection step asks the value ensemble about one observation per env. In numpy that forward was some fifteen
 array operations, each a few microseconds once the env and the policy have pushed numpy's code and data out of the
-caches: most of the cost of asking (README, "the cost of asking"). Compiled with numba, the same arithmetic is one
-call. It runs in float32, as the numpy and torch forwards do.
+caches: most of the cost of asking (README, "Speed"). Compiled with numba, the same arithmetic is one call. It runs
+in float32, as the numpy and torch forwards do; its dot products are summed in another order, so the scores agree
+with theirs to float32 rounding.
 """
 
 from __future__ import annotations
@@ -18,9 +19,12 @@ import numpy as np
 def _dense(inputs: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, relu: bool) -> np.ndarray:
     """
     ``inputs @ weight_t.T + bias``, then ReLU if ``relu``. Four output units at a time share each load of an input:
-    one pass over the inputs feeds four dot products, about twice the speed of one at a time here.
+    one pass over the inputs feeds four dot products, 1.3-1.9 times the speed of one at a time on a 128 x 201 layer
+    here (a tight loop, one core).
 
-    :param inputs: (n, in). :param weight_t: the transposed weights, (out, in), C-contiguous. :param bias: (out,).
+    :param inputs: shape (n, in).
+    :param weight_t: the transposed weights, shape (out, in), C-contiguous.
+    :param bias: shape (out,).
     """
     n, n_out = inputs.shape[0], weight_t.shape[0]
     out = np.empty((n, n_out), dtype=np.float32)
