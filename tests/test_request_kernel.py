@@ -63,9 +63,12 @@ def test_the_kernel_reads_a_copy_of_the_weights():
     ensemble = ValueEnsemble(4, n_critics=2, net_arch=(8,))
     observations = np.random.default_rng(0).normal(size=(3, 4)).astype(np.float32)
     before = ensemble.request_scores_numpy(observations)
-    layers = ensemble._numpy_weights
-    with th.no_grad():
-        ensemble.weights[0].add_(1.0)
-    for array in (*layers[0], *layers[1], layers[2]):
-        assert not np.shares_memory(array, ensemble.weights[0].detach().numpy())
-    np.testing.assert_array_equal(ensemble.request_scores_numpy(observations)[0], before[0])
+    weights, biases, bin_values = ensemble._numpy_weights
+    tensors = [*ensemble.weights, *ensemble.biases, ensemble.bin_values]
+    with th.no_grad():  # weights, biases and bins alike: any of them left shared would change the scores below
+        for tensor in tensors:
+            tensor.add_(1.0)
+    for array in (*weights, *biases, bin_values):
+        assert not any(np.shares_memory(array, tensor.detach().numpy()) for tensor in tensors)
+    for score, score_before in zip(ensemble.request_scores_numpy(observations), before, strict=True):
+        np.testing.assert_array_equal(score, score_before)

@@ -78,14 +78,14 @@ def request_scores(
         for i in range(n):
             logits = hidden[i]
             largest = logits.max()
-            total = np.float32(0.0)
-            weighed = np.float32(0.0)
-            for j in range(logits.shape[0]):
+            failure = np.exp(logits[0] - largest)  # the failure bin's, read once for the sums and for the risk
+            total, weighed = failure, failure * bin_values[0]
+            for j in range(1, logits.shape[0]):
                 exponential = np.exp(logits[j] - largest)
                 total += exponential
                 weighed += exponential * bin_values[j]
             member_values[member, i] = weighed / total
-            risk[i] += np.exp(logits[0] - largest) / total
+            risk[i] += failure / total
     value = np.empty(n, dtype=np.float32)
     novelty = np.empty(n, dtype=np.float32)
     for i in range(n):
