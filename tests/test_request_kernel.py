@@ -1,5 +1,7 @@
 """The compiled request-signal forward: the same numbers as the torch ensemble, for every shape it is given."""
 
+import signal
+
 import numpy as np
 import pytest
 import torch as th
@@ -72,3 +74,27 @@ def test_the_kernel_reads_a_copy_of_the_weights():
         assert not any(np.shares_memory(array, tensor.detach().numpy()) for tensor in tensors)
     for score, score_before in zip(ensemble.request_scores_numpy(observations), before, strict=True):
         np.testing.assert_array_equal(score, score_before)
+
+
+def test_a_signal_during_the_call_raises_its_own_exception():
+    """
+    A signal whose handler raises (SIGTERM raises KeyboardInterrupt while learning) interrupts calls in a loop as that
+    exception: a call that ran Python code inside would turn it into a SystemError, and the run would not save.
+    """
+    ensemble = ValueEnsemble(23)
+    observations = np.random.default_rng(0).normal(size=(1, 23)).astype(np.float32)
+    ensemble.request_scores_numpy(observations)  # compiled (or loaded from the cache) before the timer starts
+
+    def interrupt(signal_number, _frame):
+        raise KeyboardInterrupt(f"signal {signal_number}")
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        for delay in np.linspace(1e-4, 5e-3, 20):  # the loop is almost all kernel, so the signal lands in a call
+            with pytest.raises(KeyboardInterrupt, match="signal"):
+                signal.setitimer(signal.ITIMER_REAL, delay)
+                while True:
+                    ensemble.request_scores_numpy(observations)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)

@@ -53,7 +53,6 @@ def _dense(inputs: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, relu: boo
     return out
 
 
-@numba.njit(nogil=True, cache=True)
 def request_scores(
     observations: np.ndarray, weights: tuple, biases: tuple, bin_values: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -68,9 +67,23 @@ def request_scores(
     :return: ``(novelty, risk, value)``, float32 (n,) each: the members' variance of their expected value, their mean
         probability of the failure bin, and their mean expected value.
     """
+    # the compiled call fills an array made here and returns nothing: boxing the arrays it made would run Python code
+    # inside the call (numba unpickles the array type), where a signal's handler (SIGTERM as KeyboardInterrupt) raises
+    # unseen, and the call then fails with a SystemError instead of the KeyboardInterrupt that saves the run
+    scores = np.empty((3, observations.shape[0]), dtype=np.float32)
+    _request_scores_into(observations, weights, biases, bin_values, scores)
+    return scores[0], scores[1], scores[2]
+
+
+@numba.njit(nogil=True, cache=True)
+def _request_scores_into(
+    observations: np.ndarray, weights: tuple, biases: tuple, bin_values: np.ndarray, scores: np.ndarray
+) -> None:
+    """:func:`request_scores` into ``scores``, float32 (3, n): the rows are novelty, risk and value."""
     n_members, n = weights[0].shape[0], observations.shape[0]
     member_values = np.empty((n_members, n), dtype=np.float32)
-    risk = np.zeros(n, dtype=np.float32)
+    novelty, risk, value = scores[0], scores[1], scores[2]
+    risk[:] = 0.0
     for member in range(n_members):
         hidden = observations
         for layer in range(len(weights)):
@@ -86,9 +99,8 @@ def request_scores(
                 weighed += exponential * bin_values[j]
             member_values[member, i] = weighed / total
             risk[i] += failure / total
-    value = np.empty(n, dtype=np.float32)
-    novelty = np.empty(n, dtype=np.float32)
     for i in range(n):
+        risk[i] /= n_members
         mean = np.float32(0.0)
         for member in range(n_members):
             mean += member_values[member, i]
@@ -98,4 +110,3 @@ def request_scores(
             spread += (member_values[member, i] - mean) ** 2
         value[i] = mean
         novelty[i] = spread / n_members
-    return novelty, risk / n_members, value
