@@ -72,11 +72,15 @@ def test_aurocs_by_band():
 
 def test_scores_agree_with_the_request_path_and_read_the_clock():
     """risk and novelty from the one forward equal the collection's numpy scores; time-left counts the slow bins."""
+    th.manual_seed(0)
     critics = ValueEnsemble(24, n_critics=3, net_arch=[16])
     observation = np.random.default_rng(0).standard_normal(24)
     steps_of_bin = -critics.bin_values.numpy() * 100
     risk, novelty, time_left = scores(SimpleNamespace(critics=critics), observation, 100, steps_of_bin)
     expected_novelty, expected_risk, _ = critics.request_scores_numpy(observation[None].astype(np.float32))
-    assert risk == pytest.approx(expected_risk[0], rel=1e-5) and novelty == pytest.approx(expected_novelty[0], rel=1e-4)
+    assert risk == pytest.approx(expected_risk[0], rel=1e-5)
+    # the members' values (near -0.5) agree to float32 rounding, so their spread does too; their variance does not in
+    # relative terms when it is tiny (1e-6 here, and untrained members often agree that well): compare deviations
+    assert np.sqrt(novelty) == pytest.approx(np.sqrt(expected_novelty[0]), abs=1e-6)
     assert time_left == pytest.approx(risk, rel=1e-5)  # 100 steps left: only the failure bin is that slow
     assert scores(SimpleNamespace(critics=critics), observation, 0, steps_of_bin)[2] == pytest.approx(1.0, rel=1e-5)
