@@ -72,6 +72,8 @@ class ValueEnsemble(nn.Module):
             self.register_buffer("bootstrap_seed", th.randint(0, 2**62, ()))
         self._bootstrap_table: np.ndarray | None = None
         self.activation = activation_fn()
+        # the compiled forward knows ReLU and no priors; read on every collection step, so decided once here
+        self._kernel_applies = isinstance(self.activation, nn.ReLU) and self.prior_scale == 0
         self.register_buffer("bin_values", th.linspace(-1.0, 0.0, self.n_bins))
         self._numpy_weights: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray] | None = None
         self.optimizer = th.optim.Adam(self.parameters(), lr=learning_rate)
@@ -128,15 +130,18 @@ class ValueEnsemble(nn.Module):
         :param observations: shape (n, observation_dim).
         :return: ``(novelty, risk, value)``, each shape (n,).
         """
-        if not isinstance(self.activation, nn.ReLU) or self.prior_scale > 0:
+        if not self._kernel_applies:
             mean, variance, _, risk = self.values_and_risk(observations)
             return variance, risk, mean
-        if self._numpy_weights is None:
-            self._numpy_weights = self._numpy_layers()
-        observations = np.ascontiguousarray(observations, dtype=np.float32)
+        layers = self._numpy_weights
+        if layers is None:
+            layers = self._numpy_weights = self._numpy_layers()
+        # an env's float64 observations go in as they are (the kernel rounds them), anything else as float32
+        if not isinstance(observations, np.ndarray) or observations.dtype != np.float64:
+            observations = np.ascontiguousarray(observations, dtype=np.float32)
         if observations.ndim != 2 or observations.shape[1] != self.observation_dim:
             raise ValueError(f"expected observations of shape (n, {self.observation_dim}), got shape {observations.shape}")
-        return request_kernel.request_scores(observations, *self._numpy_weights)
+        return request_kernel.request_scores(observations, *layers)
 
     def _numpy_layers(self) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray]:
         """

@@ -443,22 +443,27 @@ class RECAP(EpisodicAlgorithm):
         if self.request_on == "progress":
             name = f"no progress: steps lost over {self.progress_window}"
             fired.append((name, self.steps_lost(value), self.steps_lost_threshold))
-        above_any = fired[0][1] > fired[0][2]
-        for _, score, theta in fired[1:]:
-            above_any |= score > theta
+        # Python lists and floats, not numpy: on a cold cache each numpy comparison or reduction costs microseconds,
+        # and most steps ask nobody. A calibrated theta is one of the float32 scores (or the float32 just below one),
+        # so comparing in float64 decides as numpy's float32 comparison did (a theta set by hand may decide otherwise
+        # only for a score equal to its float32 rounding).
+        above_any = [score > fired[0][2] for score in fired[0][1].tolist()]
+        for _, scores, theta in fired[1:]:
+            above_any = [above or score > theta for above, score in zip(above_any, scores.tolist(), strict=True)]
 
         def ratios(index: int) -> list[tuple[float, str, float, float]]:
             """Each signal's (ratio to its theta, name, score, theta) at env ``index``."""
             return [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
 
-        # lists, not numpy reductions: on a cold cache each of those costs microseconds, and most steps ask nobody
-        above_any, waiting = above_any.tolist(), self._waiting_for_human.tolist()
-        if not self.dry_run_requests and any(waiting):
+        waiting = self._waiting_for_human.tolist()
+        if not self.dry_run_requests and True in waiting:
             # a fleet's waiting robots tell it how they stand now; the Fleet decides whether to re-rank or withdraw
             for index in (index for index, robot_waits in enumerate(waiting) if robot_waits):
                 ratio = max(ratios(index))[0]
                 if np.isfinite(ratio):  # progress has no window while the robot waits: it keeps its request as it is
                     env.env_method("update_request", float(ratio), still_needed=above_any[index], indices=[index])
+        if True not in above_any:
+            return
         for index in (index for index, robot_asks in enumerate(above_any) if robot_asks):
             if self._human_busy[index]:
                 continue

@@ -59,7 +59,7 @@ def request_scores(
     """
     The value ensemble's request signals, ReLU between layers.
 
-    :param observations: float32, C-contiguous, shape (n, observation_dim).
+    :param observations: float32 or float64 (an env's, rounded to float32 inside the call), shape (n, observation_dim).
     :param weights: each layer's stacked, transposed weights, float32 (M, out, in), C-contiguous; the last layer's
         ``out`` are the bins.
     :param biases: each layer's stacked biases, float32 (M, 1, out).
@@ -81,11 +81,13 @@ def _request_scores_into(
 ) -> None:
     """:func:`request_scores` into ``scores``, float32 (3, n): the rows are novelty, risk and value."""
     n_members, n = weights[0].shape[0], observations.shape[0]
+    # here rather than before the call: numpy's conversion is microseconds on a cold cache, this a few nanoseconds
+    inputs = observations.astype(np.float32)
     member_values = np.empty((n_members, n), dtype=np.float32)
     novelty, risk, value = scores[0], scores[1], scores[2]
     risk[:] = 0.0
     for member in range(n_members):
-        hidden = observations
+        hidden = inputs
         for layer in range(len(weights)):
             hidden = _dense(hidden, weights[layer][member], biases[layer][member, 0], layer < len(weights) - 1)
         for i in range(n):
