@@ -53,6 +53,21 @@ def test_a_non_finite_observation_gives_non_finite_scores():
         assert np.isfinite(score[0]) and np.isnan(score[1])
 
 
+def test_float64_observations_score_as_their_float32_rounding():
+    """An env's float64 observations go into the kernel as they are; it rounds them, as numpy and torch would."""
+    th.manual_seed(0)
+    ensemble = ValueEnsemble(6, n_critics=3, net_arch=(16, 16))
+    # values with more digits than float32 keeps, so that a forward in float64 would give other scores
+    observations = np.random.default_rng(0).normal(size=(5, 6)) * 3.0
+    for from_float64, from_float32 in zip(
+        ensemble.request_scores_numpy(observations),
+        ensemble.request_scores_numpy(observations.astype(np.float32)),
+        strict=True,
+    ):
+        assert from_float64.dtype == np.float32
+        np.testing.assert_array_equal(from_float64, from_float32)
+
+
 @pytest.mark.parametrize("shape", [(4,), (1, 3), (2, 5), (1, 4, 1)])
 def test_wrong_shaped_observations_are_refused(shape):
     ensemble = ValueEnsemble(4, n_critics=2)
@@ -82,7 +97,7 @@ def test_a_signal_during_the_call_raises_its_own_exception():
     exception: a call that ran Python code inside would turn it into a SystemError, and the run would not save.
     """
     ensemble = ValueEnsemble(23)
-    observations = np.random.default_rng(0).normal(size=(1, 23)).astype(np.float32)
+    observations = np.random.default_rng(0).normal(size=(1, 23))  # float64, as an env's
     ensemble.request_scores_numpy(observations)  # compiled (or loaded from the cache) before the timer starts
 
     def interrupt(signal_number, _frame):
