@@ -1,11 +1,14 @@
 """The compiled request-signal forward: the same numbers as the torch ensemble, for every shape it is given."""
 
+import os
 import signal
+import threading
 
 import numpy as np
 import pytest
 import torch as th
 
+from sb3_recap.common.utils import sigterm_as_keyboard_interrupt
 from sb3_recap.recap import request_kernel
 from sb3_recap.recap.critics import ValueEnsemble
 
@@ -93,23 +96,19 @@ def test_the_kernel_reads_a_copy_of_the_weights():
 
 def test_a_signal_during_the_call_raises_its_own_exception():
     """
-    A signal whose handler raises (SIGTERM raises KeyboardInterrupt while learning) interrupts calls in a loop as that
-    exception: a call that ran Python code inside would turn it into a SystemError, and the run would not save.
+    SIGTERM while learning raises KeyboardInterrupt (``sigterm_as_keyboard_interrupt``), and one sent during calls in
+    a loop surfaces as that: a call that ran Python code inside would turn it into a SystemError, and the run would not
+    save.
     """
     ensemble = ValueEnsemble(23)
     observations = np.random.default_rng(0).normal(size=(1, 23))  # float64, as an env's
-    ensemble.request_scores_numpy(observations)  # compiled (or loaded from the cache) before the timer starts
-
-    def interrupt(signal_number, _frame):
-        raise KeyboardInterrupt(f"signal {signal_number}")
-
-    previous = signal.signal(signal.SIGALRM, interrupt)
-    try:
+    ensemble.request_scores_numpy(observations)  # compiled (or loaded from the cache) before the first signal
+    with sigterm_as_keyboard_interrupt():
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL  # else SIGTERM would end the test process
         for delay in np.linspace(1e-4, 5e-3, 20):  # the loop is almost all kernel, so the signal lands in a call
+            timer = threading.Timer(delay, os.kill, (os.getpid(), signal.SIGTERM))
             with pytest.raises(KeyboardInterrupt, match="signal"):
-                signal.setitimer(signal.ITIMER_REAL, delay)
+                timer.start()
                 while True:
                     ensemble.request_scores_numpy(observations)
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+            timer.join()
