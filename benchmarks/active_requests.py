@@ -8,9 +8,13 @@ policy is evaluated (100 seeded episodes, deterministic, no human). Human effort
     python benchmarks/active_requests.py --seeds 0 --timesteps 20000 --interventions requests --fleet 10 1
     python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -w act_while_waiting=true
     python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -f allow_withdrawal=true
+
+``--save DIR`` keeps each run's model and episodes as ``DIR/seed_<seed>_<intervention>/{model.zip,episodes.npz}``,
+the layout ``offline_refit.py`` reads: e.g. whether one human's fleet is short of data or of labels.
 """
 
 import argparse
+import pathlib
 import time
 
 import numpy as np
@@ -27,7 +31,7 @@ from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import human_effort, uncertainty_auroc
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--timesteps", type=int, default=20_000)
@@ -41,9 +45,10 @@ def main() -> None:
     )
     parser.add_argument("-f", "--fleet-param", action="append", default=[], help="Fleet keyword as key=value (YAML value)")
     parser.add_argument("--output", help="append one JSON line per run to this file")
+    parser.add_argument("--save", metavar="DIR", help="keep each run's model.zip and episodes.npz under DIR")
     threads_help = "1, as the study's runs: side by side on 2 cores, a fleet run took 60 s with 1 thread, 557 s with 2"
     parser.add_argument("--torch-threads", type=int, default=1, help=threads_help)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     th.set_num_threads(args.torch_threads)
     params = key_values(args.param, "-p")
     wrapper_params = key_values(args.wrapper_param, "-w")
@@ -90,6 +95,10 @@ def main() -> None:
             }
             if fleet is not None:
                 row.update({f"fleet_{key}": value for key, value in fleet.statistics().items()})
+            if args.save:
+                folder = pathlib.Path(args.save) / f"seed_{seed}_{intervention}"
+                model.save_episode_buffer(folder / "episodes.npz")
+                model.save(folder / "model")
             report(row, args.output)
 
 

@@ -1,0 +1,53 @@
+"""benchmarks/active_requests.py --save: the model and episodes kept are those of the run its row reports."""
+
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+from sb3_recap import RECAP
+from sb3_recap.common.buffers import EpisodeBuffer
+from sb3_recap.recap.metrics import human_effort
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+from active_requests import main  # noqa: E402
+
+FAST = [  # tests/test_recap.py's FAST, as -p keywords
+    f"{key}={value}"
+    for key, value in dict(
+        n_steps=200,
+        batch_size=64,
+        policy_gradient_steps=20,
+        policy_epochs="null",
+        final_policy_epochs="null",
+        policy_reset="false",
+        critic_gradient_steps=20,
+        pretrain_gradient_steps=20,
+        n_demo_episodes=2,
+        n_critics=2,
+        critic_net_arch="[32, 32]",
+        policy_kwargs="{net_arch: [32, 32]}",
+        target_request_rate=0.1,
+    ).items()
+]
+
+
+def test_a_saved_fleet_run_is_the_run_reported(tmp_path):
+    rows, saved = tmp_path / "rows.jsonl", tmp_path / "runs"
+    main(
+        ["--seeds", "3", "--timesteps", "600", "--interventions", "requests", "--eval-episodes", "1"]
+        + [argument for keyword in FAST for argument in ("-p", keyword)]
+        + ["--fleet", "2", "1", "-w", "act_while_waiting=true"]
+        + ["--output", str(rows), "--save", str(saved)]
+    )
+    (row,) = [json.loads(line) for line in rows.read_text().splitlines()]
+    folder = saved / "seed_3_requests"
+    buffer = EpisodeBuffer.load(folder / "episodes.npz")
+    model = RECAP.load(folder / "model.zip")
+    assert model.num_timesteps == row["env_steps"]
+    assert model.seed == 3
+    effort = human_effort(buffer)
+    assert effort["expert_steps"] == row["expert_steps"] > 0  # the buffer after learning, with the human's steps in it
+    assert effort["attention_steps"] == row["attention_steps"]
+    assert np.isclose(float(np.mean(buffer.successes[buffer.iterations > 0])), row["rollout_success"])
