@@ -5,6 +5,7 @@ import pathlib
 import sys
 
 import numpy as np
+import pytest
 
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
@@ -33,6 +34,7 @@ FAST = [  # tests/test_recap.py's FAST, as -p keywords
 ]
 
 
+@pytest.mark.slow  # a whole (tiny) benchmark run; make test stays under its 10 minutes
 def test_a_saved_fleet_run_is_the_run_reported(tmp_path):
     rows, saved = tmp_path / "rows.jsonl", tmp_path / "runs"
     main(
