@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+MUJOCO_VERSION := 4.1.0
+METAWORLD_VERSION := 3.1.2
 export MUJOCO_GL ?= egl
 
 .PHONY: install train test test-slow lint format bench study
@@ -12,16 +14,22 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 # torch first, pinned: this version's CPU wheel is on disk here; a bare `torch` requirement would pull a CUDA build.
+# mujoco pinned to the version the study's records were made with (bit-identical seeded runs). Meta-World without its
+# dependencies: its mujoco==3.3.0 pin is stale (it runs on mujoco 4.x); the `metaworld` extra lists what it needs.
 $(STAMP): setup.cfg pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[tests,study,fleet]"
+	$(BIN)/pip install --quiet -e ".[tests,study,fleet,metaworld]" mujoco==$(MUJOCO_VERSION)
+	$(BIN)/pip install --quiet --no-deps metaworld==$(METAWORLD_VERSION)
 	touch $(STAMP)
 
 install: $(STAMP)
 
+# make train: RecapReach-v0; make train TASK=pick-place-v3: the Meta-World task RecapMW-pick-place-v3
+TASK ?=
+ENV_ID := $(if $(TASK),RecapMW-$(TASK),RecapReach-v0)
 train: install
-	$(BIN)/python train.py --algo recap --env RecapReach-v0 -f logs -P --seed 0
-	$(BIN)/python evaluate.py -f logs --algo recap --env RecapReach-v0
+	$(BIN)/python train.py --algo recap --env $(ENV_ID) -f logs -P --seed 0
+	$(BIN)/python evaluate.py -f logs --algo recap --env $(ENV_ID)
 
 # the suite without its end-to-end set (a few minutes); test-slow runs that set (the study pipeline, an Optuna search,
 # SACfD through train.py). CI runs both. The suite runs in TEST_WORKERS pytest-xdist processes (one per core here); the

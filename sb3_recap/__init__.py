@@ -6,7 +6,8 @@ import sys
 
 import gymnasium as gym
 
-from sb3_recap.envs import ReachExpert, RecapReachEnv
+from sb3_recap.envs import MetaWorldExpert, ReachExpert, RecapReachEnv, make_metaworld
+from sb3_recap.envs.metaworld import register_metaworld
 from sb3_recap.hg_dagger import HGDAgger
 from sb3_recap.recap import RECAP
 from sb3_recap.sacfd import SACfD
@@ -16,6 +17,7 @@ with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handle
 
 if "RecapReach-v0" not in gym.registry:
     gym.register(id="RecapReach-v0", entry_point="sb3_recap.envs.reach:RecapReachEnv", max_episode_steps=100)
+register_metaworld()  # RecapMW-<task> for every Meta-World v3 task; Meta-World is imported only when one is made
 
 # The modules' import paths before version 0.2 (a flat package), kept for one release: user code, YAML import strings
 # and saved zips (which name a policy class by its module) keep working. Each is the same module object as its new home.
@@ -37,4 +39,13 @@ MOVED_MODULES = {
 for _old, _new in MOVED_MODULES.items():
     sys.modules[f"{__name__}.{_old}"] = importlib.import_module(_new)
 
-__all__ = ["RECAP", "HGDAgger", "SACfD", "ReachExpert", "RecapReachEnv", "__version__"]
+__all__ = [
+    "RECAP",
+    "HGDAgger",
+    "SACfD",
+    "MetaWorldExpert",
+    "ReachExpert",
+    "RecapReachEnv",
+    "__version__",
+    "make_metaworld",
+]

@@ -165,7 +165,7 @@ def test_unknown_attribute_raises_attribute_error():
 
 def test_nbytes_counts_steps():
     buffer = filled_buffer()
-    step_bytes = 10 * (OBS_DIM * 4 + ACT_DIM * 4 + 8 + 4 * 1 + 8)  # four bool flags per step
+    step_bytes = 10 * (OBS_DIM * 4 + ACT_DIM * 4 + 8 + 5 * 1 + 8)  # five bool flags per step
     assert buffer.nbytes() == step_bytes + 8 * len(EPISODE_FIELDS) * 3
 
 
@@ -771,16 +771,39 @@ def test_load_missing_file(tmp_path):
         EpisodeBuffer.load(tmp_path / "nothing.npz")
 
 
-def test_version_1_file_without_paused_flags_loads(tmp_path):
+@pytest.mark.parametrize("version, absent", [(1, ("paused", "lapses")), (2, ("lapses",))])
+def test_an_older_file_without_the_later_flags_loads(tmp_path, version, absent):
     buffer = filled_buffer()
     path = buffer.save(tmp_path / "current.npz")
     with np.load(path, allow_pickle=False) as archive:
-        contents = {name: archive[name] for name in archive.files if name != "paused"}
-    contents["version"] = np.array(1)
+        contents = {name: archive[name] for name in archive.files if name not in absent}
+    contents["version"] = np.array(version)
     np.savez(tmp_path / "old.npz", **contents)
     loaded = EpisodeBuffer.load(tmp_path / "old.npz")
-    assert loaded.n_steps == buffer.n_steps and not loaded.paused.any()
+    assert loaded.n_steps == buffer.n_steps
+    for name in absent:
+        assert not getattr(loaded, name).any()
     np.testing.assert_array_equal(loaded.observations, buffer.observations)
+
+
+def test_a_version_2_file_with_lapses_is_refused(tmp_path):
+    path = filled_buffer().save(tmp_path / "current.npz")
+    with np.load(path, allow_pickle=False) as archive:
+        contents = {name: archive[name] for name in archive.files}
+    contents["version"] = np.array(2)
+    np.savez(tmp_path / "old.npz", **contents)
+    with pytest.raises(ValueError, match="lapses"):
+        EpisodeBuffer.load(tmp_path / "old.npz")
+
+
+def test_lapses_round_trip(tmp_path):
+    buffer = filled_buffer()
+    episode = buffer.episode(0)
+    episode.lapses = np.arange(len(episode)) % 3 == 0
+    buffer.add(episode)
+    loaded = EpisodeBuffer.load(buffer.save(tmp_path / "lapses.npz"))
+    np.testing.assert_array_equal(loaded.lapses, buffer.lapses)
+    assert loaded.lapses.sum() == episode.lapses.sum() > 0
 
 
 # -- interrupts while an episode is appended ----------------------------------------------------------------------

@@ -1172,3 +1172,25 @@ def test_a_human_takeover_starts_a_new_plan(monkeypatch):
     assert len(after_human) > 0, "the passive human never handed back control; no takeover to test"
     assert set(after_human) <= set(asked_at)  # the robot replanned when it got control back
     assert set(np.flatnonzero(~human & first_of_episode)) <= set(asked_at)
+
+
+@pytest.mark.parametrize("intervention", ["passive", "requests"])
+@pytest.mark.parametrize("budget", [0, 60, 250])
+def test_the_human_budget_holds_and_the_robot_goes_on_alone(intervention, budget):
+    model = fast_model(intervention=intervention, max_human_steps=budget, target_request_rate=0.2)
+    model.learn(1000)
+    buffer = model.episode_buffer
+    assert model.human_steps <= budget  # one env: never past it
+    assert int(buffer.interventions.sum()) <= model.human_steps  # a demonstration cut short is dropped, not stored
+    assert model.num_timesteps >= 1000 and buffer.n_steps > model.human_steps
+    assert model.human_budget_spent or budget > 0 and model.human_steps < budget
+    if budget == 0:
+        assert not buffer.interventions.any() and model.demonstrations_collected is False
+    unlimited = fast_model(intervention=intervention, target_request_rate=0.2)
+    unlimited.learn(1000)
+    assert unlimited.human_steps > 250, "the budgets tested are binding"
+
+
+def test_the_human_budget_is_checked():
+    with pytest.raises(ValueError, match="max_human_steps"):
+        fast_model(max_human_steps=-1)

@@ -17,10 +17,23 @@ from sb3_recap.common.files import atomic_path
 from sb3_recap.common.utils import check_bool, check_int
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
-FORMAT_VERSION = 2  # 2 added the per-step "paused" flag; version 1 files read with paused all False
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3  # 2 added the per-step "paused" flag, 3 "lapses"; older files read with them all False
+READABLE_VERSIONS = (1, 2, 3)
+# the per-step flags each version added, and the version that added them
+ADDED_STEP_FLAGS = {"paused": 2, "lapses": 3}
 
-STEP_FIELDS = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
+STEP_FIELDS = (
+    "observations",
+    "actions",
+    "rewards",
+    "interventions",
+    "attention",
+    "help_requested",
+    "paused",
+    "distances",
+    "lapses",
+)
+FLAG_FIELDS = ("interventions", "attention", "help_requested", "paused", "lapses")
 EPISODE_FIELDS = (
     "episode_starts",
     "episode_lengths",
@@ -46,6 +59,7 @@ FIELD_KINDS = {
     "help_requested": "b",
     "paused": "b",
     "distances": "f",
+    "lapses": "b",
     "episode_starts": "iu",
     "episode_lengths": "iu",
     "successes": "b",
@@ -74,10 +88,13 @@ class Episode:
     iteration: int = 0
     initial_distance: float = float("nan")
     paused: np.ndarray | None = None  # the robot held still waiting for a human; all False when None
+    lapses: np.ndarray | None = None  # the human's action was a lapse (an oracle, never a feature); all False when None
 
     def __post_init__(self) -> None:
         if self.paused is None:
             self.paused = np.zeros(len(self.actions), dtype=bool)
+        if self.lapses is None:
+            self.lapses = np.zeros(len(self.actions), dtype=bool)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -116,8 +133,9 @@ class EpisodeBuffer:
 
     Per step: observation, executed action, env reward, whether the expert acted (``interventions``), whether a
     human attended (``attention``), whether the robot asked for help or held still waiting for a human
-    (``help_requested``, ``paused``), and the oracle ``distances`` after the step
-    (NaN where the env gives none; metrics only, never a feature). Per episode: start, length, success, truncation,
+    (``help_requested``, ``paused``), the oracle ``distances`` after the step
+    (NaN where the env gives none) and whether the human's action was a lapse (``lapses``; both metrics only,
+    never a feature). Per episode: start, length, success, truncation,
     source, iteration, and the oracle distance at reset.
 
     :param observation_dim: size of a (flat) observation.
@@ -160,7 +178,7 @@ class EpisodeBuffer:
         for name in ("observations", "actions", "rewards"):
             if not np.all(np.isfinite(getattr(episode, name))):
                 raise ValueError(f"episode field {name!r} contains NaN or inf; refusing to store it")
-        dtypes = {"interventions": bool, "attention": bool, "help_requested": bool, "paused": bool}
+        dtypes: dict[str, Any] = dict.fromkeys(FLAG_FIELDS, bool)
         dtypes.update(observations=np.float32, actions=np.float32)
         steps = {name: np.asarray(getattr(episode, name), dtype=dtypes.get(name, np.float64)) for name in STEP_FIELDS}
         with signals_deferred():
@@ -210,7 +228,7 @@ class EpisodeBuffer:
             if parts:
                 return np.concatenate(parts)
             width = {"observations": (self.observation_dim,), "actions": (self.action_dim,)}.get(name, ())
-            dtype = bool if name in ("interventions", "attention", "help_requested", "paused") else np.float64
+            dtype = bool if name in FLAG_FIELDS else np.float64
             return np.zeros((0, *width), dtype=np.float32 if width else dtype)
         dtype = {"successes": bool, "truncations": bool, "initial_distances": np.float64}.get(name, np.int64)
         return np.asarray(self._episodes[name], dtype=dtype)
@@ -333,7 +351,7 @@ def _invalid(path: pathlib.Path, name: str, problem: str) -> ValueError:
 
 def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tuple[int, int]:
     """
-    Check the arrays of an episode-buffer file (a version 1 file gets its all-False ``paused`` flags here).
+    Check the arrays of an episode-buffer file (an older version's file gets the flags added since, all False, here).
 
     :return: the observation and action sizes.
     :raises ValueError: naming the file and the first field that is not as :meth:`EpisodeBuffer.save` writes it.
@@ -350,7 +368,9 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
     if int(version) not in READABLE_VERSIONS:
         readable = READABLE_VERSIONS
         raise ValueError(f"{path} has episode-buffer version {int(version)}; this sb3_recap reads versions {readable}")
-    expected_names = [name for name in STEP_FIELDS + EPISODE_FIELDS if not (name == "paused" and version == 1)]
+    expected_names = [
+        name for name in STEP_FIELDS + EPISODE_FIELDS if name not in ADDED_STEP_FLAGS or version >= ADDED_STEP_FLAGS[name]
+    ]
     missing = [name for name in [*expected_names, "dims"] if name not in contents]
     if missing:
         raise ValueError(f"{path} lacks the fields {missing} of an episode buffer")
@@ -369,8 +389,9 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
     actions, lengths = contents["actions"], contents["episode_lengths"]
     n_steps = actions.shape[0] if actions.ndim else 0
     n_episodes = lengths.shape[0] if lengths.ndim else 0
-    if version == 1:
-        contents["paused"] = np.zeros(n_steps, dtype=bool)
+    for name, added in ADDED_STEP_FLAGS.items():
+        if version < added:
+            contents[name] = np.zeros(n_steps, dtype=bool)
     other_episode_fields = [name for name in EPISODE_FIELDS if name != "episode_lengths"]
     shapes = {
         "actions": ((n_steps, action_dim), "one row per step of the action size in 'dims'"),

@@ -26,7 +26,7 @@ from stable_baselines3.common.utils import polyak_update, safe_mean, update_lear
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_recap.common import chunking
-from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, Episode, EpisodeBuffer
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, STEP_FIELDS, Episode, EpisodeBuffer
 from sb3_recap.common.effort import human_effort
 from sb3_recap.common.files import atomic_path
 from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, NEGATIVE, POSITIVE, IndicatorConditionedPolicy
@@ -105,13 +105,21 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param verbose: 0, 1 (info) or 2 (debug).
     :param seed: random seed.
     :param device: torch device.
+    :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included): past it
+        the human no longer comes (no demonstrations, no corrections, requests unanswered) and the robot learns from
+        its own steps alone. A demonstration the budget cuts short is dropped. None: no limit.
     """
 
     policy: IndicatorConditionedPolicy
     # the parts a saved zip of this algorithm holds, checked before unpickling anything
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth",)
     # arguments added after models were first saved, and the value that keeps an older zip behaving as it was saved
-    added_since_first_save: ClassVar[dict[str, Any]] = {"collection_guidance": None, "final_policy_epochs": None}
+    added_since_first_save: ClassVar[dict[str, Any]] = {
+        "collection_guidance": None,
+        "final_policy_epochs": None,
+        "max_human_steps": None,
+        "human_steps": 0,
+    }
 
     def __init__(
         self,
@@ -146,8 +154,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         verbose: int,
         seed: int | None,
         device: th.device | str,
+        max_human_steps: int | None = None,
     ):
         check_int("n_steps", n_steps)
+        if max_human_steps is not None:
+            check_int("max_human_steps", max_human_steps, minimum=0)
         check_int("batch_size", batch_size)
         check_int("policy_gradient_steps", policy_gradient_steps, minimum=0)
         check_optional_positive("policy_epochs", policy_epochs)
@@ -220,6 +231,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.max_episode_steps = max_episode_steps
         self.n_demo_episodes = n_demo_episodes
         self.n_iterations = n_iterations
+        self.max_human_steps = max_human_steps
+        self.human_steps = 0  # steps the human controlled in this run, demonstrations included (dropped ones too)
         self.iteration = 0
         self.demonstrations_collected = False
         self.episode_buffer: EpisodeBuffer | None = None
@@ -478,8 +491,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
     # -- collection -----------------------------------------------------------------------------------------------
 
     def _new_episode_record(self) -> dict[str, list]:
-        fields = ("observations", "actions", "rewards", "interventions", "attention", "help_requested", "paused", "distances")
-        record: dict[str, Any] = {name: [] for name in fields}
+        record: dict[str, Any] = {name: [] for name in STEP_FIELDS}
         record["initial_distance"] = None  # read from the reset info at the episode's first step
         return record
 
@@ -502,13 +514,21 @@ class EpisodicAlgorithm(BaseAlgorithm):
         # the policy changed since the last rollout: the plans it queued then are dropped
         self._chunk_state = chunking.empty_chunk_state(env.num_envs, self.action_chunk, int(self.action_space.shape[0]))
         callback.on_rollout_start()
+        if not demonstration:
+            self._check_human_budget(env)
         steps = finished = 0
         while steps < n_steps and (finished < self.n_demo_episodes or not demonstration):
+            if demonstration and self.human_budget_spent:
+                break
             observations = self._last_obs
             if not np.all(np.isfinite(observations)):
                 raise ValueError(f"the env returned a non-finite observation: {observations}")
+            lapses = np.zeros(env.num_envs, dtype=bool)
             if demonstration:
-                actions = np.stack([expert_action(self.expert, obs, self.action_space) for obs in observations])
+                actions = np.empty((env.num_envs, *self.action_space.shape), dtype=np.float32)
+                for index, obs in enumerate(observations):
+                    actions[index] = expert_action(self.expert, obs, self.action_space)
+                    lapses[index] = bool(getattr(self.expert, "lapsing", False))
             else:
                 # the policy module directly, as SB3's collect_rollouts does: predict()'s checks cost more than the forward
                 observation_tensor = th.as_tensor(observations, dtype=th.float32, device=self.device)
@@ -553,6 +573,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 self._human_busy[index] = busy and not info.get("human_released", False) and not dones[index]
                 self._waiting_for_human[index] = bool(info.get("waiting_for_human", False)) and not dones[index]
                 record["distances"].append(info.get("distance", np.nan))
+                record["lapses"].append(bool(lapses[index] or info.get("lapse", False)))
+                self.human_steps += intervened
                 if dones[index] and info.get("lost_episode", False):
                     # its robot's actor died (RayVecEnv): the episode was cut short by the fault, not by the task
                     self._in_progress[index] = self._new_episode_record()
@@ -564,11 +586,26 @@ class EpisodicAlgorithm(BaseAlgorithm):
             if self.action_chunk > 1:  # a new episode, or the human acted: the robot plans afresh
                 human_acted = np.array([bool(info.get("intervention") or info.get("paused")) for info in infos])
                 self._chunk_state = chunking.reset_chunk_state(self._chunk_state, dones | human_acted)
+            if demonstration and np.any(dones) and callable(getattr(self.expert, "new_episode", None)):
+                self.expert.new_episode()  # without a wrapper's reset to end it, a lapse must not run into the next episode
             self._last_obs = new_obs
             self._last_episode_starts = dones
+            if not demonstration:
+                self._check_human_budget(env)
         callback.update_locals(locals())
         callback.on_rollout_end()
         return True
+
+    @property
+    def human_budget_spent(self) -> bool:
+        """The human has controlled ``max_human_steps`` steps in this run and no longer comes."""
+        return self.max_human_steps is not None and self.human_steps >= self.max_human_steps
+
+    def _check_human_budget(self, env: VecEnv) -> None:
+        # past the budget nobody takes over or answers; a takeover in progress ends (with several envs, a step of
+        # each env that was in human control may pass the budget: at most n_envs - 1 steps)
+        if self.human_budget_spent and self.corrections_enabled and any(env.get_attr("enabled")):
+            env.env_method("set_enabled", False)
 
     def _before_env_step(self, env: VecEnv, observations: np.ndarray) -> None:
         """
@@ -627,6 +664,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 help_requested=np.asarray(record["help_requested"], dtype=bool),
                 paused=np.asarray(record["paused"], dtype=bool),
                 distances=np.asarray(record["distances"], dtype=np.float64),
+                lapses=np.asarray(record["lapses"], dtype=bool),
                 success=bool(info["is_success"]),
                 truncated=bool(truncated),
                 source=source,
@@ -858,7 +896,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self.verbose >= 1 and self.iteration == 0:
             print(self._describe_setup())
 
-        wants_demonstrations = self.uses_expert and self.n_demo_episodes > 0 and not self.demonstrations_collected
+        wants_demonstrations = (
+            self.uses_expert and self.n_demo_episodes > 0 and not self.demonstrations_collected and not self.human_budget_spent
+        )
         if wants_demonstrations and self.num_timesteps < total_timesteps:
             if not self._collect_demonstrations(callback, total_timesteps - self.num_timesteps):
                 callback.on_training_end()

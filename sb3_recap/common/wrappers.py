@@ -92,6 +92,7 @@ class InterventionWrapper(gym.Wrapper):
 
     ``info`` gains ``intervention`` (the expert chose this step's action), ``executed_action`` (the action actually
     executed), ``attention`` (a human attended this step), ``paused`` (the robot held still, waiting for a human),
+    ``lapse`` (the expert's action was one of its lapses, where it has a ``lapsing`` flag: an oracle, never a feature),
     ``takeover`` (a passive takeover begins with the next step), ``passive_would_take_over`` (a passive human would
     take over from the next step: ``takeover`` in passive mode, the unseen judgement in requests mode),
     ``help_requested`` and ``help_reason`` (a request was accepted on this step, and why), ``dry_run_request`` and
@@ -256,6 +257,8 @@ class InterventionWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None and callable(getattr(self.expert, "seed", None)):
             self.expert.seed(seed)  # a seeded env gets a seeded human: the same corrections on a rerun
+        if callable(getattr(self.expert, "new_episode", None)):
+            self.expert.new_episode()  # a human's lapse in progress (MetaWorldExpert) ends with the episode
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs = obs
         self._reset_state()
@@ -269,8 +272,10 @@ class InterventionWrapper(gym.Wrapper):
         mode = ROBOT if not self.enabled else self.mode
         intervention = self.expert_control or mode == EXPERT
         paused = not self.expert_control and (mode == PAUSED or (mode == WAITING and not self.act_while_waiting))
+        lapse = False
         if intervention:
             action = expert_action(self.expert, self._last_obs, self.action_space)
+            lapse = bool(getattr(self.expert, "lapsing", False))
         elif paused:
             action = self.pause_action
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -301,6 +306,7 @@ class InterventionWrapper(gym.Wrapper):
             executed_action=np.asarray(action, dtype=np.float32),
             attention=bool(attention),
             paused=bool(paused),
+            lapse=lapse,
             takeover=takeover,
             passive_would_take_over=bool(takeover or would_take_over),
             human_released=bool(released),

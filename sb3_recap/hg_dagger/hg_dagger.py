@@ -68,6 +68,8 @@ class HGDAgger(EpisodicAlgorithm):
     :param expert: the (scripted) human: anything with SB3's ``predict``, or an import string.
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     :param n_demo_episodes: demonstrations collected before the first iteration.
+    :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included); past
+        it the human no longer comes and the robot learns from its own steps alone. None: no limit.
     :param n_iterations: iterations after which ``learn`` stops though budget is left; 0: behaviour cloning of the
         demonstrations alone; None: until the budget is spent.
     :param max_episode_steps: the env's time limit (None: from the env).
@@ -107,6 +109,7 @@ class HGDAgger(EpisodicAlgorithm):
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
+        max_human_steps: int | None = None,
         n_iterations: int | None = None,
         max_episode_steps: int | None = None,
         intervention_kwargs: dict[str, Any] | None = None,
@@ -149,6 +152,7 @@ class HGDAgger(EpisodicAlgorithm):
             expert=expert,
             expert_kwargs=expert_kwargs,
             n_demo_episodes=n_demo_episodes,
+            max_human_steps=max_human_steps,
             n_iterations=n_iterations,
             intervention_kwargs=intervention_kwargs,
             stats_window_size=stats_window_size,

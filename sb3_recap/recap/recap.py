@@ -152,6 +152,8 @@ class RECAP(EpisodicAlgorithm):
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     :param n_demo_episodes: demonstrations collected with the expert before the first iteration; the policy is
         pre-trained on them, all positive (the SFT stage).
+    :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included); past
+        it the human no longer comes and the robot learns from its own steps alone. None: no limit.
     :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as
         ``iteration`` is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning);
         None: until the budget is spent.
@@ -237,6 +239,7 @@ class RECAP(EpisodicAlgorithm):
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
+        max_human_steps: int | None = None,
         n_iterations: int | None = None,
         demonstration_labels: str = "advantage",
         correction_labels: str = "positive",
@@ -335,6 +338,7 @@ class RECAP(EpisodicAlgorithm):
             expert=expert,
             expert_kwargs=expert_kwargs,
             n_demo_episodes=n_demo_episodes,
+            max_human_steps=max_human_steps,
             n_iterations=n_iterations,
             intervention_kwargs=intervention_kwargs,
             stats_window_size=stats_window_size,
