@@ -129,6 +129,32 @@ def convert_recap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     return dict(sampled_params)
 
 
+METAWORLD_PREFIX = "RecapMW-"
+# the section a Meta-World env without a section of its own takes, with its task filled in where the expert is named
+METAWORLD_TEMPLATE = "RecapMW-<task>"
+
+
+def config_section(sections: dict[str, Any], env_id: str) -> dict[str, Any] | None:
+    """
+    The hyperparameters of ``env_id`` in a zoo YAML's ``sections``: its own section, or for a ``RecapMW-<task>`` env
+    the ``RecapMW-<task>`` template with every ``task: <task>`` filled in, or rl_zoo3's ``default``; None: none.
+    """
+    if env_id in sections:
+        return sections[env_id]
+    if env_id.startswith(METAWORLD_PREFIX) and METAWORLD_TEMPLATE in sections:
+        task = env_id[len(METAWORLD_PREFIX) :]
+
+        def fill(value: Any) -> Any:
+            if isinstance(value, dict):
+                return {key: task if key == "task" and item == "<task>" else fill(item) for key, item in value.items()}
+            if isinstance(value, list):
+                return [fill(item) for item in value]
+            return value
+
+        return fill(sections[METAWORLD_TEMPLATE])
+    return sections.get("default")
+
+
 class RecapExperimentManager(ExperimentManager):
     """
     rl_zoo3's ExperimentManager, with ``--save-replay-buffer`` also applying to the ``--save-freq`` checkpoints (for
@@ -137,6 +163,25 @@ class RecapExperimentManager(ExperimentManager):
     their mean success on ``--eval-episodes`` seeded episodes with no human; the pruner sees the running mean after
     each seed.
     """
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        gym_id = self.env_name.gym_id
+        if gym_id.startswith(METAWORLD_PREFIX) and str(self.config).endswith((".yml", ".yaml")):
+            with open(self.config) as file:
+                sections = yaml.safe_load(file) or {}
+            if gym_id not in sections and METAWORLD_TEMPLATE in sections:
+                # rl_zoo3 reads its section by the env id: hand it a file that has one, the template filled in
+                import tempfile
+
+                with tempfile.NamedTemporaryFile("w", suffix=".yml", delete=False) as filled:
+                    yaml.safe_dump({gym_id: config_section(sections, gym_id)}, filled)
+                config, self.config = self.config, filled.name
+                try:
+                    return super().read_hyperparameters()
+                finally:
+                    self.config = config
+                    os.unlink(filled.name)
+        return super().read_hyperparameters()
 
     def _create_sampler(self, sampler_method: str) -> optuna.samplers.BaseSampler:
         # workers sharing a study (one --seed, the tuning seeds) must not propose the same trials: each seeds its own
@@ -285,13 +330,17 @@ def prepare_zoo_arguments(arguments: list[str], config_folder: str | pathlib.Pat
         arguments += ["-conf", config]
     try:
         if env_id not in gym.registry:
-            raise ValueError(f"env {env_id!r} is not registered; sb3_recap registers RecapReach-v0")
+            raise ValueError(
+                f"env {env_id!r} is not registered; sb3_recap registers RecapReach-v0 and RecapMW-<task> for every "
+                "Meta-World v3 task"
+            )
         if algo in CHECKED_ALGORITHMS and config is not None:
             with open(config) as file:
                 sections = yaml.safe_load(file) or {}
-            if env_id not in sections and "default" not in sections:
+            section = config_section(sections, env_id)
+            if section is None:
                 raise ValueError(f"{config} has no section for {env_id!r}; it has {sorted(sections)}")
-            hyperparams = {**sections.get(env_id, sections.get("default", {})), **_command_line_hyperparams(arguments)}
+            hyperparams = {**section, **_command_line_hyperparams(arguments)}
             check_recap_config(hyperparams, source=f"{config} [{env_id}]", algorithm=CHECKED_ALGORITHMS[algo])
     except (ValueError, OSError) as error:
         raise SystemExit(f"train.py: error: {error}") from None

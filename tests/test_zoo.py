@@ -9,7 +9,15 @@ import pytest
 import yaml
 
 from sb3_recap import RECAP
-from sb3_recap.zoo import check_recap_config, prepare_zoo_arguments, sample_hg_dagger_params, sample_recap_params
+from sb3_recap.envs.metaworld import horizon
+from sb3_recap.zoo import (
+    CHECKED_ALGORITHMS,
+    check_recap_config,
+    config_section,
+    prepare_zoo_arguments,
+    sample_hg_dagger_params,
+    sample_recap_params,
+)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FAST_RECAP = (
@@ -240,3 +248,26 @@ def test_recap_trains_from_the_zoo_on_ray_and_reloads(vec_env, tmp_path):
     model = RECAP.load(run / "RecapReach-v0.zip")
     assert model.num_timesteps >= 1200 and model.n_envs == 4
     assert len(list(run.glob("*.monitor.csv"))) == 4  # the remote robots' Monitors wrote here (one machine)
+
+
+@pytest.mark.parametrize("algo", ["recap", "hg_dagger"])
+def test_a_metaworld_task_trains_from_the_template_section(tmp_path, algo):
+    pytest.importorskip("metaworld")
+    fast = FAST_RECAP if algo == "recap" else FAST_RECAP.replace(" critic_gradient_steps:10", "")
+    # rl_zoo3 takes the last --env: the Meta-World id replaces run_train's RecapReach-v0
+    run_train(tmp_path, "--algo", algo, "--env", "RecapMW-push-v3", "-n", "400", "--seed", "2", "-params", *fast.split())
+    folder = tmp_path / "logs" / algo / "RecapMW-push-v3_1"
+    model = CHECKED_ALGORITHMS[algo].load(folder / "RecapMW-push-v3.zip")
+    assert model.expert_kwargs == {"task": "push-v3"} and model.expert_spec == "sb3_recap.envs:MetaWorldExpert"
+    assert model.max_episode_steps == horizon("push-v3") and model.num_timesteps >= 400
+
+
+def test_the_metaworld_template_fills_in_the_task():
+    sections = yaml.safe_load((ROOT / "zoo_configs" / "recap.yml").read_text())
+    section = config_section(sections, "RecapMW-door-open-v3")
+    assert section["expert_kwargs"] == {"task": "door-open-v3"}
+    assert section["env_wrapper"][0]["sb3_recap.common.wrappers.InterventionWrapper"]["expert_kwargs"] == {
+        "task": "door-open-v3"
+    }
+    assert config_section(sections, "RecapReach-v0") is sections["RecapReach-v0"]
+    assert config_section({}, "RecapMW-door-open-v3") is None

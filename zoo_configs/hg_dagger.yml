@@ -12,3 +12,18 @@ RecapReach-v0:
         expert_kwargs: {noise: 1.0}
         trigger: passive
   monitor_kwargs: dict(info_keywords=('is_success',))
+
+# Meta-World v3 (RecapMW-<task>): the same lapsing human (MetaWorldExpert, noise 0.3), watching passively; "<task>"
+# is filled in from the env id.
+RecapMW-<task>:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  expert: sb3_recap.envs:MetaWorldExpert
+  expert_kwargs: {task: <task>}
+  intervention: passive
+  env_wrapper:
+    - sb3_recap.common.wrappers.InterventionWrapper:
+        expert: sb3_recap.envs:MetaWorldExpert
+        expert_kwargs: {task: <task>}
+        trigger: passive
+  monitor_kwargs: dict(info_keywords=('is_success',))
