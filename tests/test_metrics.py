@@ -11,6 +11,7 @@ from sb3_recap.recap.metrics import (
     closest_approach_steps,
     distances_before,
     label_accuracy,
+    lapse_label_accuracy,
     steps_until_watching_human,
     truly_bad_actions,
 )
@@ -428,3 +429,58 @@ def test_watching_human_replay_of_unknown_distances(distances, initial_distance,
 def test_watching_human_replay_rejects_bad_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         steps_until_watching_human(constant_distance_buffer([0.5] * 3, 0.5), **kwargs)
+
+
+def lapse_episode(length, lapse_at, success):
+    lapses = np.zeros(length, dtype=bool)
+    if lapse_at is not None:
+        lapses[lapse_at : lapse_at + 2] = True
+    return Episode(
+        observations=np.zeros((length, 2)),
+        actions=np.zeros((length, 1)),
+        rewards=-np.ones(length),
+        interventions=np.ones(length, dtype=bool),
+        attention=np.ones(length, dtype=bool),
+        help_requested=np.zeros(length, dtype=bool),
+        distances=np.ones(length),
+        lapses=lapses,
+        success=success,
+        truncated=not success,
+    )
+
+
+@pytest.mark.parametrize(
+    "labelling, expected",
+    [
+        # original RECAP: the whole failed episode negative
+        ("trajectory", dict(lapse_negative_precision=6 / 10, lapse_negative_recall=1.0, lapse_negative_before=1.0)),
+        # a failure point on the lapse: only what follows negative, what comes before discarded
+        ("at_the_lapse", dict(lapse_negative_precision=1.0, lapse_negative_recall=1.0, lapse_discarded_before=1.0)),
+        # a failure point 2 steps late: precise, but it misses the lapse itself
+        ("late", dict(lapse_negative_precision=1.0, lapse_negative_recall=4 / 6, lapse_negative_before=0.0)),
+    ],
+)
+def test_lapse_label_accuracy(labelling, expected):
+    buffer = EpisodeBuffer(2, 1)
+    # counted: a failure with a lapse at step 4; not counted: a success with a lapse, a failure without one
+    for episode in (lapse_episode(10, 4, False), lapse_episode(6, 1, True), lapse_episode(5, None, False)):
+        buffer.add(episode)
+    labels = np.full(buffer.n_steps, POSITIVE)
+    first = np.arange(10)
+    labels[:10] = {
+        "trajectory": np.full(10, NEGATIVE),
+        "at_the_lapse": np.where(first >= 4, NEGATIVE, DISCARDED),
+        "late": np.where(first >= 6, NEGATIVE, DISCARDED),
+    }[labelling]
+    labels[16:] = NEGATIVE  # the failure without a lapse has no oracle: its labels do not count
+    figures = lapse_label_accuracy(buffer, labels)
+    assert figures["n_lapsed_failures"] == 1
+    for name, value in expected.items():
+        assert figures[name] == pytest.approx(value), name
+
+
+def test_lapse_label_accuracy_checks_the_labels():
+    buffer = EpisodeBuffer(2, 1)
+    buffer.add(lapse_episode(3, 0, False))
+    with pytest.raises(ValueError, match="one entry per stored step"):
+        lapse_label_accuracy(buffer, np.zeros(2))

@@ -96,6 +96,43 @@ def label_accuracy(
     }
 
 
+def lapse_label_accuracy(buffer: EpisodeBuffer, labels: np.ndarray) -> dict[str, float]:
+    """
+    The labels of failed episodes against the lapse oracle (a human who lapses, ``EpisodeBuffer.lapses``): an action
+    is truly bad when it comes on or after the first lapse of an episode that then failed. Counted over every step of
+    the failed episodes with a lapse, whoever acted (a demonstration labelled by advantage is where a lapse is met).
+
+    - ``lapse_negative_precision``: share of the negative labels there that are on or after the lapse;
+    - ``lapse_negative_recall``: share of the steps on or after the lapse labelled negative;
+    - ``lapse_discarded_before``: share of the steps before the lapse discarded (failure point detection's aim);
+    - ``lapse_negative_before``: share of the steps before the lapse labelled negative (original RECAP's mislabels).
+
+    :param buffer: the episodes.
+    :param labels: their labels (``sb3_recap.recap.labeling`` constants).
+    :return: the figures above, and ``n_lapsed_failures``.
+    """
+    labels = np.asarray(labels)
+    if labels.shape != (buffer.n_steps,):
+        raise ValueError(f"labels need one entry per stored step ({buffer.n_steps}), got shape {labels.shape}")
+    episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
+    lapsed = np.logical_or.reduceat(buffer.lapses, buffer.episode_starts) if buffer.n_episodes else np.zeros(0, bool)
+    considered_episode = lapsed & ~buffer.successes
+    # the first lapse of each episode (its length where it has none)
+    first = np.full(buffer.n_episodes, np.iinfo(np.int64).max)
+    np.minimum.at(first, episode_of_step[buffer.lapses], position[buffer.lapses])
+    considered = considered_episode[episode_of_step]
+    after = considered & (position >= first[episode_of_step])
+    before = considered & ~after
+    negative = (labels == NEGATIVE) & considered
+    return {
+        "lapse_negative_precision": _ratio(np.sum(negative & after), np.sum(negative)),
+        "lapse_negative_recall": _ratio(np.sum(negative & after), np.sum(after)),
+        "lapse_discarded_before": _ratio(np.sum((labels == DISCARDED) & before), np.sum(before)),
+        "lapse_negative_before": _ratio(np.sum(negative & before), np.sum(before)),
+        "n_lapsed_failures": int(considered_episode.sum()),
+    }
+
+
 def fails_within(buffer: EpisodeBuffer, k: int) -> np.ndarray:
     """Per step: its episode failed and ended within ``k`` steps of it (the event active requests should foresee)."""
     episode_of_step, position, _ = episode_layout(buffer.episode_starts, buffer.episode_lengths)
