@@ -4,7 +4,8 @@ labellings and evaluate each on the same seeded episodes (no human).
 
 Labellings: ``hg_dagger`` (the human's steps only), ``recap`` (the run's own labelling from its final value
 ensemble), ``bc`` (every step positive), ``n<N>`` (RECAP with N-step advantages of the same values, human steps
-ranked too) and ``oracle`` (the top ``--positive-fraction`` of steps by how much the step brought the hand closer,
+ranked too), ``outcome`` (the human's steps and those of successful episodes positive, the rest negative) and
+``oracle`` (the top ``--positive-fraction`` of steps by how much the step brought the hand closer,
 an oracle RECAP never sees). Also prints how well each advantage tracks that oracle progress (Pearson r).
 
 ``--cross-fit K`` labels with out-of-fold values instead of the run's own: the episodes are dealt into K folds
@@ -19,6 +20,7 @@ same fresh fit on every episode, its in-sample twin.
     python benchmarks/offline_refit.py logs/study/main/RECAP_both/seed_0 --seed 0 --gradient-steps 6500
     python benchmarks/offline_refit.py logs/study/main/RECAP/seed_0 --seed 0 --only hg_dagger --weight-within 0.12 4
     python benchmarks/offline_refit.py logs/study5/main/RECAP_both/seed_5 --only recap --cross-fit 2
+    python benchmarks/offline_refit.py RUN --env RecapMW-pick-place-v3 --only hg_dagger recap bc oracle
 """
 
 from __future__ import annotations
@@ -92,7 +94,16 @@ def labellings(
     human = np.where(buffer.interventions & ~buffer.paused, labeling_module.POSITIVE, labeling_module.DISCARDED)
     every = np.where(buffer.paused, labeling_module.DISCARDED, labeling_module.POSITIVE)
     progress = np.nan_to_num(distances_before(buffer) - buffer.distances)
-    found = {"hg_dagger": human.astype(np.int8), "recap": recap_labels, "bc": every.astype(np.int8)}
+    # the outcome alone: the human's steps and every step of a successful episode positive, the rest negative
+    successful = buffer.successes[buffer.episode_index()] | buffer.interventions
+    outcome = np.where(successful, labeling_module.POSITIVE, labeling_module.NEGATIVE)
+    outcome = np.where(buffer.paused, labeling_module.DISCARDED, outcome)
+    found = {
+        "hg_dagger": human.astype(np.int8),
+        "recap": recap_labels,
+        "bc": every.astype(np.int8),
+        "outcome": outcome.astype(np.int8),
+    }
     for n in n_steps:
         found[f"n{n}"] = ranked_labels(n_step_advantages(model, buffer, values, n), buffer, positive_fraction)
     found["oracle"] = ranked_labels(progress, buffer, positive_fraction)
@@ -110,6 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run", help="a study run's folder (model.zip and episodes.npz)")
     parser.add_argument("--seed", type=int, default=0, help="the fresh policy's seed; evaluation episodes 10,000 + seed")
     parser.add_argument("--gradient-steps", type=int, default=6500)
+    parser.add_argument("--env", default="RecapReach-v0", help="the run's env id (fit on, and evaluated on)")
     parser.add_argument("--positive-fraction", type=float, default=0.3)
     parser.add_argument("--n-steps", type=int, nargs="*", default=[1, 3, 10])
     parser.add_argument("--only", nargs="*", help="only these labellings")
@@ -158,11 +170,12 @@ def main(argv: list[str] | None = None) -> None:
     ]
     for name, labels, weights in fits:
         started = time.perf_counter()
-        fresh = RECAP("MlpPolicy", model.env or "RecapReach-v0", seed=args.seed, intervention="none", expert=None)
+        fresh = RECAP("MlpPolicy", args.env, seed=args.seed, intervention="none", expert=None)
         fresh.fit_policy(labels, buffer, weights=weights, gradient_steps=args.gradient_steps)
-        figures = throughput(*evaluate_outcomes(fresh, "RecapReach-v0", args.eval_episodes, 10_000 + args.seed))
+        figures = throughput(*evaluate_outcomes(fresh, args.env, args.eval_episodes, 10_000 + args.seed))
         row = {
             "run": str(run),
+            "env": args.env,
             "labels": name,
             "critic_steps": args.critic_steps,
             "fresh_critics": args.fresh_critics,

@@ -1,0 +1,73 @@
+"""
+One seeded RECAP run on a Meta-World task with the default lapsing human, evaluated on 100 seeded episodes with no
+human; ``--bc`` stops after the demonstrations and the pre-training (behaviour cloning on them). The model and its
+episodes are kept in ``--save DIR`` (offline_refit.py's layout). One JSON line per run on stdout.
+
+    OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --steps 30000 --intervention none --save D
+    OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --bc --save D
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import time
+
+from reporting import key_values, report  # benchmarks/reporting.py, next to this script
+
+from sb3_recap import RECAP
+from sb3_recap.common.evaluation import evaluate_success_rate
+from sb3_recap.envs.metaworld import MetaWorldExpert
+
+EVALUATION_SEED_OFFSET = 1_000_000
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("task")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--intervention", default="none", choices=("none", "passive", "requests"))
+    parser.add_argument("--bc", action="store_true", help="the demonstrations and the pre-training alone")
+    parser.add_argument("--save", help="keep model.zip and episodes.npz in this folder")
+    parser.add_argument("-p", "--param", nargs="*", default=[], help="RECAP keywords, KEY=VALUE")
+    parser.add_argument("--output", help="append the row to this .jsonl file")
+    args = parser.parse_args(argv)
+    kwargs = key_values(args.param, "-p")
+    if args.bc:
+        kwargs["n_iterations"] = 0
+    started = time.perf_counter()
+    model = RECAP(
+        "MlpPolicy",
+        f"RecapMW-{args.task}",
+        expert=MetaWorldExpert(args.task, seed=args.seed),
+        intervention=args.intervention,
+        seed=args.seed,
+        **kwargs,
+    )
+    model.learn(args.steps)
+    wall = time.perf_counter() - started
+    if args.save:
+        folder = pathlib.Path(args.save)
+        folder.mkdir(parents=True, exist_ok=True)
+        model.save(folder / "model")
+        model.save_episode_buffer(folder / "episodes")
+    success = evaluate_success_rate(model, f"RecapMW-{args.task}", 100, EVALUATION_SEED_OFFSET + args.seed)
+    buffer = model.episode_buffer
+    robot = buffer.sources == 0
+    row = {
+        "task": args.task,
+        "seed": args.seed,
+        "mode": "bc" if args.bc else args.intervention,
+        "params": kwargs,
+        "steps": int(model.num_timesteps),
+        "success": success,
+        "wall": wall,
+        "rollout_success": float(buffer.successes[robot].mean()) if robot.any() else None,
+        "human_steps": int(model.human_steps),
+    }
+    report(row, args.output)
+
+
+if __name__ == "__main__":
+    main()
