@@ -48,8 +48,8 @@ def test_make_metaworld_seed_and_horizon():
     env = mw.make_metaworld("push-v3", seed=5, max_episode_steps=7)
     assert env.spec.max_episode_steps == 7
     assert mw.make_metaworld("push-v3").spec.max_episode_steps == mw.horizon("push-v3")
-    seeded_again = mw.make_metaworld("push-v3", seed=5)
-    np.testing.assert_array_equal(env.unwrapped._env._last_rand_vec, seeded_again.unwrapped._env._last_rand_vec)
+    # the seed given at make holds for the resets after it
+    np.testing.assert_array_equal(env.reset()[0], mw.make_metaworld("push-v3", seed=5).reset()[0])
 
 
 @pytest.mark.parametrize("bad", [dict(task="pick-place-v2"), dict(task="pick-place-v3", reward_type="shaped")])

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import robot_episode
 
 from sb3_recap.common.buffers import Episode, EpisodeBuffer
 from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, POSITIVE
@@ -435,18 +436,7 @@ def lapse_episode(length, lapse_at, success):
     lapses = np.zeros(length, dtype=bool)
     if lapse_at is not None:
         lapses[lapse_at : lapse_at + 2] = True
-    return Episode(
-        observations=np.zeros((length, 2)),
-        actions=np.zeros((length, 1)),
-        rewards=-np.ones(length),
-        interventions=np.ones(length, dtype=bool),
-        attention=np.ones(length, dtype=bool),
-        help_requested=np.zeros(length, dtype=bool),
-        distances=np.ones(length),
-        lapses=lapses,
-        success=success,
-        truncated=not success,
-    )
+    return robot_episode(np.zeros((length, 2)), success, action_dim=1, lapses=lapses)
 
 
 @pytest.mark.parametrize(

@@ -1180,10 +1180,9 @@ def test_the_human_budget_holds_and_the_robot_goes_on_alone(intervention, budget
     model = fast_model(intervention=intervention, max_human_steps=budget, target_request_rate=0.2)
     model.learn(1000)
     buffer = model.episode_buffer
-    assert model.human_steps <= budget  # one env: never past it
+    assert model.human_steps == budget and model.human_budget_spent  # one env: spent exactly, never past it
     assert int(buffer.interventions.sum()) <= model.human_steps  # a demonstration cut short is dropped, not stored
     assert model.num_timesteps >= 1000 and buffer.n_steps > model.human_steps
-    assert model.human_budget_spent or budget > 0 and model.human_steps < budget
     if budget == 0:
         assert not buffer.interventions.any() and model.demonstrations_collected is False
     unlimited = fast_model(intervention=intervention, target_request_rate=0.2)

@@ -517,6 +517,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if not demonstration:
             self._check_human_budget(env)
         steps = finished = 0
+        human_steps_before = self.human_steps
         while steps < n_steps and (finished < self.n_demo_episodes or not demonstration):
             if demonstration and self.human_budget_spent:
                 break
@@ -590,7 +591,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 self.expert.new_episode()  # without a wrapper's reset to end it, a lapse must not run into the next episode
             self._last_obs = new_obs
             self._last_episode_starts = dones
-            if not demonstration:
+            if not demonstration and self.human_steps != human_steps_before:  # only a human step can spend the budget
+                human_steps_before = self.human_steps
                 self._check_human_budget(env)
         callback.update_locals(locals())
         callback.on_rollout_end()
