@@ -1,7 +1,7 @@
 """
-One seeded RECAP run on a Meta-World task with the default lapsing human, evaluated on 100 seeded episodes with no
-human; ``--bc`` stops after the demonstrations and the pre-training (behaviour cloning on them). The model and its
-episodes are kept in ``--save DIR`` (offline_refit.py's layout). One JSON line per run on stdout.
+One seeded RECAP (or HG-DAgger) run on a Meta-World task with the default lapsing human, evaluated on 100 seeded
+episodes with no human; ``--bc`` stops after the demonstrations and the pre-training (behaviour cloning on them).
+The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout). One JSON line per run on stdout.
 
     OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --steps 30000 --intervention none --save D
     OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --bc --save D
@@ -15,7 +15,7 @@ import time
 
 from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 
-from sb3_recap import RECAP
+from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.envs.metaworld import MetaWorldExpert
 
@@ -25,6 +25,7 @@ EVALUATION_SEED_OFFSET = 1_000_000
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("task")
+    parser.add_argument("--algo", default="recap", choices=("recap", "hg_dagger"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--intervention", default="none", choices=("none", "passive", "requests"))
@@ -37,7 +38,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.bc:
         kwargs["n_iterations"] = 0
     started = time.perf_counter()
-    model = RECAP(
+    algorithm = {"recap": RECAP, "hg_dagger": HGDAgger}[args.algo]
+    model = algorithm(
         "MlpPolicy",
         f"RecapMW-{args.task}",
         expert=MetaWorldExpert(args.task, seed=args.seed),
@@ -58,6 +60,7 @@ def main(argv: list[str] | None = None) -> None:
     row = {
         "task": args.task,
         "seed": args.seed,
+        "algo": args.algo,
         "mode": "bc" if args.bc else args.intervention,
         "params": kwargs,
         "steps": int(model.num_timesteps),

@@ -4,9 +4,11 @@ labellings and evaluate each on the same seeded episodes (no human).
 
 Labellings: ``hg_dagger`` (the human's steps only), ``recap`` (the run's own labelling from its final value
 ensemble), ``bc`` (every step positive), ``n<N>`` (RECAP with N-step advantages of the same values, human steps
-ranked too), ``outcome`` (the human's steps and those of successful episodes positive, the rest negative) and
-``oracle`` (the top ``--positive-fraction`` of steps by how much the step brought the hand closer,
-an oracle RECAP never sees). Also prints how well each advantage tracks that oracle progress (Pearson r).
+ranked too), ``recap_floor_mc`` and ``recap_floor_n<N>`` (the run's labelling with Monte Carlo or its own
+N-step advantages, positives only where the advantage is above 0: ``min_advantage=0``), ``outcome`` (the human's
+steps and those of successful episodes positive, the rest negative) and ``oracle`` (the top ``--positive-fraction``
+of steps by how much the step brought the hand closer, an oracle RECAP never sees). Also prints how well each
+advantage tracks that oracle progress (Pearson r).
 
 ``--cross-fit K`` labels with out-of-fold values instead of the run's own: the episodes are dealt into K folds
 (alternately) and each fold's steps are valued by a fresh ensemble with the run's settings fitted on the other folds
@@ -98,7 +100,18 @@ def labellings(
     successful = buffer.successes[buffer.episode_index()] | buffer.interventions
     outcome = np.where(successful, labeling_module.POSITIVE, labeling_module.NEGATIVE)
     outcome = np.where(buffer.paused, labeling_module.DISCARDED, outcome)
+    floored = {}
+    for n in (None, model.advantage_n_steps):  # the run's own labelling, with positives only above A = 0
+        settings = (model.advantage_n_steps, model.min_advantage)
+        model.advantage_n_steps, model.min_advantage = n, 0.0
+        try:
+            floored[f"recap_floor_{'mc' if n is None else f'n{n}'}"] = model.compute_labels(
+                values, model.value_targets(buffer), buffer
+            )[1]
+        finally:
+            model.advantage_n_steps, model.min_advantage = settings
     found = {
+        **floored,
         "hg_dagger": human.astype(np.int8),
         "recap": recap_labels,
         "bc": every.astype(np.int8),

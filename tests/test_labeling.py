@@ -232,6 +232,21 @@ def test_binarize_advantages_hand_made(advantages, positive_fraction, eligible, 
     assert threshold == epsilon
 
 
+@pytest.mark.parametrize(
+    ("advantages", "min_advantage", "expected", "epsilon"),
+    [
+        ([0.3, -0.1, 0.5, 0.0, 0.2], None, [1, 0, 1, 0, 1], 0.0),  # the share alone: 3 of 5
+        ([0.3, -0.1, 0.5, 0.0, 0.2], 0.25, [1, 0, 1, 0, 0], 0.2),  # only 2 above the floor: fewer positives
+        ([-0.3, -0.1, -0.5, -0.2, -0.4], 0.0, [0, 0, 0, 0, 0], -0.1),  # all failing worse than expected: none
+        ([0.3, 0.4, 0.5, 0.6, 0.2], 0.0, [0, 1, 1, 1, 0], 0.3),  # the floor does not add positives
+    ],
+)
+def test_min_advantage_caps_the_positive_share(advantages, min_advantage, expected, epsilon):
+    indicator, threshold = binarize_advantages(np.array(advantages), 0.6, min_advantage=min_advantage)
+    np.testing.assert_array_equal(indicator, np.array(expected, dtype=bool))
+    assert threshold == epsilon
+
+
 @pytest.mark.parametrize("positive_fraction", [0.0, 1.0, 1.5, -0.2, float("nan"), float("inf")])
 def test_binarize_advantages_rejects_bad_fraction(positive_fraction):
     with pytest.raises(ValueError):

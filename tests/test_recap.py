@@ -1193,3 +1193,19 @@ def test_the_human_budget_holds_and_the_robot_goes_on_alone(intervention, budget
 def test_the_human_budget_is_checked():
     with pytest.raises(ValueError, match="max_human_steps"):
         fast_model(max_human_steps=-1)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), "0", True])
+def test_min_advantage_is_checked(bad):
+    with pytest.raises(ValueError, match="min_advantage"):
+        fast_model(min_advantage=bad)
+
+
+def test_min_advantage_leaves_no_failing_step_positive_where_the_value_expected_better():
+    model = fast_model(intervention="none", advantage_n_steps=None, min_advantage=0.0)
+    model.learn(600)
+    values, _, _ = model.values(model.episode_buffer.observations)
+    advantages, labels, _ = model.compute_labels(values, model.value_targets())
+    robot = ~model.forced_positive_steps()
+    assert np.all(advantages[robot & (labels == labeling.POSITIVE)] > 0)
+    assert np.mean(labels[robot] == labeling.POSITIVE) <= model.positive_fraction + 1e-9

@@ -130,18 +130,24 @@ def n_step_advantages(
 
 
 def binarize_advantages(
-    advantages: np.ndarray, positive_fraction: float, eligible: np.ndarray | None = None
+    advantages: np.ndarray,
+    positive_fraction: float,
+    eligible: np.ndarray | None = None,
+    min_advantage: float | None = None,
 ) -> tuple[np.ndarray, float]:
     """
     The indicator ``I_t = [A_t > epsilon]``, with epsilon chosen so that ``positive_fraction`` of the eligible steps
-    are positive.
+    are positive, and at least ``min_advantage`` where that is set.
 
     Ranking, not a plain percentile: the top ``round(positive_fraction * n)`` eligible steps are positive, ties broken
-    by position, so that the share is exact even when many advantages are equal.
+    by position, so that the share is exact even when many advantages are equal. With ``min_advantage`` the share is
+    at most that: a robot that nearly always fails has few steps better than the value expected, and a fixed share
+    would call its failing steps good.
 
     :param advantages: advantages of shape (N,).
     :param positive_fraction: share of eligible steps to mark positive, in (0, 1).
     :param eligible: boolean mask of the steps that take part (others come back False); all by default.
+    :param min_advantage: a positive step's advantage must exceed it too; None: the share alone decides.
     :return: the indicator (bool, shape (N,)) and epsilon, the largest advantage left negative (-inf if none).
     """
     check_fraction("positive_fraction", positive_fraction)
@@ -155,6 +161,8 @@ def binarize_advantages(
     if len(indices) == 0:
         return indicator, float("inf")
     order = indices[np.argsort(-advantages[indices], kind="stable")]
+    if min_advantage is not None:
+        n_positive = min(n_positive, int(np.sum(advantages[indices] > min_advantage)))
     indicator[order[:n_positive]] = True
     threshold = float(advantages[order[n_positive]]) if n_positive < len(order) else float("-inf")
     return indicator, threshold

@@ -84,6 +84,8 @@ class RECAP(EpisodicAlgorithm):
     :param critic_prior_scale: beta >= 0 of randomized prior functions (Osband et al. 2018): each critic's logits add
         beta times those of its own fixed random network; 0: none (the collection's scores then stay in numpy).
     :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
+    :param min_advantage: a positive step's advantage must also exceed this (finite), so that the positive share is at
+        most ``positive_fraction``; None: the share alone decides (original RECAP).
     :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
     :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
         fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
@@ -185,6 +187,7 @@ class RECAP(EpisodicAlgorithm):
         "dry_run_requests": False,
         "critic_bootstrap": False,
         "critic_prior_scale": 0.0,
+        "min_advantage": None,
     }
 
     def __init__(
@@ -208,6 +211,7 @@ class RECAP(EpisodicAlgorithm):
         critic_bootstrap: bool = False,
         critic_prior_scale: float = 0.0,
         positive_fraction: float = 0.4,
+        min_advantage: float | None = None,
         indicator_dropout: float = 0.2,
         policy_ema_decay: float = 0.99,
         guidance: float = 1.5,
@@ -264,6 +268,10 @@ class RECAP(EpisodicAlgorithm):
         ):
             raise ValueError(f"critic_prior_scale must be a finite number >= 0, got {critic_prior_scale!r}")
         check_fraction("positive_fraction", positive_fraction)
+        if min_advantage is not None and (
+            isinstance(min_advantage, bool) or not isinstance(min_advantage, (int, float)) or not np.isfinite(min_advantage)
+        ):
+            raise ValueError(f"min_advantage must be None or a finite number, got {min_advantage!r}")
         if advantage_n_steps is not None:
             check_int("advantage_n_steps", advantage_n_steps)
         if not (np.isfinite(failure_cost) and failure_cost >= 0):
@@ -356,6 +364,7 @@ class RECAP(EpisodicAlgorithm):
         self.critic_bootstrap = bool(critic_bootstrap)
         self.critic_prior_scale = float(critic_prior_scale)
         self.positive_fraction = positive_fraction
+        self.min_advantage = None if min_advantage is None else float(min_advantage)
         self.advantage_n_steps = advantage_n_steps
         self.failure_cost = float(failure_cost)
         self.labeling = labeling
@@ -552,7 +561,9 @@ class RECAP(EpisodicAlgorithm):
             )
         forced_positive = self.forced_positive_steps(buffer)
         eligible = ~forced_positive & ~buffer.paused
-        indicator, threshold = labeling_module.binarize_advantages(advantages, self.positive_fraction, eligible=eligible)
+        indicator, threshold = labeling_module.binarize_advantages(
+            advantages, self.positive_fraction, eligible=eligible, min_advantage=self.min_advantage
+        )
         labels = labeling_module.label_steps(
             indicator,
             forced_positive,
