@@ -5,6 +5,7 @@ The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout
 
     OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --steps 30000 --intervention none --save D
     OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --bc --save D
+    OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --human
 """
 
 from __future__ import annotations
@@ -16,10 +17,19 @@ import time
 from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 
 from sb3_recap import RECAP, HGDAgger
-from sb3_recap.common.evaluation import evaluate_success_rate
+from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.envs.metaworld import MetaWorldExpert
 
 EVALUATION_SEED_OFFSET = 1_000_000
+
+
+def _renamed(figures: dict[str, float]) -> dict[str, float]:
+    """throughput()'s figures under the rows' names (success, success_length, successes_per_1000_steps)."""
+    return {
+        "success": figures["success_rate"],
+        "success_length": figures["mean_success_length"],
+        "successes_per_1000_steps": figures["successes_per_1000_steps"],
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -30,18 +40,25 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--intervention", default="none", choices=("none", "passive", "requests"))
     parser.add_argument("--bc", action="store_true", help="the demonstrations and the pre-training alone")
+    parser.add_argument("--human", action="store_true", help="evaluate the human itself (no learning)")
     parser.add_argument("--save", help="keep model.zip and episodes.npz in this folder")
     parser.add_argument("-p", "--param", nargs="*", default=[], help="RECAP keywords, KEY=VALUE")
     parser.add_argument("--output", help="append the row to this .jsonl file")
     args = parser.parse_args(argv)
     kwargs = key_values(args.param, "-p")
+    env_id = f"RecapMW-{args.task}"
+    if args.human:
+        human = MetaWorldExpert(args.task, seed=args.seed)
+        figures = throughput(*evaluate_outcomes(human, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
+        report({"task": args.task, "seed": args.seed, "algo": "human", "mode": "human", **_renamed(figures)}, args.output)
+        return
     if args.bc:
         kwargs["n_iterations"] = 0
     started = time.perf_counter()
     algorithm = {"recap": RECAP, "hg_dagger": HGDAgger}[args.algo]
     model = algorithm(
         "MlpPolicy",
-        f"RecapMW-{args.task}",
+        env_id,
         expert=MetaWorldExpert(args.task, seed=args.seed),
         intervention=args.intervention,
         seed=args.seed,
@@ -54,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         model.save(folder / "model")
         model.save_episode_buffer(folder / "episodes")
-    success = evaluate_success_rate(model, f"RecapMW-{args.task}", 100, EVALUATION_SEED_OFFSET + args.seed)
+    figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
     buffer = model.episode_buffer
     robot = buffer.sources == 0
     row = {
@@ -64,7 +81,7 @@ def main(argv: list[str] | None = None) -> None:
         "mode": "bc" if args.bc else args.intervention,
         "params": kwargs,
         "steps": int(model.num_timesteps),
-        "success": success,
+        **_renamed(figures),
         "wall": wall,
         "rollout_success": float(buffer.successes[robot].mean()) if robot.any() else None,
         "human_steps": int(model.human_steps),

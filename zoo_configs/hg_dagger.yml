@@ -14,10 +14,12 @@ RecapReach-v0:
   monitor_kwargs: dict(info_keywords=('is_success',))
 
 # Meta-World v3 (RecapMW-<task>): the same lapsing human (MetaWorldExpert, noise 0.3), watching passively; "<task>"
-# is filled in from the env id.
+# is filled in from the env id. Pre-trained as long as RECAP's Meta-World section (BC on 20 demonstrations: 0.17 at
+# 500 steps, 0.34-0.85 at 5,000 on tuning seeds 100-101); no search of its own yet.
 RecapMW-<task>:
   n_timesteps: 30000
   policy: MlpPolicy
+  pretrain_gradient_steps: 5000
   expert: sb3_recap.envs:MetaWorldExpert
   expert_kwargs: {task: <task>}
   intervention: passive

@@ -16,11 +16,17 @@ RecapReach-v0: &recap
   monitor_kwargs: dict(info_keywords=('is_success',))
 
 # Meta-World v3 (RecapMW-<task>, any of the 50 tasks): the task's scripted policy with noise 0.3 and lapses as the
-# human (sb3_recap.envs.MetaWorldExpert), asked on request; "<task>" is filled in from the env id. The budget and the
-# human's settings are the RecapReach ones, not yet a Meta-World search (docs/metaworld.md).
+# human (sb3_recap.envs.MetaWorldExpert), asked on request; "<task>" is filled in from the env id. The four labelling
+# and fit settings come from a search on pick-place-v3's tuning seeds 100-101 (docs/metaworld.md): Monte Carlo
+# advantages, positives only above A = 0, and the policy fitted as long as RecapReach's final fit in every iteration.
+# The human's settings and the env-step budget are not yet searched.
 RecapMW-<task>:
   n_timesteps: 30000
   policy: MlpPolicy
+  advantage_n_steps: null
+  min_advantage: 0.0
+  pretrain_gradient_steps: 5000
+  policy_epochs: 80.0
   expert: sb3_recap.envs:MetaWorldExpert
   expert_kwargs: {task: <task>}
   labeling: failure_point
