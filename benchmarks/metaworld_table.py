@@ -1,0 +1,78 @@
+"""
+The rows of metaworld_probe.py as one markdown table: a group per algorithm, mode and parameters, with success, its
+length, successes per 1,000 env steps, human steps and wall-clock, and each group's paired difference in success
+from a reference group on the seeds both have (mean and 95% bootstrap interval, study.report.paired_difference).
+
+    python benchmarks/metaworld_table.py benchmarks/results/metaworld_demonstrations_only.jsonl \
+        --reference "recap bc pretrain_gradient_steps=5000"
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from collections import defaultdict
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from study.report import paired_difference  # noqa: E402
+
+HIDDEN_PARAMS = ("n_iterations",)  # what --bc sets: the mode says it
+
+
+def group_label(row: dict) -> str:
+    """``algo mode key=value ...``, the parameters sorted (a row without ``algo`` is RECAP's)."""
+    params = {key: value for key, value in (row.get("params") or {}).items() if key not in HIDDEN_PARAMS}
+    settings = " ".join(f"{key}={value}" for key, value in sorted(params.items()))
+    return " ".join(part for part in (row.get("algo", "recap"), row["mode"], settings) if part)
+
+
+def table(rows: list[dict], reference: str | None, seeds: set[int] | None = None) -> str:
+    """The markdown table of the rows' groups (only ``seeds`` where given)."""
+    groups: dict[str, dict[int, dict]] = defaultdict(dict)
+    for row in rows:
+        if seeds is None or row["seed"] in seeds:
+            groups[group_label(row)][row["seed"]] = row  # a rerun of a seed replaces it
+    if reference is not None and reference not in groups:
+        raise SystemExit(f"no group {reference!r}; the groups are {sorted(groups)}")
+    lines = [
+        "| group | seeds | success | success length | successes / 1k steps | human steps | wall (s) | − reference [95% CI] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, by_seed in sorted(groups.items()):
+        runs = list(by_seed.values())
+
+        def mean(key: str, runs: list[dict] = runs) -> float:
+            values = [run[key] for run in runs if run.get(key) is not None]
+            return float(np.mean(values)) if values else float("nan")
+
+        success = [run["success"] for run in runs]
+        difference = "—"
+        if reference is not None and label != reference:
+            common = sorted(set(by_seed) & set(groups[reference]))
+            if common:
+                low_high = paired_difference([by_seed[s]["success"] - groups[reference][s]["success"] for s in common])
+                difference = f"{low_high[0]:+.2f} [{low_high[1]:+.2f}, {low_high[2]:+.2f}] ({len(common)} pairs)"
+        lines.append(
+            f"| {label} | {','.join(map(str, sorted(by_seed)))} | {np.mean(success):.2f} ± {np.std(success):.2f} | "
+            f"{mean('success_length'):.1f} | {mean('successes_per_1000_steps'):.1f} | {mean('human_steps'):,.0f} | "
+            f"{mean('wall'):.0f} | {difference} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("rows", nargs="+", help=".jsonl files of metaworld_probe.py")
+    parser.add_argument("--reference", help="the group every other is compared with, by its label")
+    parser.add_argument("--seeds", type=int, nargs="*", help="only these seeds")
+    args = parser.parse_args(argv)
+    rows = [json.loads(line) for path in args.rows for line in pathlib.Path(path).read_text().splitlines() if line]
+    print(table(rows, args.reference, None if args.seeds is None else set(args.seeds)))
+
+
+if __name__ == "__main__":
+    main()

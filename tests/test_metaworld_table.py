@@ -1,0 +1,31 @@
+"""benchmarks/metaworld_table.py: the groups of metaworld_probe.py's rows and their paired differences."""
+
+import pathlib
+import sys
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+from metaworld_table import group_label, table  # noqa: E402
+
+
+def row(seed, success, mode="none", algo="recap", **params):
+    return dict(seed=seed, success=success, mode=mode, algo=algo, params=params, human_steps=100, wall=1.0)
+
+
+def test_group_labels_name_the_settings_but_not_what_the_mode_says():
+    assert group_label(row(0, 0.5, mode="bc", n_iterations=0, pretrain_gradient_steps=5000)) == (
+        "recap bc pretrain_gradient_steps=5000"
+    )
+    assert group_label({"seed": 0, "mode": "none", "success": 0.1}) == "recap none"
+
+
+def test_differences_are_paired_on_the_common_seeds():
+    rows = [row(s, 0.5) for s in range(4)] + [row(s, 0.5 + 0.1 * s, min_advantage=0.0) for s in range(3)]
+    rows.append(row(0, 0.2))  # a rerun of seed 0 replaces the first
+    text = table(rows, reference="recap none")
+    line = next(line for line in text.splitlines() if "min_advantage" in line)
+    # seeds 0-2: 0.5 - 0.2, 0.6 - 0.5, 0.7 - 0.5
+    assert "+0.20 [" in line and "(3 pairs)" in line
+    with pytest.raises(SystemExit, match="no group"):
+        table(rows, reference="hg_dagger passive")
