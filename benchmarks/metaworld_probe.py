@@ -85,6 +85,7 @@ def main(argv: list[str] | None = None) -> None:
         "wall": wall,
         "rollout_success": float(buffer.successes[robot].mean()) if robot.any() else None,
         "human_steps": int(model.human_steps),
+        "attention_steps": int(buffer.attention.sum()),  # steps a human watched or acted (passive: every step)
     }
     report(row, args.output)
 
