@@ -1,0 +1,31 @@
+"""benchmarks/metaworld_probe.py and lapse_labels.py end to end on a tiny Meta-World run (slow set; needs Meta-World)."""
+
+import json
+import pathlib
+import sys
+
+import pytest
+
+pytest.importorskip("metaworld")
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+import lapse_labels  # noqa: E402
+import metaworld_probe  # noqa: E402
+
+TINY = ["n_demo_episodes=2", "pretrain_gradient_steps=5", "policy_epochs=null", "policy_gradient_steps=5"]
+TINY += ["critic_gradient_steps=5", "n_steps=150", "final_policy_epochs=null"]
+
+
+@pytest.mark.slow
+def test_a_probe_run_reports_what_it_saved_and_its_lapses_are_scored(tmp_path):
+    rows, run = tmp_path / "rows.jsonl", tmp_path / "run"
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "400", "--intervention", "passive", "--save", str(run)]
+    metaworld_probe.main([*arguments, "-p", *TINY, "max_human_steps=150", "--output", str(rows)])
+    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", "--output", str(rows)])
+    trained, human = (json.loads(line) for line in rows.read_text().splitlines())
+    assert trained["steps"] >= 400 and trained["human_steps"] == 150 and trained["params"]["max_human_steps"] == 150
+    assert 0 <= trained["success"] <= 1 and trained["attention_steps"] >= trained["human_steps"]
+    assert human["algo"] == "human" and human["success"] > 0.5  # the noisy human on pick-place succeeds mostly
+    scored = tmp_path / "labels.jsonl"
+    lapse_labels.main([str(run), "--output", str(scored)])
+    labelled = [json.loads(line) for line in scored.read_text().splitlines()]
+    assert [row["labeling"] for row in labelled] == ["trajectory", "failure_point"]
