@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.common.ray_vec_env import RayVecEnv, import_ray
+from sb3_recap.common.utils import signals_deferred
 from sb3_recap.hg_dagger import HGDAgger
 from sb3_recap.recap import RECAP
 from sb3_recap.sacfd import SACfD
@@ -223,6 +224,11 @@ class RecapExperimentManager(ExperimentManager):
         finally:
             self.seed = first_seed
         return float(np.mean(scores))
+
+    def save_trained_model(self, model: BaseAlgorithm) -> None:
+        # the model and its episodes are one save: a Ctrl-C while "Saving to" is printed waits until both are on disk
+        with signals_deferred():
+            super().save_trained_model(model)
 
     def create_callbacks(self) -> None:
         super().create_callbacks()

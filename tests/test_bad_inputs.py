@@ -1,12 +1,16 @@
 """A sweep of bad inputs: each gives a clear error naming what is wrong (or a documented behaviour), never a silent
 wrong label."""
 
+import io
+import zipfile
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.critics import ValueEnsemble
@@ -203,3 +207,120 @@ def test_epoch_counts_from_numpy_are_taken(value):
     """A count read from a numpy array (a search's grid) is a number like any other."""
     model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **{**SMALL, "final_policy_epochs": value})
     assert model.final_policy_epochs == value
+
+
+# -- hostile inputs, round three (issue 40): each row's input, and the error that names it -------------------------
+
+
+class Float64Observations(gym.ObservationWrapper):
+    """Declares and returns float64 observations, ``value`` in one entry from the first step on (1e300 is finite)."""
+
+    def __init__(self, env, value):
+        super().__init__(env)
+        self.value = value
+        space = env.observation_space
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=space.shape, dtype=np.float64)
+
+    def observation(self, observation):
+        return observation.astype(np.float64)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        obs[3] = self.value
+        return obs, reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize("value", [1e300, -1e39])
+def test_an_observation_beyond_float32_is_named_as_the_observation(value):
+    model = RECAP("MlpPolicy", Float64Observations(gym.make("RecapReach-v0"), value), expert=None, seed=0, **SMALL)
+    with pytest.raises(ValueError, match="non-finite observation.*float32"):
+        model.learn(200)
+    assert model.episode_buffer.n_steps == 0
+
+
+@pytest.mark.parametrize("signal_name", ["novelty", "either"])
+@pytest.mark.parametrize("setting", [{"intervention": "requests"}, {"intervention": "passive", "dry_run_requests": True}])
+def test_requests_on_disagreement_need_two_members(signal_name, setting):
+    with pytest.raises(ValueError, match=r"n_critics >= 2, got n_critics=1"):
+        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), n_critics=1, request_on=signal_name, **setting)
+
+
+@pytest.mark.parametrize("signal_name", ["risk", "progress"])
+def test_requests_on_a_single_members_signals_are_allowed(signal_name):
+    RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), intervention="requests", n_critics=1, request_on=signal_name)
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("guidance", np.inf),
+        ("guidance", float("nan")),
+        ("guidance", "2"),
+        ("guidance", True),
+        ("collection_guidance", np.inf),
+        ("positive_fraction", "0.4"),
+        ("indicator_dropout", "0.2"),
+        ("failure_cost", "100"),
+        ("critic_learning_rate", "3e-4"),
+        ("critic_learning_rate", 0.0),
+        ("learning_rate", "7e-4"),
+        ("policy_ema_decay", "0.99"),
+        ("temporal_ensemble_decay", "0.01"),
+        ("critic_prior_scale", "1"),
+        ("human_weight", "2"),
+        ("threshold", "0.1"),
+        ("risk_threshold", True),
+        ("n_bins", 1),
+        ("critic_net_arch", [0]),
+        ("critic_net_arch", [-4]),
+        ("critic_net_arch", "64"),
+        ("critic_net_arch", [64.0]),
+    ],
+)
+def test_a_hyperparameter_of_the_wrong_type_or_range_is_named(name, value):
+    with pytest.raises(ValueError, match=rf"\b{name}\b"):
+        RECAP("MlpPolicy", "RecapReach-v0", expert=None, **{name: value})
+
+
+@pytest.mark.parametrize("net_arch", [[0], [64, 0], [-1], "64", [True]])
+def test_a_policy_net_arch_without_units_is_named(net_arch):
+    with pytest.raises(ValueError, match="net_arch"):
+        RECAP("MlpPolicy", "RecapReach-v0", expert=None, policy_kwargs={"net_arch": net_arch})
+
+
+def rewrite_npz(path, **replaced):
+    with np.load(path, allow_pickle=False) as archive:
+        contents = {name: archive[name] for name in archive.files}
+    contents.update(replaced)
+    with open(path, "wb") as file:
+        np.savez(file, **contents)
+
+
+@pytest.mark.parametrize("field, value", [("observations", 1e300), ("actions", -1e39)])
+def test_an_episode_file_value_beyond_float32_is_named_at_load(tmp_path, field, value):
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **SMALL)
+    model.learn(150)
+    path = model.save_episode_buffer(tmp_path / "episodes.npz")
+    array = getattr(model.episode_buffer, field).astype(np.float64)
+    array[2, 0] = value
+    rewrite_npz(path, **{field: array})
+    with pytest.raises(ValueError, match=rf"episodes\.npz.*field '{field}' holds NaN or inf at step 2"):
+        EpisodeBuffer.load(path)
+
+
+def test_an_episode_file_header_claiming_terabytes_is_named_before_allocating(tmp_path):
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **SMALL)
+    model.learn(150)
+    path = model.save_episode_buffer(tmp_path / "episodes.npz")
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f4", "fortran_order": False, "shape": (10**12, 24)})
+    with np.load(path, allow_pickle=False) as archive:
+        contents = {name: archive[name] for name in archive.files if name != "observations"}
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, array in contents.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, array, allow_pickle=False)
+            archive.writestr(f"{name}.npy", member.getvalue())
+        archive.writestr("observations.npy", b"\x93NUMPY\x01\x00" + header.getvalue()[8:] + b"\x00" * 64)
+    with pytest.raises(ValueError, match=r"episodes\.npz.*field 'observations' declares shape \(1000000000000, 24\)"):
+        EpisodeBuffer.load(path)

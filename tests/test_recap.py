@@ -477,10 +477,12 @@ def test_exclude_and_include_params(trained, tmp_path):
     defaults = {name: parameter.default for name, parameter in inspect.signature(RECAP).parameters.items()}
     trained.positive_fraction = 0.25
     trained.save(tmp_path / "recap", exclude=["positive_fraction"])
-    assert RECAP.load(tmp_path / "recap").positive_fraction == defaults["positive_fraction"]  # the constructor's
+    with pytest.warns(UserWarning, match=r"does not hold \['positive_fraction'\]: loading it with today's defaults"):
+        assert RECAP.load(tmp_path / "recap").positive_fraction == defaults["positive_fraction"]  # the constructor's
     trained.positive_fraction = 0.2
     trained.save(tmp_path / "recap", exclude=["policy_gradient_steps"], include=["positive_fraction"])
-    loaded = RECAP.load(tmp_path / "recap")
+    with pytest.warns(UserWarning, match=r"policy_gradient_steps=500"):
+        loaded = RECAP.load(tmp_path / "recap")
     assert loaded.positive_fraction == 0.2 and loaded.policy_gradient_steps == defaults["policy_gradient_steps"]
 
 
@@ -687,8 +689,8 @@ class DictObservations(gym.Env):
         ({"n_iterations": -1}, "n_iterations"),
         ({"n_iterations": 1.5}, "n_iterations"),
         ({"expert": object()}, "predict"),
-        ({"critic_bootstrap": "yes"}, "critic_bootstrap must be True or False"),
-        ({"critic_bootstrap": 1}, "critic_bootstrap must be True or False"),
+        ({"critic_bootstrap": "yes"}, "critic_bootstrap must be a bool"),
+        ({"critic_bootstrap": 1}, "critic_bootstrap must be a bool"),
         ({"critic_prior_scale": -1.0}, "critic_prior_scale must be a finite number >= 0"),
         ({"critic_prior_scale": float("nan")}, "critic_prior_scale"),
         ({"critic_prior_scale": True}, "critic_prior_scale"),

@@ -1,6 +1,7 @@
 """Interrupted runs lose nothing, checkpoints keep the episodes, saves are atomic, and runs are deterministic."""
 
 import contextlib
+import json
 import multiprocessing
 import os
 import pathlib
@@ -9,6 +10,7 @@ import stat
 import subprocess
 import sys
 import time
+import zipfile
 from importlib.util import find_spec
 from types import SimpleNamespace
 
@@ -27,6 +29,7 @@ from sb3_recap.common.episodic import _dead_worker_error
 from sb3_recap.common.utils import sigterm_as_keyboard_interrupt
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
+from sb3_recap.zoo import RecapExperimentManager
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMALL = {
@@ -425,3 +428,169 @@ def test_zoo_save_freq_checkpoints_include_the_episodes(tmp_path):
     for path in checkpoints:
         saved = EpisodeBuffer.load(path)
         np.testing.assert_array_equal(first_observations(saved), first_observations(final)[: saved.n_episodes])
+
+
+# -- hostile inputs, round three (issue 40): saves a Ctrl-C cannot cut, loads that continue, zips that cannot run code --
+
+
+def zoo_manager(folder: pathlib.Path, save_replay_buffer: bool = True) -> RecapExperimentManager:
+    """The zoo's manager with only what ``save_trained_model`` reads (its constructor parses a whole command line)."""
+    manager = object.__new__(RecapExperimentManager)
+    manager.save_path, manager.params_path, manager.env_name = str(folder), str(folder), "RecapReach-v0"
+    manager.save_replay_buffer, manager.normalize = save_replay_buffer, False
+    return manager
+
+
+def interrupt_during(monkeypatch, module, name: str, call: int = 1) -> None:
+    """Send this process a real SIGINT from inside the ``call``-th call of ``module.name``, then let the call go on."""
+    original, calls = getattr(module, name), []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == call:
+            os.kill(os.getpid(), signal.SIGINT)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, interrupted)
+
+
+# the stages of the zoo's save: the model's zip (its tensors, its fsync, its rename), then the episode file
+SAVE_STAGES = {
+    "model tensors": (th, "save", 1),
+    "model fsync": (os, "fsync", 1),
+    "model rename": (os, "replace", 1),
+    "episode arrays": (np, "savez", 1),
+    "episode fsync": (os, "fsync", 2),
+    "episode rename": (os, "replace", 2),
+}
+
+
+@pytest.mark.parametrize("stage", SAVE_STAGES)
+@pytest.mark.parametrize("saved_before", [False, True])
+def test_ctrl_c_at_each_stage_of_the_zoos_save_leaves_the_model_and_the_episodes(tmp_path, monkeypatch, stage, saved_before):
+    model = small_model()
+    model.learn(300)
+    if saved_before:  # an earlier save of the run is there: the interrupted save still replaces it, whole
+        zoo_manager(tmp_path).save_trained_model(model)
+        model.learn(200, reset_num_timesteps=False)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal's Ctrl-C finds it (not a shell's SIG_IGN)
+    interrupt_during(monkeypatch, *SAVE_STAGES[stage])
+    with pytest.raises(KeyboardInterrupt):
+        zoo_manager(tmp_path).save_trained_model(model)
+    loaded = RECAP.load(tmp_path / "RecapReach-v0.zip")
+    assert loaded.num_timesteps == model.num_timesteps  # the save in progress finished
+    episodes = EpisodeBuffer.load(tmp_path / "replay_buffer.npz")
+    np.testing.assert_array_equal(episodes.observations, model.episode_buffer.observations)
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["RecapReach-v0.zip", "replay_buffer.npz"]
+
+
+def test_ctrl_c_during_a_library_save_finishes_it_then_interrupts(tmp_path, monkeypatch):
+    model = small_model()
+    model.learn(300)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    interrupt_during(monkeypatch, th, "save")
+    with pytest.raises(KeyboardInterrupt):
+        model.save(tmp_path / "model.zip")
+    assert RECAP.load(tmp_path / "model.zip").num_timesteps == model.num_timesteps
+
+
+def saved_run(tmp_path: pathlib.Path, seed: int = 3) -> tuple[pathlib.Path, pathlib.Path, RECAP]:
+    model = small_model(seed=seed)
+    model.learn(500)
+    return model.save(tmp_path / "model.zip") or tmp_path / "model.zip", model.save_episode_buffer(tmp_path / "ep.npz"), model
+
+
+@pytest.mark.parametrize("env_kind", ["gymnasium", "id"])
+def test_a_loaded_run_continues_with_a_plain_env_and_its_expert(tmp_path, env_kind):
+    model_path, episodes_path, saved = saved_run(tmp_path)
+
+    def resume() -> RECAP:
+        env = gym.make("RecapReach-v0") if env_kind == "gymnasium" else "RecapReach-v0"
+        loaded = RECAP.load(model_path, env=env, expert=ReachExpert(noise=1.0, seed=3))
+        loaded.load_episode_buffer(episodes_path)
+        loaded.learn(500, reset_num_timesteps=False)
+        return loaded
+
+    first, second = resume(), resume()
+    assert first.env.env_is_wrapped(InterventionWrapper) == [True]  # the human is back around the env
+    assert first.num_timesteps == saved.num_timesteps + 500 and first.human_steps > saved.human_steps
+    np.testing.assert_array_equal(
+        first_observations(first.episode_buffer)[: saved.episode_buffer.n_episodes], first_observations(saved.episode_buffer)
+    )
+    for field in ("observations", "actions", "interventions"):  # a seeded continuation is reproducible
+        np.testing.assert_array_equal(getattr(first.episode_buffer, field), getattr(second.episode_buffer, field))
+
+
+def rewrite_zip_data(path: pathlib.Path, edit) -> None:
+    """Replace the JSON ``data`` of a saved model by ``edit(data)`` (what a zip from elsewhere could hold)."""
+    with zipfile.ZipFile(path) as archive:
+        parts = {name: archive.read(name) for name in archive.namelist()}
+    parts["data"] = json.dumps(edit(json.loads(parts["data"]))).encode()
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, content in parts.items():
+            archive.writestr(name, content)
+
+
+def without(data: dict, key: str) -> dict:
+    return {name: value for name, value in data.items() if name != key}
+
+
+def called_on_load(**_kwargs):
+    """A function a zip could name as its expert: it must never be called."""
+    raise AssertionError("load() called a function the zip named")
+
+
+@pytest.mark.parametrize("spec", ["os:system", f"{__name__}:called_on_load", "subprocess:Popen", "builtins:print"])
+def test_a_zips_expert_spec_never_calls_what_is_not_an_expert_class(tmp_path, spec):
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **SMALL)
+    model.save(tmp_path / "model.zip")
+    rewrite_zip_data(tmp_path / "model.zip", lambda data: {**data, "expert_spec": spec, "expert_kwargs": None})
+    with pytest.raises(ValueError, match=r"must name a class with SB3's predict"):
+        RECAP.load(tmp_path / "model.zip")
+
+
+def test_a_zips_expert_spec_imports_no_module(tmp_path, monkeypatch):
+    marker = tmp_path / "imported"
+    planted = f"open({str(marker)!r}, 'w').close()\n\nclass Expert:\n    def predict(self, obs, deterministic=True):\n"
+    (tmp_path / "planted_expert_module.py").write_text(planted + "        return obs, None\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **SMALL)
+    model.save(tmp_path / "model.zip")
+    rewrite_zip_data(tmp_path / "model.zip", lambda data: {**data, "expert_spec": "planted_expert_module:Expert"})
+    with pytest.raises(ValueError, match=r"imports nothing a file names: import planted_expert_module first"):
+        RECAP.load(tmp_path / "model.zip")
+    assert not marker.exists()
+    RECAP.load(tmp_path / "model.zip", expert=ReachExpert())  # the caller's own expert: no import at all
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda data: list(data), r"its 'data' is a JSON list, expected an object"),
+        (lambda data: without(data, "policy_class"), r"lacks \['policy_class'\]"),
+        (lambda data: without(data, "observation_space"), r"lacks \['observation_space'\]"),
+    ],
+)
+def test_a_zip_with_malformed_data_is_named(tmp_path, edit, message):
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, **SMALL)
+    model.save(tmp_path / "model.zip")
+    rewrite_zip_data(tmp_path / "model.zip", edit)
+    with pytest.raises(ValueError, match=rf"model\.zip .*{message}"):
+        RECAP.load(tmp_path / "model.zip")
+
+
+@pytest.mark.parametrize("key, default", [("guidance", "1.5"), ("positive_fraction", "0.4"), ("labeling", "'trajectory'")])
+def test_a_zip_without_an_argument_warns_with_the_default_it_loads(tmp_path, key, default):
+    RECAP("MlpPolicy", "RecapReach-v0", expert=None, **SMALL).save(tmp_path / "model.zip")
+    rewrite_zip_data(tmp_path / "model.zip", lambda data: without(data, key))
+    with pytest.warns(
+        UserWarning, match=rf"model\.zip does not hold \['{key}'\]: loading it with today's defaults {key}={default}"
+    ):
+        RECAP.load(tmp_path / "model.zip")
+
+
+def test_a_zip_without_a_key_loads_when_the_caller_gives_it(tmp_path):
+    RECAP("MlpPolicy", "RecapReach-v0", expert=None, guidance=2.0, **SMALL).save(tmp_path / "model.zip")
+    rewrite_zip_data(tmp_path / "model.zip", lambda data: without(data, "guidance"))
+    assert RECAP.load(tmp_path / "model.zip", guidance=2.0).guidance == 2.0

@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import pathlib
-import signal
-import threading
 import zipfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sb3_recap.common.files import atomic_path
-from sb3_recap.common.utils import check_bool, check_int
+from sb3_recap.common.utils import check_bool, check_int, signals_deferred
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
 FORMAT_VERSION = 3  # 2 added the per-step "paused" flag, 3 "lapses"; older files read with them all False
@@ -98,33 +94,6 @@ class Episode:
 
     def __len__(self) -> int:
         return len(self.actions)
-
-
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
-    """
-    Hold SIGINT and SIGTERM back (main thread) while the block runs; one that arrived is delivered right after.
-
-    Python handlers, not a signal mask: a process-directed signal may be delivered to any thread that does not block
-    it (torch's workers), so a mask on the main thread alone does not hold it back, and a mask left set by an
-    interrupt at the wrong moment would hold it back for good.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    arrived: list[int] = []
-
-    def hold(number: int, _frame: Any) -> None:
-        arrived.append(number)
-
-    previous = {number: signal.signal(number, hold) for number in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for number, handler in previous.items():
-            signal.signal(number, signal.SIG_DFL if handler is None else handler)  # None: a handler set outside Python
-        for number in dict.fromkeys(arrived):
-            signal.raise_signal(number)
 
 
 class EpisodeBuffer:
@@ -318,6 +287,7 @@ class EpisodeBuffer:
             raise ValueError(f"{path} holds a single array, not an .npz episode buffer")
         try:
             with archive:
+                _check_declared_sizes(path, archive)
                 contents = {name: archive[name] for name in archive.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
             raise ValueError(f"{path} is not a readable .npz episode buffer ({error})") from error
@@ -338,6 +308,23 @@ class EpisodeBuffer:
                 )
             )
         return buffer
+
+
+def _check_declared_sizes(path: pathlib.Path, archive: np.lib.npyio.NpzFile) -> None:
+    """
+    :raises ValueError: naming the file and the field whose ``.npy`` header declares more bytes than the member holds
+        (a header can claim 10**12 rows): checked before numpy allocates the array.
+    """
+    for info in archive.zip.infolist():
+        with archive.zip.open(info) as member:
+            version = np.lib.format.read_magic(member)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read_header(member)
+            declared = int(np.prod(shape, dtype=object)) * dtype.itemsize  # Python integers: no overflow
+            room = info.file_size - member.tell()
+        if declared > room:
+            name = info.filename.removesuffix(".npy")
+            raise _invalid(path, name, f"declares shape {shape} of {dtype} ({declared:,} bytes) but holds {room:,} bytes")
 
 
 def _describe(value: np.ndarray) -> str:
@@ -404,11 +391,14 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
         if contents[name].shape != shape:
             raise _invalid(path, name, f"has shape {contents[name].shape}, expected {shape} ({meaning})")
 
-    for name in ("observations", "actions", "rewards"):
-        finite = np.isfinite(contents[name])
+    for name, stored in (("observations", np.float32), ("actions", np.float32), ("rewards", np.float64)):
+        with np.errstate(over="ignore", invalid="ignore"):
+            # checked as stored: a float64 1e300 in the file would load as a float32 inf
+            finite = np.isfinite(contents[name].astype(stored))
         if not finite.all():
             step = int(np.argwhere(~finite)[0][0])
-            raise _invalid(path, name, f"holds NaN or inf at step {step}, expected finite values")
+            bound = " within +-3.4e38 (float32, as stored)" if stored is np.float32 else ""
+            raise _invalid(path, name, f"holds NaN or inf at step {step}, expected finite values{bound}")
     if n_episodes and lengths.min() < 1:
         episode = int(np.argmax(lengths < 1))
         raise _invalid(path, "episode_lengths", f"gives episode {episode} {lengths[episode]} steps, expected lengths >= 1")

@@ -7,10 +7,12 @@ labelled steps.
 
 from __future__ import annotations
 
+import inspect
 import json
 import multiprocessing.connection
 import pathlib
 import time
+import warnings
 import zipfile
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
@@ -38,6 +40,8 @@ from sb3_recap.common.utils import (
     check_fraction,
     check_guidance,
     check_int,
+    check_net_arch,
+    check_number,
     check_optional_positive,
     is_wrapped,
     sigterm_as_keyboard_interrupt,
@@ -116,6 +120,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
     # arguments added after models were first saved, and the value that keeps an older zip behaving as it was saved
     added_since_first_save: ClassVar[dict[str, Any]] = {
         "collection_guidance": None,
+        "policy_ema_decay": 0.0,  # the averaged fit came in off
         "final_policy_epochs": None,
         "max_human_steps": None,
         "human_steps": 0,
@@ -170,16 +175,16 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if n_iterations is not None:
             check_int("n_iterations", n_iterations, minimum=0)
         check_fraction("indicator_dropout", indicator_dropout, low_open=False)
-        if isinstance(policy_ema_decay, bool) or not isinstance(policy_ema_decay, (int, float)):
-            raise ValueError(f"policy_ema_decay must be a number in [0, 1), got {policy_ema_decay!r}")
         check_fraction("policy_ema_decay", policy_ema_decay, low_open=False)
+        if not callable(learning_rate):
+            check_number("learning_rate", learning_rate, low=0, low_open=True)
         check_guidance(guidance)
         if collection_guidance is not None:
-            check_guidance(collection_guidance)
+            check_guidance(collection_guidance, "collection_guidance")
+        check_net_arch("policy_kwargs['net_arch']", (policy_kwargs or {}).get("net_arch"))
         check_int("action_chunk", action_chunk)
         check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
-        if not (np.isfinite(temporal_ensemble_decay) and temporal_ensemble_decay >= 0):
-            raise ValueError(f"temporal_ensemble_decay must be finite and >= 0, got {temporal_ensemble_decay!r}")
+        check_number("temporal_ensemble_decay", temporal_ensemble_decay, low=0)
         for name in ("guidance", "action_chunk"):
             if name in (policy_kwargs or {}):
                 raise ValueError(
@@ -294,7 +299,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.set_random_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
         if self.expert is None and self.expert_spec is not None:
-            self.expert = load_expert(self.expert_spec, self.expert_kwargs)
+            # only load() comes here (the constructor built it): the spec is the file's, not the caller's
+            self.expert = load_expert(self.expert_spec, self.expert_kwargs, from_saved_model=True)
             self._seed_expert(self.seed)
         self.policy = self._make_policy()
         self.episode_buffer = EpisodeBuffer(int(np.prod(self.observation_space.shape)), int(np.prod(self.action_space.shape)))
@@ -328,8 +334,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
             )
         self.max_episode_steps = int(limit)
 
-    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        env = self._prepare_env(env)
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """SB3's ``set_env``; an env id is made, and a gymnasium env gets the human around it as in the constructor."""
+        env = self._prepare_env(maybe_make_env(env, self.verbose))
         super().set_env(env, force_reset=force_reset)
         self._in_progress = []
 
@@ -432,14 +439,20 @@ class EpisodicAlgorithm(BaseAlgorithm):
             found = next((candidate for candidate in candidates if candidate.is_file()), None)
             if found is None:
                 raise FileNotFoundError(f"no saved {cls.__name__} model at {path} (nor {path}.zip)")
-            saved = _check_saved_model(found, cls.__name__, cls.saved_parts)
+            saved = _check_saved_model(found, cls, kwargs)
             path = found
         else:
             saved = None
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        # The env is set after the model is whole, as set_env does it, so that it gets the human around it as it would
+        # from the constructor: SB3's load would only wrap it in a DummyVecEnv.
+        model = super().load(path, None, device, custom_objects, print_system_info, force_reset, **kwargs)
         for name, value in cls.added_since_first_save.items():
             if saved is not None and name not in saved and name not in kwargs:
                 setattr(model, name, value)  # saved before the argument existed: not the new default
+        if env is not None:
+            model.set_env(env, force_reset=force_reset)
+            if model.seed is not None:
+                model.env.seed(model.seed)  # as SB3's load seeds an env given to it
         return model
 
     # -- acting ---------------------------------------------------------------------------------------------------
@@ -522,8 +535,14 @@ class EpisodicAlgorithm(BaseAlgorithm):
             if demonstration and self.human_budget_spent:
                 break
             observations = self._last_obs
-            if not np.all(np.isfinite(observations)):
-                raise ValueError(f"the env returned a non-finite observation: {observations}")
+            with np.errstate(over="ignore", invalid="ignore"):
+                # what the buffer and the policy hold: 1e300 is finite in float64 and inf in float32
+                finite = np.isfinite(np.asarray(observations, dtype=np.float32))
+            if not np.all(finite):
+                raise ValueError(
+                    "the env returned a non-finite observation (checked as float32, what the episode buffer and the "
+                    f"policy hold: finite and within +-3.4e38): {observations}"
+                )
             lapses = np.zeros(env.num_envs, dtype=bool)
             if demonstration:
                 actions = np.empty((env.num_envs, *self.action_space.shape), dtype=np.float32)
@@ -944,25 +963,46 @@ class EpisodicAlgorithm(BaseAlgorithm):
         )
 
 
-def _check_saved_model(path: pathlib.Path, algorithm: str, parts: tuple[str, ...]) -> set[str]:
+# constructor arguments a zip does not hold under their own name: objects passed again at load, and SB3's renamed one
+UNSAVED_ARGUMENTS = ("self", "policy", "env", "expert", "device", "_init_setup_model", "stats_window_size")
+
+
+def _check_saved_model(path: pathlib.Path, algorithm: type[EpisodicAlgorithm], given: Iterable[str]) -> set[str]:
     """
-    Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model with ``parts``.
-    Returns the names of the saved attributes.
+    Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model (its parts
+    and SB3's keys), and warn, naming the defaults used, for each constructor argument it lacks: those ``given`` to
+    load() and those added since models were first saved excepted. Returns the saved keys.
     """
+    name = algorithm.__name__
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
             names = set(archive.namelist())
     except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a whole saved model (expected a zip written by {algorithm}.save): {error}") from error
-    if not set(parts) <= names:
-        policy_class = data.get("policy_class") if isinstance(data, dict) else None
+        raise ValueError(f"{path} is not a whole saved model (expected a zip written by {name}.save): {error}") from error
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a saved {name} model: its 'data' is a JSON {type(data).__name__}, expected an object")
+    if not set(algorithm.saved_parts) <= names:
+        policy_class = data.get("policy_class")
         saved_by = policy_class.get("__module__", "?") if isinstance(policy_class, dict) else "an unknown library"
         raise ValueError(
-            f"{path} is not a {algorithm} model: it has no {sorted(set(parts) - names)} "
+            f"{path} is not a {name} model: it has no {sorted(set(algorithm.saved_parts) - names)} "
             f"(its policy comes from {saved_by}); load it with its own algorithm"
         )
-    return set(data) if isinstance(data, dict) else set()
+    missing = [key for key in ("policy_class", "observation_space", "action_space") if key not in data]
+    if missing:
+        raise ValueError(f"{path} is not a whole saved {name} model: its 'data' lacks {missing}, which SB3's load needs")
+    parameters = inspect.signature(algorithm.__init__).parameters
+    known = {*UNSAVED_ARGUMENTS, *data, *given, *algorithm.added_since_first_save}
+    defaulted = {key: parameter.default for key, parameter in parameters.items() if key not in known}
+    if defaulted:
+        # SB3's save(exclude=...) leaves arguments out on purpose, so this is a warning, not an error
+        warnings.warn(
+            f"{path} does not hold {sorted(defaulted)}: loading it with today's defaults "
+            f"{', '.join(f'{key}={value!r}' for key, value in defaulted.items())}. Pass load(path, key=value) to choose",
+            stacklevel=3,
+        )
+    return set(data)
 
 
 def _dead_worker_error(env: VecEnv, error: Exception, buffer: EpisodeBuffer | None) -> RuntimeError | None:

@@ -9,6 +9,8 @@ import pathlib
 import secrets
 from collections.abc import Iterator
 
+from sb3_recap.common.utils import signals_deferred
+
 TEMPORARY_INFIX = ".tmp-"  # a temporary of "model.zip" is ".model.zip.tmp-<pid>-<random>", beside it
 
 
@@ -50,8 +52,16 @@ def atomic_path(path: str | pathlib.Path) -> Iterator[pathlib.Path]:
     and ``path`` keeps what it held. Temporaries of ``path`` left by killed processes are removed first. The file
     gets the permissions ``open()`` would give a new file (0o666 less the umask).
 
+    Ctrl-C and SIGTERM are held until the file is in place (:func:`~sb3_recap.common.utils.signals_deferred`): an
+    interrupt never costs the save in progress.
+
     :param path: the file to write; its folder is created if missing.
     """
+    with signals_deferred():
+        yield from _atomic_path(path)
+
+
+def _atomic_path(path: str | pathlib.Path) -> Iterator[pathlib.Path]:
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     for stale in stale_temporaries(path):

@@ -17,7 +17,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_recap.common.utils import check_guidance, check_int
+from sb3_recap.common.utils import check_guidance, check_int, check_net_arch
 
 # Indicator tokens fed to the actor's embedding.
 INDICATOR_NEGATIVE = 0
@@ -71,6 +71,7 @@ class IndicatorConditionedPolicy(BasePolicy):
         if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
             raise ValueError(f"{type(self).__name__} needs a flat Box action space, got {action_space}")
         check_int("action_chunk", action_chunk)
+        check_net_arch("net_arch", net_arch)
         self.net_arch = [256, 256] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.indicator_embedding_dim = indicator_embedding_dim

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import inspect
+import sys
 import warnings
 from typing import Any
 
@@ -12,12 +14,16 @@ import numpy as np
 TRIGGERS = ("passive", "requests")
 
 
-def load_expert(expert: Any, expert_kwargs: dict[str, Any] | None = None) -> Any:
+def load_expert(expert: Any, expert_kwargs: dict[str, Any] | None = None, from_saved_model: bool = False) -> Any:
     """
     An expert object from an object or an import string ``"package.module:ClassName"`` (instantiated with
     ``expert_kwargs``), so that a YAML file can name it. Anything with SB3's ``predict`` is an expert.
 
-    :raises ValueError: when the string does not name an importable class or the object has no ``predict``.
+    The string must name a class that has ``predict``, checked before anything is called, so that a string can never
+    call an arbitrary function (``"os:system"``). A string read from a saved model (``from_saved_model``) imports
+    nothing either: its module must be sb3_recap's own or one already imported, since importing a module runs it.
+
+    :raises ValueError: when the string does not name such a class or the object has no ``predict``.
     """
     if expert is None:
         return None
@@ -25,10 +31,24 @@ def load_expert(expert: Any, expert_kwargs: dict[str, Any] | None = None) -> Any
         module_name, _, attribute = expert.partition(":")
         if not attribute:
             raise ValueError(f"an expert import string looks like 'package.module:ClassName', got {expert!r}")
+        own_module = module_name == "sb3_recap" or module_name.startswith("sb3_recap.")
+        if from_saved_model and not own_module and module_name not in sys.modules:
+            raise ValueError(
+                f"the saved model names the expert {expert!r}, whose module is not imported, and load() imports nothing a "
+                f"file names: import {module_name} first if you trust it, or pass expert=... to load()"
+            )
         try:
-            expert = getattr(importlib.import_module(module_name), attribute)(**(expert_kwargs or {}))
+            expert_class = getattr(importlib.import_module(module_name), attribute)
         except (ImportError, AttributeError) as error:
             raise ValueError(f"cannot import the expert {expert!r}: {error}") from error
+        if not inspect.isclass(expert_class) or not callable(getattr(expert_class, "predict", None)):
+            found = f"{type(expert_class).__name__} {expert_class!r}"
+            if inspect.isclass(expert_class):
+                found = "a class without predict"
+            raise ValueError(
+                f"an expert import string must name a class with SB3's predict(obs, deterministic=True); {expert!r} is {found}"
+            )
+        expert = expert_class(**(expert_kwargs or {}))
     elif expert_kwargs:
         raise ValueError("expert_kwargs are only used with an expert given as an import string")
     if not callable(getattr(expert, "predict", None)):

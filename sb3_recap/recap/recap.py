@@ -14,7 +14,7 @@ from sb3_recap.common import calibration
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
 from sb3_recap.common.episodic import EpisodicAlgorithm
 from sb3_recap.common.policies import FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
-from sb3_recap.common.utils import check_bool, check_choice, check_fraction, check_int
+from sb3_recap.common.utils import check_bool, check_choice, check_fraction, check_int, check_net_arch, check_number
 from sb3_recap.recap import labeling as labeling_module
 from sb3_recap.recap import metrics
 from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
@@ -188,6 +188,9 @@ class RECAP(EpisodicAlgorithm):
         "critic_bootstrap": False,
         "critic_prior_scale": 0.0,
         "min_advantage": None,
+        # used only with request_on="progress", which came with them: an older zip asks on novelty or risk
+        "progress_window": 8,
+        "progress_threshold": "auto",
     }
 
     def __init__(
@@ -259,23 +262,16 @@ class RECAP(EpisodicAlgorithm):
     ):
         check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
         check_int("n_critics", n_critics)
-        if not isinstance(critic_bootstrap, (bool, np.bool_)):
-            raise ValueError(f"critic_bootstrap must be True or False, got {critic_bootstrap!r}")
-        if (
-            isinstance(critic_prior_scale, bool)
-            or not isinstance(critic_prior_scale, (int, float))
-            or not (0 <= critic_prior_scale < np.inf)
-        ):
-            raise ValueError(f"critic_prior_scale must be a finite number >= 0, got {critic_prior_scale!r}")
+        check_int("n_bins", n_bins, minimum=2)
+        check_net_arch("critic_net_arch", critic_net_arch)
+        check_number("critic_learning_rate", critic_learning_rate, low=0, low_open=True)
+        check_bool("critic_bootstrap", critic_bootstrap)
+        check_number("critic_prior_scale", critic_prior_scale, low=0)
         check_fraction("positive_fraction", positive_fraction)
-        if min_advantage is not None and (
-            isinstance(min_advantage, bool) or not isinstance(min_advantage, (int, float)) or not np.isfinite(min_advantage)
-        ):
-            raise ValueError(f"min_advantage must be None or a finite number, got {min_advantage!r}")
+        check_number("min_advantage", min_advantage, optional=True)
         if advantage_n_steps is not None:
             check_int("advantage_n_steps", advantage_n_steps)
-        if not (np.isfinite(failure_cost) and failure_cost >= 0):
-            raise ValueError(f"failure_cost must be finite and >= 0, got {failure_cost!r}")
+        check_number("failure_cost", failure_cost, low=0)
         check_choice("labeling", labeling, labeling_module.LABELING_MODES)
         check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
         check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
@@ -286,27 +282,26 @@ class RECAP(EpisodicAlgorithm):
         check_fraction("margin_decay", margin_decay)
         if intervention == "requests" and expert is None:
             raise ValueError("intervention='requests' needs an expert to answer the requests")
-        if threshold != "auto" and not (
-            isinstance(threshold, (int, float)) and not isinstance(threshold, bool) and threshold >= 0
-        ):
-            raise ValueError(f"threshold must be 'auto' or a number >= 0, got {threshold!r}")
+        if threshold != "auto":
+            check_number("threshold (or 'auto')", threshold, low=0)
         check_choice("request_on", request_on, REQUEST_SIGNALS)
         check_bool("dry_run_requests", dry_run_requests)
+        asks_on_disagreement = request_on in ("novelty", "either") and (intervention == "requests" or bool(dry_run_requests))
+        if asks_on_disagreement and n_critics < 2:
+            raise ValueError(
+                f"request_on={request_on!r} asks when the value ensemble's members disagree, which needs n_critics >= 2, "
+                f"got n_critics={n_critics}; use more members, or request_on='risk' or 'progress'"
+            )
         if dry_run_requests and (intervention != "passive" or expert is None):
             raise ValueError(
                 "dry_run_requests=True needs intervention='passive' and an expert (a watching human to time the requests "
                 f"against), got intervention={intervention!r} and expert={expert!r}"
             )
-        if risk_threshold != "auto" and not (
-            isinstance(risk_threshold, (int, float)) and not isinstance(risk_threshold, bool) and 0 <= risk_threshold <= 1
-        ):
-            raise ValueError(f"risk_threshold must be 'auto' or a probability in [0, 1], got {risk_threshold!r}")
+        if risk_threshold != "auto":
+            check_number("risk_threshold (or 'auto')", risk_threshold, low=0, high=1)
         check_int("progress_window", progress_window)
-        if progress_threshold != "auto" and (
-            isinstance(progress_threshold, bool)
-            or not (isinstance(progress_threshold, (int, float)) and 0 < progress_threshold < np.inf)
-        ):
-            raise ValueError(f"progress_threshold must be 'auto' or a finite number of steps > 0, got {progress_threshold!r}")
+        if progress_threshold != "auto":
+            check_number("progress_threshold (steps, or 'auto')", progress_threshold, low=0, low_open=True)
         if request_on == "progress" and progress_threshold == "auto" and threshold_calibration != "request_rate":
             raise ValueError(
                 "progress_threshold='auto' is calibrated by request rate only: use threshold_calibration='request_rate' "
@@ -318,10 +313,7 @@ class RECAP(EpisodicAlgorithm):
         check_int("failure_horizon", failure_horizon)
         check_choice("demonstration_labels", demonstration_labels, HUMAN_LABELS)
         check_choice("correction_labels", correction_labels, HUMAN_LABELS)
-        if isinstance(human_weight, bool) or not isinstance(human_weight, (int, float)) or not human_weight > 0:
-            raise ValueError(f"human_weight must be a number > 0, got {human_weight!r}")
-        if not np.isfinite(human_weight):
-            raise ValueError(f"human_weight must be finite, got {human_weight!r}")
+        check_number("human_weight", human_weight, low=0, low_open=True)
         super().__init__(
             policy,
             env,
