@@ -1,10 +1,13 @@
 """
-A short GIF of a saved RECAP model acting alone and deterministically on seeded RecapReach-v0 episodes (for the README).
+A short GIF of a saved RECAP model acting alone and deterministically on seeded episodes of RecapReach-v0 or a
+Meta-World task (``--env RecapMW-pick-place-v3``), for the README.
 
 Episode ``i`` is seeded ``--seed + i``; each episode's last frame is held a moment so that its outcome shows. Frames
 are rendered off-screen (``MUJOCO_GL=egl`` unless set) at ``--width`` x ``--height``.
 
     python benchmarks/make_gif.py logs/study3/main/RECAP_both/seed_0/model.zip -o docs/images/recap_reach.gif
+    python benchmarks/make_gif.py logs/metaworld/pick-place-v3_both_seed5/model.zip --env RecapMW-pick-place-v3 \
+        -o docs/images/recap_pick_place.gif --frame-skip 2
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 
 
 def record_episodes(
-    model_path: str, n_episodes: int, seed: int, width: int, height: int, frame_skip: int
+    model_path: str, n_episodes: int, seed: int, width: int, height: int, frame_skip: int, env_id: str = "RecapReach-v0"
 ) -> tuple[list[np.ndarray], list[str], int]:
     """
     Play ``n_episodes`` episodes of the model and keep every ``frame_skip``-th rendered frame.
@@ -28,16 +31,19 @@ def record_episodes(
     :param width: frame width in pixels.
     :param height: frame height in pixels.
     :param frame_skip: keep one frame in this many (and each episode's first and last).
+    :param env_id: the registered env (a Meta-World one renders at its own size, shrunk to about ``width``).
     :return: the frames, one outcome (``"success"``, ``"failure: <reason>"`` or ``"time-out"``) per episode, and the
         env's frames per second.
     """
     import gymnasium as gym
 
-    import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+    import sb3_recap  # noqa: F401  (registers RecapReach-v0 and RecapMW-<task>)
     from sb3_recap import RECAP
 
     model = RECAP.load(model_path, device="cpu")
-    env = gym.make("RecapReach-v0", render_mode="rgb_array", width=width, height=height)
+    meta_world = env_id.startswith("RecapMW-")
+    sizes = {} if meta_world else {"width": width, "height": height}  # Meta-World's renderer has its own size
+    env = gym.make(env_id, render_mode="rgb_array", **sizes)
     render_fps = int(env.metadata["render_fps"])
     # hold each episode's last frame for half a second of the GIF: where the episode ended is what the viewer looks for
     hold = max(1, round(0.5 * render_fps / frame_skip))
@@ -52,6 +58,10 @@ def record_episodes(
             done, step = terminated or truncated, step + 1
             if done or step % frame_skip == 0:
                 episode_frames.append(env.render())
+        if meta_world:
+            # Meta-World's "corner" camera is defined rolled by 180 degrees (its up axis points down): turn it back
+            shrink = max(1, episode_frames[0].shape[1] // width)
+            episode_frames = [frame[::-shrink, ::-shrink] for frame in episode_frames]
         reason = info.get("failure")
         outcomes.append("success" if info["is_success"] else f"failure: {reason}" if reason else "time-out")
         frames += episode_frames + [episode_frames[-1]] * hold
@@ -63,6 +73,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", help="a saved RECAP model (model.zip)")
     parser.add_argument("-o", "--output", default="recap_reach.gif", help="the GIF to write")
+    parser.add_argument("--env", default="RecapReach-v0", help="RecapReach-v0 or RecapMW-<task>")
     parser.add_argument("--episodes", type=int, default=3)
     # the study's evaluation episodes are seeded from 10,000: these are episodes the model was never trained on
     parser.add_argument("--seed", type=int, default=10_000, help="the first episode's seed")
@@ -74,7 +85,9 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import imageio.v3 as iio
 
-    frames, outcomes, fps = record_episodes(args.model, args.episodes, args.seed, args.width, args.height, args.frame_skip)
+    frames, outcomes, fps = record_episodes(
+        args.model, args.episodes, args.seed, args.width, args.height, args.frame_skip, args.env
+    )
     output = pathlib.Path(args.output)
     output.parent.mkdir(parents=True, exist_ok=True)
     # real time: each kept frame stands for frame_skip env steps; loop=0 repeats forever

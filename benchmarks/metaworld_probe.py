@@ -35,7 +35,8 @@ def _renamed(figures: dict[str, float]) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("task")
-    parser.add_argument("--algo", default="recap", choices=("recap", "hg_dagger"))
+    # sac: SB3's SAC on Meta-World's dense reward, no human (more information than the step-count reward)
+    parser.add_argument("--algo", default="recap", choices=("recap", "hg_dagger", "sac"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--intervention", default="none", choices=("none", "passive", "requests"))
@@ -51,6 +52,9 @@ def main(argv: list[str] | None = None) -> None:
         human = MetaWorldExpert(args.task, seed=args.seed)
         figures = throughput(*evaluate_outcomes(human, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
         report({"task": args.task, "seed": args.seed, "algo": "human", "mode": "human", **_renamed(figures)}, args.output)
+        return
+    if args.algo == "sac":
+        sac_row(args, kwargs)
         return
     if args.bc:
         kwargs["n_iterations"] = 0
@@ -87,6 +91,25 @@ def main(argv: list[str] | None = None) -> None:
         "human_steps": int(model.human_steps),
         "attention_steps": int(buffer.attention.sum()),  # steps a human watched or acted (passive: every step)
     }
+    report(row, args.output)
+
+
+def sac_row(args: argparse.Namespace, kwargs: dict) -> None:
+    """SB3's SAC with its defaults (``-p`` overrides them) on the dense reward, scored as the other rows are."""
+    from stable_baselines3 import SAC
+
+    from sb3_recap.envs import make_metaworld
+
+    started = time.perf_counter()
+    model = SAC("MlpPolicy", make_metaworld(args.task, seed=args.seed, reward_type="dense"), seed=args.seed, **kwargs)
+    model.learn(args.steps)
+    wall = time.perf_counter() - started
+    if args.save:
+        model.save(pathlib.Path(args.save) / "model")
+    env_id = f"RecapMW-{args.task}"
+    figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
+    row = {"task": args.task, "seed": args.seed, "algo": "sac", "mode": "dense", "params": kwargs}
+    row |= {"steps": int(model.num_timesteps), **_renamed(figures), "wall": wall, "human_steps": 0, "attention_steps": 0}
     report(row, args.output)
 
 
