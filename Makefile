@@ -7,7 +7,7 @@ MUJOCO_VERSION := 4.1.0
 METAWORLD_VERSION := 3.1.2
 export MUJOCO_GL ?= egl
 
-.PHONY: install train test test-slow lint format bench study
+.PHONY: install train test test-slow docs lint format bench study
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +18,7 @@ $(BIN)/python:
 # dependencies: its mujoco==3.3.0 pin is stale (it runs on mujoco 4.x); the `metaworld` extra lists what it needs.
 $(STAMP): setup.cfg pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[tests,study,fleet,metaworld]" mujoco==$(MUJOCO_VERSION)
+	$(BIN)/pip install --quiet -e ".[tests,study,fleet,metaworld,docs]" mujoco==$(MUJOCO_VERSION)
 	$(BIN)/pip install --quiet --no-deps metaworld==$(METAWORLD_VERSION)
 	touch $(STAMP)
 
@@ -40,6 +40,10 @@ test: install
 
 test-slow: install
 	$(BIN)/python -m pytest tests -q -m slow
+
+# the documentation site (mkdocs.yml) into site/: every warning is an error
+docs: install
+	$(BIN)/mkdocs build --strict --quiet
 
 lint: install
 	$(BIN)/ruff check .

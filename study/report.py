@@ -50,19 +50,16 @@ ABLATION_COLUMNS = (
     "Attention steps",
     "Uncertainty AUROC",
 )
+# the README's one table: at most 8 columns (the full ones are in docs/results.md)
 HEADLINE_COLUMNS = (
     "Method",
     "Seeds",
     "Reward",
     "Success",
     "Success IQM [95% CI]",
-    "Success length",
     "Successes / 1k steps",
     "Human steps",
     "Attention steps",
-    "Env steps to 80%",
-    "Human steps to 80%",
-    "Wall-clock [s]",
 )
 README_START, README_END = "<!-- study:start -->", "<!-- study:end -->"
 HUMAN_IN_THE_LOOP = (

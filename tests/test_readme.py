@@ -1,6 +1,7 @@
 """
-The README's commands work as written. Every command it names must exist (fast); the zoo commands of its ``bash``
-block, and rl_zoo3's plot scripts after them, are run in order in a fresh folder with tiny budgets (slow set).
+The README's and the user guide's commands work as written. Every command they name must exist (fast); the zoo
+commands of their ``bash`` blocks, and rl_zoo3's plot scripts after them, are run in order in a fresh folder with
+tiny budgets (slow set). The guide pages are the README's sections that moved into the documentation.
 """
 
 import importlib.util
@@ -14,7 +15,16 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text()
+# the front door and the pages its measured sections moved to, in the README's old order
+DOCUMENTS = [
+    "README.md",
+    *(f"docs/guide/{page}.md" for page in ("commands", "zoo", "recap", "failure_points", "requests", "fleet", "sacfd")),
+    *(f"docs/guide/{page}.md" for page in ("hg_dagger", "reach", "metaworld")),
+    "docs/saving.md",
+    "docs/speed.md",
+    "docs/study_summary.md",
+]
+README = "\n".join((ROOT / document).read_text() for document in DOCUMENTS)
 # the bash block's lines, comments dropped, and every `python ...` quoted in the text
 BLOCK = [
     line.split("  #")[0].strip() for block in re.findall(r"```bash\n(.*?)```", README, re.S) for line in block.splitlines()
