@@ -513,6 +513,8 @@ def test_a_loaded_run_continues_with_a_plain_env_and_its_expert(tmp_path, env_ki
 
     first, second = resume(), resume()
     assert first.env.env_is_wrapped(InterventionWrapper) == [True]  # the human is back around the env
+    new_starts = first_observations(first.episode_buffer)[saved.episode_buffer.n_episodes :]
+    assert not any(np.array_equal(start, first_observations(saved.episode_buffer)[0]) for start in new_starts)  # no replay
     assert first.num_timesteps == saved.num_timesteps + 500 and first.human_steps > saved.human_steps
     np.testing.assert_array_equal(
         first_observations(first.episode_buffer)[: saved.episode_buffer.n_episodes], first_observations(saved.episode_buffer)

@@ -452,7 +452,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if env is not None:
             model.set_env(env, force_reset=force_reset)
             if model.seed is not None:
-                model.env.seed(model.seed)  # as SB3's load seeds an env given to it
+                # SB3 would seed the env (and the random streams) with the run's own seed again, so that a continued
+                # run replays the layouts it started with; seed + steps so far continues it on fresh ones, still seeded
+                model.set_random_seed(model.seed + model.num_timesteps)
         return model
 
     # -- acting ---------------------------------------------------------------------------------------------------
