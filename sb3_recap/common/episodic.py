@@ -7,13 +7,9 @@ labelled steps.
 
 from __future__ import annotations
 
-import inspect
-import json
 import multiprocessing.connection
 import pathlib
 import time
-import warnings
-import zipfile
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
@@ -31,6 +27,7 @@ from sb3_recap.common import chunking
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, STEP_FIELDS, Episode, EpisodeBuffer
 from sb3_recap.common.effort import human_effort
 from sb3_recap.common.files import atomic_path
+from sb3_recap.common.persistence import check_saved_model, npz_path
 from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, NEGATIVE, POSITIVE, IndicatorConditionedPolicy
 from sb3_recap.common.ray_vec_env import record_fleet_faults
 from sb3_recap.common.utils import (
@@ -394,11 +391,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
 
     def save_replay_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
         """The episode buffer as ``.npz`` (SB3's name; a ``.pkl`` suffix becomes ``.npz``)."""
-        return self.save_episode_buffer(_npz_path(path))
+        return self.save_episode_buffer(npz_path(path))
 
     def load_replay_buffer(self, path: str | pathlib.Path, truncate_last_traj: bool = True) -> None:
         """Load an episode buffer saved by :meth:`save_replay_buffer` (a ``.pkl`` name is read as ``.npz``)."""
-        self.load_episode_buffer(_npz_path(path))
+        self.load_episode_buffer(npz_path(path))
 
     def save(
         self,
@@ -439,7 +436,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             found = next((candidate for candidate in candidates if candidate.is_file()), None)
             if found is None:
                 raise FileNotFoundError(f"no saved {cls.__name__} model at {path} (nor {path}.zip)")
-            saved = _check_saved_model(found, cls, kwargs)
+            saved = check_saved_model(found, cls, kwargs)
             path = found
         else:
             saved = None
@@ -965,48 +962,6 @@ class EpisodicAlgorithm(BaseAlgorithm):
         )
 
 
-# constructor arguments a zip does not hold under their own name: objects passed again at load, and SB3's renamed one
-UNSAVED_ARGUMENTS = ("self", "policy", "env", "expert", "device", "_init_setup_model", "stats_window_size")
-
-
-def _check_saved_model(path: pathlib.Path, algorithm: type[EpisodicAlgorithm], given: Iterable[str]) -> set[str]:
-    """
-    Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model (its parts
-    and SB3's keys), and warn, naming the defaults used, for each constructor argument it lacks: those ``given`` to
-    load() and those added since models were first saved excepted. Returns the saved keys.
-    """
-    name = algorithm.__name__
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-            names = set(archive.namelist())
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a whole saved model (expected a zip written by {name}.save): {error}") from error
-    if not isinstance(data, dict):
-        raise ValueError(f"{path} is not a saved {name} model: its 'data' is a JSON {type(data).__name__}, expected an object")
-    if not set(algorithm.saved_parts) <= names:
-        policy_class = data.get("policy_class")
-        saved_by = policy_class.get("__module__", "?") if isinstance(policy_class, dict) else "an unknown library"
-        raise ValueError(
-            f"{path} is not a {name} model: it has no {sorted(set(algorithm.saved_parts) - names)} "
-            f"(its policy comes from {saved_by}); load it with its own algorithm"
-        )
-    missing = [key for key in ("policy_class", "observation_space", "action_space") if key not in data]
-    if missing:
-        raise ValueError(f"{path} is not a whole saved {name} model: its 'data' lacks {missing}, which SB3's load needs")
-    parameters = inspect.signature(algorithm.__init__).parameters
-    known = {*UNSAVED_ARGUMENTS, *data, *given, *algorithm.added_since_first_save}
-    defaulted = {key: parameter.default for key, parameter in parameters.items() if key not in known}
-    if defaulted:
-        # SB3's save(exclude=...) leaves arguments out on purpose, so this is a warning, not an error
-        warnings.warn(
-            f"{path} does not hold {sorted(defaulted)}: loading it with today's defaults "
-            f"{', '.join(f'{key}={value!r}' for key, value in defaulted.items())}. Pass load(path, key=value) to choose",
-            stacklevel=3,
-        )
-    return set(data)
-
-
 def _dead_worker_error(env: VecEnv, error: Exception, buffer: EpisodeBuffer | None) -> RuntimeError | None:
     """
     The error to raise for a pipe ``error`` from a SubprocVecEnv: which envs' workers have exited, or that any of
@@ -1033,8 +988,3 @@ def _dead_worker_error(env: VecEnv, error: Exception, buffer: EpisodeBuffer | No
         "save them with model.save_episode_buffer(path); the episodes still running are lost. To go on, give the model "
         "a new env with model.set_env(env) and call model.learn(..., reset_num_timesteps=False)."
     )
-
-
-def _npz_path(path: str | pathlib.Path) -> pathlib.Path:
-    path = pathlib.Path(path)
-    return path.with_suffix(".npz") if path.suffix == ".pkl" else path
