@@ -140,6 +140,14 @@ def fails_within(buffer: EpisodeBuffer, k: int) -> np.ndarray:
     return ~buffer.successes[episode_of_step] & (steps_left <= k)
 
 
+def steps_lost(earlier: np.ndarray, now: np.ndarray, window: int) -> np.ndarray:
+    """
+    The progress signal, the one formula of it: the steps lost over ``window`` steps, ``window - (T_earlier - T_now)``,
+    from the value's predicted steps-to-success ``window`` steps ago and now (0: one step of progress a step).
+    """
+    return window - (earlier - now)
+
+
 def steps_lost_over_window(buffer: EpisodeBuffer, steps_to_success: np.ndarray, robot: np.ndarray, window: int) -> np.ndarray:
     """
     The progress signal at every stored step, as :meth:`RECAP.steps_lost` computes it online: at step t,
@@ -158,7 +166,7 @@ def steps_lost_over_window(buffer: EpisodeBuffer, steps_to_success: np.ndarray, 
         run[step] = 1 + (run[step - 1] if position[step] > 0 else 0)
     lost = np.full(len(robot), np.nan)
     full = np.flatnonzero(run > window)
-    lost[full] = window - (steps_to_success[full - window] - steps_to_success[full])
+    lost[full] = steps_lost(steps_to_success[full - window], steps_to_success[full], window)
     return lost
 
 

@@ -16,7 +16,7 @@ from sb3_recap.common.episodic import EpisodicAlgorithm
 from sb3_recap.common.policies import FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
 from sb3_recap.common.utils import check_bool, check_choice, check_fraction, check_int, check_net_arch, check_number
 from sb3_recap.recap import labeling as labeling_module
-from sb3_recap.recap import metrics
+from sb3_recap.recap import metrics, requests
 from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
 
 SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
@@ -24,7 +24,7 @@ SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
 THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
 # what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), either of
 # the two, or the value's own account of the robot's last steps (progress: it has stopped getting closer)
-REQUEST_SIGNALS = ("novelty", "risk", "either", "progress")
+REQUEST_SIGNALS = tuple(requests.SIGNALS)  # "novelty", "risk", "either", "progress"
 FAILURE_MARGINS = ("hard", "soft")
 VALUE_TRAINING_DATA = ("all", "success")
 HUMAN_LABELS = ("advantage", "positive")
@@ -284,7 +284,7 @@ class RECAP(EpisodicAlgorithm):
             raise ValueError("intervention='requests' needs an expert to answer the requests")
         if threshold != "auto":
             check_number("threshold (or 'auto')", threshold, low=0)
-        check_choice("request_on", request_on, REQUEST_SIGNALS)
+        check_choice("request_on", request_on, tuple(requests.SIGNALS))
         check_bool("dry_run_requests", dry_run_requests)
         asks_on_disagreement = request_on in ("novelty", "either") and (intervention == "requests" or bool(dry_run_requests))
         if asks_on_disagreement and n_critics < 2:
@@ -440,14 +440,10 @@ class RECAP(EpisodicAlgorithm):
         or withdraw its request. In a dry run the request is only noted and the robot goes on acting, so it may be
         noted again on later steps.
         """
-        fired = []
-        if self.request_on in ("novelty", "either"):
-            fired.append(("value ensemble disagrees: u", novelty, self.uncertainty_threshold))
-        if self.request_on in ("risk", "either"):
-            fired.append(("failure risk: P(fail)", risk, self.failure_risk_threshold))
-        if self.request_on == "progress":
-            name = f"no progress: steps lost over {self.progress_window}"
-            fired.append((name, self.steps_lost(value), self.steps_lost_threshold))
+        fired = [
+            (signal.reason(self), signal.online_scores(self, novelty, risk, value), signal.theta(self))
+            for signal in self.request_signals
+        ]
         # Python lists and floats, not numpy: on a cold cache each numpy comparison or reduction costs microseconds,
         # and most steps ask nobody. A calibrated theta is one of the float32 scores (or the float32 just below one),
         # so comparing in float64 decides as numpy's float32 comparison did (a theta set by hand may decide otherwise
@@ -499,7 +495,7 @@ class RECAP(EpisodicAlgorithm):
         history[:, :-1] = history[:, 1:]
         history[:, -1] = -np.asarray(value, dtype=np.float64) * self.max_episode_steps
         history[self._human_busy] = np.nan
-        return window - (history[:, 0] - history[:, -1])
+        return metrics.steps_lost(history[:, 0], history[:, -1], window)
 
     # -- training -------------------------------------------------------------------------------------------------
 
@@ -651,17 +647,10 @@ class RECAP(EpisodicAlgorithm):
             return
         recent = self._recent_robot_steps(buffer)
         # "either" asks on two signals: each gets half the rate, so that together they ask at most the target
-        rate = self.target_request_rate / (2 if self.request_on == "either" else 1)
-        if self._calibrates("novelty"):
-            self.uncertainty_threshold = calibration.threshold_for_request_rate(uncertainties[recent], rate)
-        if self._calibrates("risk"):
-            self.failure_risk_threshold = calibration.threshold_for_request_rate(risks[recent], rate)
-        if self._calibrates("progress"):
-            steps_to_success = -values * self.max_episode_steps
-            lost = metrics.steps_lost_over_window(buffer, steps_to_success, recent, self.progress_window)[recent]
-            # a step without a full window cannot ask: it counts as the lowest score possible
-            lost = np.nan_to_num(lost, nan=-float(self.max_episode_steps + self.progress_window + 1))
-            self.steps_lost_threshold = calibration.threshold_for_request_rate(lost, rate)
+        rate = self.target_request_rate / len(self.request_signals)
+        for signal in self._calibrated_signals():
+            scores = signal.stored_scores(self, buffer, recent, uncertainties, risks, values)
+            signal.set_theta(self, calibration.threshold_for_request_rate(scores, rate))
 
     def _log_training(
         self,
@@ -712,26 +701,30 @@ class RECAP(EpisodicAlgorithm):
         recent = buffer.iterations[episode_of_step] == buffer.iterations.max()
         return recent & ~buffer.interventions & ~buffer.paused
 
-    def _calibrates(self, signal: str) -> bool:
-        """Whether ``signal``'s theta is recalibrated: ``request_on`` uses it and its threshold is ``"auto"``."""
-        own = {"novelty": self.threshold, "risk": self.risk_threshold, "progress": self.progress_threshold}[signal]
-        used = self.request_on == "progress" if signal == "progress" else self.request_on in (signal, "either")
-        return used and own == "auto"
+    @property
+    def request_signals(self) -> tuple[requests.RequestSignal, ...]:
+        """The signals ``request_on`` asks on (:mod:`sb3_recap.recap.requests`)."""
+        return requests.SIGNALS[self.request_on]
+
+    def _calibrated_signals(self) -> list[requests.RequestSignal]:
+        """The signals whose theta is recalibrated: ``request_on`` uses them and their threshold is ``"auto"``."""
+        return [signal for signal in self.request_signals if signal.calibrated(self)]
 
     def _calibrate_false_negative_rate(self) -> None:
-        if not (self._calibrates("novelty") or self._calibrates("risk")):
+        signals = [signal for signal in self._calibrated_signals() if signal.calibrates_by_false_negatives]
+        if not signals:
             return
         buffer = self.episode_buffer
         recent = self._recent_robot_steps()
         fails_soon = metrics.fails_within(buffer, self.failure_horizon)[recent]
         target = self.target_false_negative_rate
         _, uncertainties, _, risks = self.critics.values_and_risk(buffer.observations[recent])  # one forward for both
-        if self._calibrates("novelty"):
-            theta = calibration.threshold_for_false_negative_rate(uncertainties, fails_soon, target)
-            self.uncertainty_threshold = theta if np.isfinite(theta) else self.uncertainty_threshold
-        if self._calibrates("risk"):
-            theta = calibration.threshold_for_false_negative_rate(risks, fails_soon, target)
-            self.failure_risk_threshold = theta if np.isfinite(theta) else self.failure_risk_threshold
+        for signal in signals:
+            theta = calibration.threshold_for_false_negative_rate(
+                signal.ensemble_scores(uncertainties, risks), fails_soon, target
+            )
+            if np.isfinite(theta):
+                signal.set_theta(self, theta)
 
     def value_training_steps(self) -> np.ndarray:
         """Steps the value ensemble is fitted on: all, or (``value_training_data="success"``) successful episodes'."""
