@@ -35,7 +35,6 @@ from sb3_recap.common.utils import (
     check_choice,
     check_episode_successes,
     check_fraction,
-    check_guidance,
     check_int,
     check_net_arch,
     check_number,
@@ -73,14 +72,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         however large the buffer grows: above it, the newest iteration's episodes and a uniform random sample of the
         older ones, whole episodes, up to this many steps. None: every stored step every iteration.
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
-    :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
     :param policy_ema_decay: decay in [0, 1) of an exponential moving average of the policy's weights over each fit
         (warmed up as ``min(decay, (1 + t) / (10 + t))`` at minibatch t); the average is the fitted policy, so the
         policy does not depend on where the last minibatches happened to leave it. 0: the last iterate.
-    :param guidance: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
-        conditioning).
-    :param collection_guidance: beta >= 1 the robot acts with while collecting its episodes in ``learn``; None: the
-        same as ``guidance``.
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
         past the end or a pause); the step's label applies to the chunk.
@@ -112,6 +106,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
     """
 
     policy: IndicatorConditionedPolicy
+    # The indicator's knobs belong to RECAP, which sets them. An imitation peer keeps these: every step is positive,
+    # so there is no unconditional model to learn (no dropout) and nothing to guide towards.
+    indicator_dropout: float = 0.0  # the share of minibatch steps trained with the indicator dropped
+    guidance: float = 1.0  # the beta of predict, the deployed policy
+    collection_guidance: float | None = None  # the beta while learn collects; None: guidance
     # the parts a saved zip of this algorithm holds, checked before unpickling anything
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth",)
     # arguments added after models were first saved, and the value that keeps an older zip behaving as it was saved
@@ -136,10 +135,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         policy_reset: bool,
         relabel_steps: int | None,
         pretrain_gradient_steps: int,
-        indicator_dropout: float,
         policy_ema_decay: float,
-        guidance: float,
-        collection_guidance: float | None,
         action_chunk: int,
         chunk_execution: str,
         temporal_ensemble_decay: float,
@@ -171,13 +167,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         check_int("n_demo_episodes", n_demo_episodes, minimum=0)
         if n_iterations is not None:
             check_int("n_iterations", n_iterations, minimum=0)
-        check_fraction("indicator_dropout", indicator_dropout, low_open=False)
         check_fraction("policy_ema_decay", policy_ema_decay, low_open=False)
         if not callable(learning_rate):
             check_number("learning_rate", learning_rate, low=0, low_open=True)
-        check_guidance(guidance)
-        if collection_guidance is not None:
-            check_guidance(collection_guidance, "collection_guidance")
         check_net_arch("policy_kwargs['net_arch']", (policy_kwargs or {}).get("net_arch"))
         check_int("action_chunk", action_chunk)
         check_choice("chunk_execution", chunk_execution, chunking.CHUNK_EXECUTIONS)
@@ -222,10 +214,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.policy_reset = bool(policy_reset)
         self.relabel_steps = relabel_steps
         self.pretrain_gradient_steps = pretrain_gradient_steps
-        self.indicator_dropout = indicator_dropout
         self.policy_ema_decay = float(policy_ema_decay)
-        self.guidance = float(guidance)
-        self.collection_guidance = None if collection_guidance is None else float(collection_guidance)
         self.action_chunk = action_chunk
         self.chunk_execution = chunk_execution
         self.temporal_ensemble_decay = float(temporal_ensemble_decay)

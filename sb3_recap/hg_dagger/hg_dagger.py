@@ -140,10 +140,7 @@ class HGDAgger(EpisodicAlgorithm):
             policy_reset=policy_reset,
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
-            indicator_dropout=0.0,  # every step is positive: there is no unconditional model to learn
             policy_ema_decay=policy_ema_decay,
-            guidance=1.0,
-            collection_guidance=None,
             action_chunk=action_chunk,
             chunk_execution=chunk_execution,
             temporal_ensemble_decay=temporal_ensemble_decay,

@@ -14,7 +14,15 @@ from sb3_recap.common import calibration
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
 from sb3_recap.common.episodic import EpisodicAlgorithm
 from sb3_recap.common.policies import FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
-from sb3_recap.common.utils import check_bool, check_choice, check_fraction, check_int, check_net_arch, check_number
+from sb3_recap.common.utils import (
+    check_bool,
+    check_choice,
+    check_fraction,
+    check_guidance,
+    check_int,
+    check_net_arch,
+    check_number,
+)
 from sb3_recap.recap import labeling as labeling_module
 from sb3_recap.recap import metrics, requests
 from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
@@ -314,6 +322,14 @@ class RECAP(EpisodicAlgorithm):
         check_choice("demonstration_labels", demonstration_labels, HUMAN_LABELS)
         check_choice("correction_labels", correction_labels, HUMAN_LABELS)
         check_number("human_weight", human_weight, low=0, low_open=True)
+        check_fraction("indicator_dropout", indicator_dropout, low_open=False)
+        check_guidance(guidance)
+        if collection_guidance is not None:
+            check_guidance(collection_guidance, "collection_guidance")
+        # set before the base class builds anything: its policy is made with guidance
+        self.indicator_dropout = indicator_dropout
+        self.guidance = float(guidance)
+        self.collection_guidance = None if collection_guidance is None else float(collection_guidance)
         super().__init__(
             policy,
             env,
@@ -326,10 +342,7 @@ class RECAP(EpisodicAlgorithm):
             policy_reset=policy_reset,
             relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
-            indicator_dropout=indicator_dropout,
             policy_ema_decay=policy_ema_decay,
-            guidance=guidance,
-            collection_guidance=collection_guidance,
             action_chunk=action_chunk,
             chunk_execution=chunk_execution,
             temporal_ensemble_decay=temporal_ensemble_decay,
