@@ -149,7 +149,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--fresh-critics", action="store_true", help="refit the value ensemble from fresh weights")
     parser.add_argument("--cross-fit", type=int, metavar="K", help="label with out-of-fold values of K folds of episodes")
     parser.add_argument("--weight-within", type=float, nargs=2, metavar=("RADIUS", "WEIGHT"), help="also weighted fits")
+    parser.add_argument(
+        "--failure-cost",
+        type=float,
+        help="label with this failure cost instead of the run's (its value targets change: use with --fresh-critics)",
+    )
     args = parser.parse_args(argv)
+    if args.failure_cost is not None and not (args.fresh_critics and args.critic_steps):
+        parser.error("--failure-cost changes the value targets: refit the values with --fresh-critics --critic-steps N")
     if args.weight_within is not None and not (args.weight_within[0] > 0 and args.weight_within[1] >= 0):
         parser.error(f"--weight-within needs a radius > 0 (metres) and a weight >= 0, got {args.weight_within}")
     if args.cross_fit is not None and (args.cross_fit < 2 or args.fresh_critics):
@@ -159,10 +166,12 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(1)
     run = pathlib.Path(args.run)
     model = RECAP.load(run / "model.zip")
+    if args.failure_cost is not None:
+        model.failure_cost = args.failure_cost
     buffer = EpisodeBuffer.load(run / "episodes.npz")
-    model.episode_buffer = buffer
     if args.fresh_critics:
-        model._setup_model()
+        model._setup_model()  # fresh networks, and an empty episode buffer: the saved one goes in after
+    model.episode_buffer = buffer
     values = None
     if args.cross_fit is not None:
         values = cross_fitted_values(model, buffer, args.cross_fit, args.critic_steps or 3000, args.seed)
@@ -192,6 +201,7 @@ def main(argv: list[str] | None = None) -> None:
             "labels": name,
             "critic_steps": args.critic_steps,
             "fresh_critics": args.fresh_critics,
+            "failure_cost": model.failure_cost,
             "cross_fit": args.cross_fit,
             "positive": float(np.mean(labels == labeling_module.POSITIVE)),
             **figures,

@@ -40,3 +40,19 @@ def test_bad_cross_fit_arguments_are_refused(tmp_path, capsys, argv):
     with pytest.raises(SystemExit):
         main([str(tmp_path), *argv])
     assert "--cross-fit needs K >= 2 folds" in capsys.readouterr().err
+
+
+def test_fresh_critics_refit_on_the_saved_episodes_with_another_failure_cost(tmp_path):
+    model = RECAP("MlpPolicy", "RecapReach-v0", n_critics=2, critic_net_arch=[16], n_demo_episodes=0, seed=0)
+    model.save(tmp_path / "model.zip")
+    unrelated_outcomes(6).save(tmp_path / "episodes.npz")
+    argv = [str(tmp_path), "--fresh-critics", "--critic-steps", "20", "--failure-cost", "300", "--only", "bc"]
+    main([*argv, "--gradient-steps", "5", "--eval-episodes", "2", "--output", str(tmp_path / "rows.jsonl")])
+    row = (tmp_path / "rows.jsonl").read_text()
+    assert '"failure_cost": 300.0' in row and '"fresh_critics": true' in row
+
+
+def test_a_failure_cost_without_refitted_values_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--failure-cost", "300"])
+    assert "--failure-cost changes the value targets" in capsys.readouterr().err
