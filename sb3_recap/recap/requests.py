@@ -10,15 +10,15 @@ in force (``theta_attribute``: these stay the model's public attributes, saved i
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap import metrics
 
-if TYPE_CHECKING:
-    from sb3_recap.recap.recap import RECAP
+# the RECAP model a signal reads its settings and thetas from (not imported: recap.py imports this module)
+_RECAP = Any
 
 
 class RequestSignal:
@@ -36,11 +36,11 @@ class RequestSignal:
     theta_attribute: ClassVar[str]
     calibrates_by_false_negatives: ClassVar[bool] = True
 
-    def reason(self, model: RECAP) -> str:
+    def reason(self, model: _RECAP) -> str:
         """What a request's reason says the score is (``"<reason>=<score> > θ=<theta>"``)."""
         raise NotImplementedError
 
-    def online_scores(self, model: RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
+    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
         """
         This step's score of each env, from the value ensemble's request scores of its observation.
 
@@ -56,7 +56,7 @@ class RequestSignal:
 
     def stored_scores(
         self,
-        model: RECAP,
+        model: _RECAP,
         buffer: EpisodeBuffer,
         recent: np.ndarray,
         uncertainties: np.ndarray,
@@ -72,13 +72,13 @@ class RequestSignal:
         """
         return self.ensemble_scores(uncertainties[recent], None if risks is None else risks[recent])
 
-    def theta(self, model: RECAP) -> float:
+    def theta(self, model: _RECAP) -> float:
         return getattr(model, self.theta_attribute)
 
-    def set_theta(self, model: RECAP, theta: float) -> None:
+    def set_theta(self, model: _RECAP, theta: float) -> None:
         setattr(model, self.theta_attribute, theta)
 
-    def calibrated(self, model: RECAP) -> bool:
+    def calibrated(self, model: _RECAP) -> bool:
         """Whether its theta is recalibrated every iteration (its threshold argument is ``"auto"``)."""
         return getattr(model, self.threshold_argument) == "auto"
 
@@ -88,10 +88,10 @@ class Novelty(RequestSignal):
 
     name, threshold_argument, theta_attribute = "novelty", "threshold", "uncertainty_threshold"
 
-    def reason(self, model: RECAP) -> str:
+    def reason(self, model: _RECAP) -> str:
         return "value ensemble disagrees: u"
 
-    def online_scores(self, model: RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
+    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
         return novelty
 
     def ensemble_scores(self, uncertainties: np.ndarray, risks: np.ndarray | None) -> np.ndarray:
@@ -103,10 +103,10 @@ class Risk(RequestSignal):
 
     name, threshold_argument, theta_attribute = "risk", "risk_threshold", "failure_risk_threshold"
 
-    def reason(self, model: RECAP) -> str:
+    def reason(self, model: _RECAP) -> str:
         return "failure risk: P(fail)"
 
-    def online_scores(self, model: RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
+    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
         return risk
 
     def ensemble_scores(self, uncertainties: np.ndarray, risks: np.ndarray | None) -> np.ndarray:
@@ -120,15 +120,15 @@ class Progress(RequestSignal):
     name, threshold_argument, theta_attribute = "progress", "progress_threshold", "steps_lost_threshold"
     calibrates_by_false_negatives = False
 
-    def reason(self, model: RECAP) -> str:
+    def reason(self, model: _RECAP) -> str:
         return f"no progress: steps lost over {model.progress_window}"
 
-    def online_scores(self, model: RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
+    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
         return model.steps_lost(value)
 
     def stored_scores(
         self,
-        model: RECAP,
+        model: _RECAP,
         buffer: EpisodeBuffer,
         recent: np.ndarray,
         uncertainties: np.ndarray,
