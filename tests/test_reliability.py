@@ -523,6 +523,13 @@ def test_a_loaded_run_continues_with_a_plain_env_and_its_expert(tmp_path, env_ki
         np.testing.assert_array_equal(getattr(first.episode_buffer, field), getattr(second.episode_buffer, field))
 
 
+def test_a_model_saved_with_two_envs_loads_with_one(tmp_path):
+    env = make_vec_env("RecapReach-v0", 2, wrapper_class=InterventionWrapper, wrapper_kwargs={"expert": ReachExpert()})
+    small_model(env=env).save(tmp_path / "model.zip")
+    loaded = RECAP.load(tmp_path / "model.zip", env=gym.make("RecapReach-v0"), expert=ReachExpert())
+    assert loaded.n_envs == 1 and loaded.env.num_envs == 1
+
+
 def rewrite_zip_data(path: pathlib.Path, edit) -> None:
     """Replace the JSON ``data`` of a saved model by ``edit(data)`` (what a zip from elsewhere could hold)."""
     with zipfile.ZipFile(path) as archive:

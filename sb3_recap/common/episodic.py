@@ -436,6 +436,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
             if saved is not None and name not in saved and name not in kwargs:
                 setattr(model, name, value)  # saved before the argument existed: not the new default
         if env is not None:
+            env = model._wrap_env(model._prepare_env(maybe_make_env(env, model.verbose)), model.verbose)
+            model.n_envs = env.num_envs  # as SB3's load: a saved model may go on with another number of envs
             model.set_env(env, force_reset=force_reset)
             if model.seed is not None:
                 # SB3 would seed the env (and the random streams) with the run's own seed again, so that a continued
