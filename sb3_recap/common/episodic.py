@@ -442,7 +442,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             if model.seed is not None:
                 # SB3 would seed the env (and the random streams) with the run's own seed again, so that a continued
                 # run replays the layouts it started with; seed + steps so far continues it on fresh ones, still seeded
-                model.set_random_seed(model.seed + model.num_timesteps)
+                model.set_random_seed((model.seed + model.num_timesteps) % 2**32)  # numpy seeds stay below 2**32
         return model
 
     # -- acting ---------------------------------------------------------------------------------------------------
