@@ -34,6 +34,18 @@ class SuccessAsString(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+# a RECAP run of a few hundred steps: every part runs, nothing is learnt (tests of mechanics, not of learning)
+TINY_RECAP = dict(
+    n_steps=200,
+    n_demo_episodes=2,
+    pretrain_gradient_steps=5,
+    policy_gradient_steps=5,
+    policy_epochs=None,
+    critic_gradient_steps=5,
+    batch_size=32,
+)
+
+
 def assert_steps_as(venv, reference, steps: int, seed: int = 0) -> int:
     """
     Step ``venv`` and ``reference`` (VecEnvs of the same envs, reset alike) with the same random actions: the same

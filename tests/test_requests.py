@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import TINY_RECAP
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
@@ -9,16 +10,7 @@ from sb3_recap.envs import ReachExpert
 from sb3_recap.recap import metrics, requests
 from sb3_recap.recap.recap import REQUEST_SIGNALS
 
-SMALL = dict(
-    n_steps=200,
-    n_demo_episodes=2,
-    pretrain_gradient_steps=5,
-    policy_gradient_steps=5,
-    policy_epochs=None,
-    critic_gradient_steps=5,
-    batch_size=32,
-    n_critics=3,
-)
+SMALL = {**TINY_RECAP, "n_critics": 3}
 
 
 def test_every_request_on_names_its_signals():

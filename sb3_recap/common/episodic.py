@@ -47,6 +47,7 @@ from sb3_recap.common.wrappers import InterventionWrapper, expert_action, load_e
 SelfEpisodicAlgorithm = TypeVar("SelfEpisodicAlgorithm", bound="EpisodicAlgorithm")
 
 INTERVENTION_MODES = ("none", "passive", "requests")
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 class EpisodicAlgorithm(BaseAlgorithm):
@@ -525,10 +526,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
             if demonstration and self.human_budget_spent:
                 break
             observations = self._last_obs
-            with np.errstate(over="ignore", invalid="ignore"):
-                # what the buffer and the policy hold: 1e300 is finite in float64 and inf in float32
-                finite = np.isfinite(np.asarray(observations, dtype=np.float32))
-            if not np.all(finite):
+            # what the buffer and the policy hold is float32: 1e300 is finite in float64 and inf there (the range is
+            # checked only for wider observations, so the usual float32 step costs one isfinite as before)
+            beyond_float32 = observations.dtype != np.float32 and np.abs(observations).max() > FLOAT32_MAX
+            if beyond_float32 or not np.all(np.isfinite(observations)):
                 raise ValueError(
                     "the env returned a non-finite observation (checked as float32, what the episode buffer and the "
                     f"policy hold: finite and within +-3.4e38): {observations}"

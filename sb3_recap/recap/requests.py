@@ -83,31 +83,33 @@ class RequestSignal:
         return getattr(model, self.threshold_argument) == "auto"
 
 
-class Novelty(RequestSignal):
+class _EnsembleSignal(RequestSignal):
+    """A score the value ensemble gives beside its value: online and in the calibration, the same one."""
+
+    reason_text: ClassVar[str]
+
+    def reason(self, model: _RECAP) -> str:
+        return self.reason_text
+
+    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
+        return self.ensemble_scores(novelty, risk)
+
+
+class Novelty(_EnsembleSignal):
     """The value ensemble's disagreement ``u(s) = Var_i V_i(s)``, the seed's signal (needs >= 2 members)."""
 
     name, threshold_argument, theta_attribute = "novelty", "threshold", "uncertainty_threshold"
-
-    def reason(self, model: _RECAP) -> str:
-        return "value ensemble disagrees: u"
-
-    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
-        return novelty
+    reason_text = "value ensemble disagrees: u"
 
     def ensemble_scores(self, uncertainties: np.ndarray, risks: np.ndarray | None) -> np.ndarray:
         return uncertainties
 
 
-class Risk(RequestSignal):
+class Risk(_EnsembleSignal):
     """The value's probability of failure from here, ``P(fail | s)``."""
 
     name, threshold_argument, theta_attribute = "risk", "risk_threshold", "failure_risk_threshold"
-
-    def reason(self, model: _RECAP) -> str:
-        return "failure risk: P(fail)"
-
-    def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
-        return risk
+    reason_text = "failure risk: P(fail)"
 
     def ensemble_scores(self, uncertainties: np.ndarray, risks: np.ndarray | None) -> np.ndarray:
         assert risks is not None
