@@ -48,7 +48,7 @@ def n_step_advantages(model: RECAP, buffer: EpisodeBuffer, values: np.ndarray, n
     return np.concatenate(
         [
             labeling_module.n_step_advantages(
-                labeling_module.step_count_rewards(int(length), bool(success), model.failure_cost),
+                labeling_module.step_count_rewards(int(length), bool(success), model.failure_cost_value),
                 values[start : start + length],
                 n_steps,
                 model.max_episode_steps,
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
             "labels": name,
             "critic_steps": args.critic_steps,
             "fresh_critics": args.fresh_critics,
-            "failure_cost": model.failure_cost,
+            "failure_cost": model.failure_cost_value,
             "cross_fit": args.cross_fit,
             "positive": float(np.mean(labels == labeling_module.POSITIVE)),
             **figures,

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import StillExpert, StopAt
+from helpers import TINY_RECAP, StillExpert, StopAt
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -676,6 +676,7 @@ class DictObservations(gym.Env):
         ({"intervention": "telepathy"}, "intervention"),
         ({"n_steps": 0}, "n_steps"),
         ({"failure_cost": -1.0}, "failure_cost"),
+        ({"failure_cost": "automatic"}, "failure_cost"),
         ({"advantage_n_steps": 0}, "advantage_n_steps"),
         ({"relabel_steps": 0}, "relabel_steps"),
         ({"demonstration_labels": "sometimes"}, "demonstration_labels"),
@@ -1211,3 +1212,27 @@ def test_min_advantage_leaves_no_failing_step_positive_where_the_value_expected_
     robot = ~model.forced_positive_steps()
     assert np.all(advantages[robot & (labels == labeling.POSITIVE)] > 0)
     assert np.mean(labels[robot] == labeling.POSITIVE) <= model.positive_fraction + 1e-9
+
+
+@pytest.mark.parametrize(
+    ("failure_cost", "time_limit", "expected"), [("auto", 37, 37.0), ("auto", 25, 25.0), (12.5, 37, 12.5)]
+)
+def test_failure_cost_auto_is_the_time_limit(failure_cost, time_limit, expected):
+    env = gym.wrappers.TimeLimit(gym.make("RecapReach-v0").unwrapped, max_episode_steps=time_limit)
+    model = RECAP("MlpPolicy", env, expert=ReachExpert(), failure_cost=failure_cost, seed=0, **TINY_RECAP)
+    assert model.failure_cost_value == expected
+    model.learn(TINY_RECAP["n_steps"])
+    failed = ~np.repeat(model.episode_buffer.successes, model.episode_buffer.episode_lengths)
+    targets = model.value_targets()
+    assert failed.any()
+    if failure_cost == "auto":  # every failed step sits at the floor, however early in its episode
+        np.testing.assert_array_equal(targets[failed], -1.0)
+    else:
+        assert (targets[failed] > -1.0).any()
+
+
+def test_failure_cost_auto_needs_the_time_limit():
+    model = RECAP("MlpPolicy", None, expert=None, failure_cost="auto", _init_setup_model=False)
+    model.max_episode_steps = None
+    with pytest.raises(ValueError, match="failure_cost='auto'"):
+        _ = model.failure_cost_value

@@ -112,7 +112,9 @@ class RECAP(EpisodicAlgorithm):
     :param advantage_n_steps: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None
         for Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here
         episodes are 20-100 steps, and a short N credits each action rather than its whole episode.
-    :param failure_cost: C_fail of RECAP's step-count reward, >= 0.
+    :param failure_cost: C_fail of RECAP's step-count reward, >= 0, or ``"auto"``: the time limit
+        (``max_episode_steps``). Returns are divided by the time limit and clipped at -1, so a cost below it lets a
+        failed step late in an episode look better than a success far away; at the limit every failed step is -1.
     :param max_episode_steps: normaliser of returns; None takes the env's time limit.
     :param labeling: ``"trajectory"`` (original RECAP) or ``"failure_point"`` (failure point detection: in a failed
         episode the steps before K, the argmax of the value, are discarded and the steps from K on are negative).
@@ -231,7 +233,7 @@ class RECAP(EpisodicAlgorithm):
         chunk_execution: str = "open_loop",
         temporal_ensemble_decay: float = 0.01,
         advantage_n_steps: int | None = 3,
-        failure_cost: float = 100.0,
+        failure_cost: float | str = "auto",
         max_episode_steps: int | None = None,
         labeling: str = "trajectory",
         success_labels: str = "advantage",
@@ -279,7 +281,8 @@ class RECAP(EpisodicAlgorithm):
         check_number("min_advantage", min_advantage, optional=True)
         if advantage_n_steps is not None:
             check_int("advantage_n_steps", advantage_n_steps)
-        check_number("failure_cost", failure_cost, low=0)
+        if not (isinstance(failure_cost, str) and failure_cost == "auto"):
+            check_number("failure_cost (a number >= 0, or 'auto')", failure_cost, low=0)
         check_choice("labeling", labeling, labeling_module.LABELING_MODES)
         check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
         check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
@@ -371,7 +374,7 @@ class RECAP(EpisodicAlgorithm):
         self.positive_fraction = positive_fraction
         self.min_advantage = None if min_advantage is None else float(min_advantage)
         self.advantage_n_steps = advantage_n_steps
-        self.failure_cost = float(failure_cost)
+        self.failure_cost = failure_cost if isinstance(failure_cost, str) else float(failure_cost)
         self.labeling = labeling
         self.success_labels = success_labels
         self.failure_point_smoothing = failure_point_smoothing
@@ -512,11 +515,20 @@ class RECAP(EpisodicAlgorithm):
 
     # -- training -------------------------------------------------------------------------------------------------
 
+    @property
+    def failure_cost_value(self) -> float:
+        """``failure_cost`` as a number: ``"auto"`` is the time limit."""
+        if isinstance(self.failure_cost, str):
+            if self.max_episode_steps is None:
+                raise ValueError("failure_cost='auto' is the episode time limit, and it is not known yet: set an env")
+            return float(self.max_episode_steps)
+        return self.failure_cost
+
     def value_targets(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
         """Normalised Monte Carlo step-count return of every step of ``buffer`` (default: the episode buffer)."""
         buffer = self.episode_buffer if buffer is None else buffer
         return labeling_module.step_count_targets(
-            buffer.episode_starts, buffer.episode_lengths, buffer.successes, self.failure_cost, self.max_episode_steps
+            buffer.episode_starts, buffer.episode_lengths, buffer.successes, self.failure_cost_value, self.max_episode_steps
         )
 
     def forced_positive_steps(self, buffer: EpisodeBuffer | None = None) -> np.ndarray:
@@ -550,7 +562,7 @@ class RECAP(EpisodicAlgorithm):
             advantages = np.concatenate(
                 [
                     labeling_module.n_step_advantages(
-                        labeling_module.step_count_rewards(int(length), bool(success), self.failure_cost),
+                        labeling_module.step_count_rewards(int(length), bool(success), self.failure_cost_value),
                         values[start : start + length],
                         self.advantage_n_steps,
                         self.max_episode_steps,
