@@ -1236,3 +1236,39 @@ def test_failure_cost_auto_needs_the_time_limit():
     model.max_episode_steps = None
     with pytest.raises(ValueError, match="failure_cost='auto'"):
         _ = model.failure_cost_value
+
+
+def _episode_actions(model: RECAP) -> list[np.ndarray]:
+    buffer = model.episode_buffer
+    return [buffer.actions[start : start + length] for start, length in zip(buffer.episode_starts, buffer.episode_lengths)]
+
+
+def test_a_run_continued_in_memory_at_an_iteration_end_is_the_uninterrupted_run():
+    # final_policy_epochs lengthens the last fit of each learn(): a split run differs by design where it is set
+    settings = {**TINY_RECAP, "final_policy_epochs": None, "seed": 0}
+    whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(1000)
+    demonstration_steps = int(whole.episode_buffer.episode_lengths[whole.episode_buffer.sources == SOURCE_DEMONSTRATION].sum())
+    split = demonstration_steps + 2 * TINY_RECAP["n_steps"]
+    halves = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(split)
+    halves.learn(1000 - split, reset_num_timesteps=False)
+    assert len(_episode_actions(whole)) == len(_episode_actions(halves))
+    for one, other in zip(_episode_actions(whole), _episode_actions(halves)):
+        np.testing.assert_array_equal(one, other)
+    for one, other in zip(whole.policy.parameters(), halves.policy.parameters()):
+        th.testing.assert_close(one, other, rtol=0, atol=0)
+
+
+def test_a_loaded_run_continues_on_the_episodes_it_saved(tmp_path):
+    settings = {**TINY_RECAP, "seed": 0}
+    whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(800)
+    first = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(400)
+    first.save(tmp_path / "model")
+    first.save_episode_buffer(tmp_path / "episodes")
+    saved = _episode_actions(first)
+    continued = RECAP.load(tmp_path / "model", env="RecapReach-v0", expert=ReachExpert())
+    continued.load_episode_buffer(tmp_path / "episodes")
+    continued.learn(400, reset_num_timesteps=False)
+    assert continued.num_timesteps >= 800 and len(_episode_actions(continued)) > len(saved)
+    for one, other, kept in zip(_episode_actions(whole), _episode_actions(continued), saved):
+        np.testing.assert_array_equal(one, kept)  # the finished episodes are those of the uninterrupted run
+        np.testing.assert_array_equal(other, kept)
