@@ -1240,7 +1240,10 @@ def test_failure_cost_auto_needs_the_time_limit():
 
 def _episode_actions(model: RECAP) -> list[np.ndarray]:
     buffer = model.episode_buffer
-    return [buffer.actions[start : start + length] for start, length in zip(buffer.episode_starts, buffer.episode_lengths)]
+    return [
+        buffer.actions[start : start + length]
+        for start, length in zip(buffer.episode_starts, buffer.episode_lengths, strict=True)
+    ]
 
 
 def test_a_run_continued_in_memory_at_an_iteration_end_is_the_uninterrupted_run():
@@ -1252,9 +1255,9 @@ def test_a_run_continued_in_memory_at_an_iteration_end_is_the_uninterrupted_run(
     halves = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(split)
     halves.learn(1000 - split, reset_num_timesteps=False)
     assert len(_episode_actions(whole)) == len(_episode_actions(halves))
-    for one, other in zip(_episode_actions(whole), _episode_actions(halves)):
+    for one, other in zip(_episode_actions(whole), _episode_actions(halves), strict=True):
         np.testing.assert_array_equal(one, other)
-    for one, other in zip(whole.policy.parameters(), halves.policy.parameters()):
+    for one, other in zip(whole.policy.parameters(), halves.policy.parameters(), strict=True):
         th.testing.assert_close(one, other, rtol=0, atol=0)
 
 
@@ -1269,6 +1272,8 @@ def test_a_loaded_run_continues_on_the_episodes_it_saved(tmp_path):
     continued.load_episode_buffer(tmp_path / "episodes")
     continued.learn(400, reset_num_timesteps=False)
     assert continued.num_timesteps >= 800 and len(_episode_actions(continued)) > len(saved)
-    for one, other, kept in zip(_episode_actions(whole), _episode_actions(continued), saved):
+    for one, other, kept in zip(
+        _episode_actions(whole)[: len(saved)], _episode_actions(continued)[: len(saved)], saved, strict=True
+    ):
         np.testing.assert_array_equal(one, kept)  # the finished episodes are those of the uninterrupted run
         np.testing.assert_array_equal(other, kept)
