@@ -1277,3 +1277,55 @@ def test_a_loaded_run_continues_on_the_episodes_it_saved(tmp_path):
     ):
         np.testing.assert_array_equal(one, kept)  # the finished episodes are those of the uninterrupted run
         np.testing.assert_array_equal(other, kept)
+
+
+class _CollectedActions(BaseCallback):
+    """Each robot step's action beside the deployed actor's deterministic one for the same observation."""
+
+    def __init__(self):
+        super().__init__()
+        self.pairs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        if not self.locals.get("demonstration", True):
+            observations = th.as_tensor(self.locals["observations"], dtype=th.float32)
+            with th.no_grad():
+                deterministic = self.model.policy.predict_chunk(observations, deterministic=True)[:, 0].numpy()
+            low, high = self.model.action_space.low, self.model.action_space.high
+            self.pairs.append((self.locals["actions"], np.clip(deterministic, low, high)))
+        return True
+
+
+@pytest.mark.parametrize("policy", ["MlpPolicy", "FlowMlpPolicy"])
+@pytest.mark.parametrize("scale", [0.0, 0.5, 1.0])
+def test_collection_noise_scale_narrows_the_robots_sampling_only(policy, scale):
+    # collection_guidance=None: the robot collects with the deployed guidance, so the deterministic twin is comparable
+    settings = {**TINY_RECAP, "seed": 0, "intervention": "none", "n_iterations": 1, "collection_guidance": None}
+    model = RECAP(policy, "RecapReach-v0", expert=ReachExpert(), collection_noise_scale=scale, **settings)
+    probe = _CollectedActions()
+    model.learn(10_000, callback=probe)
+    gaps = np.array([np.abs(taken - deterministic).mean() for taken, deterministic in probe.pairs])
+    assert len(gaps) == TINY_RECAP["n_steps"]
+    if scale == 0.0:
+        np.testing.assert_allclose(gaps, 0.0, atol=1e-6)
+    else:
+        assert gaps.mean() > 1e-3
+    assert model.policy.noise_scale == 1.0  # predict() after learn samples as fitted
+
+
+def test_a_narrower_collection_noise_gives_proportionally_closer_gaussian_actions():
+    policy = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **TINY_RECAP).policy
+    observations = th.zeros((64, *policy.observation_space.shape))
+    deterministic = policy.predict_chunk(observations, deterministic=True)
+    th.manual_seed(1)
+    full = policy.predict_chunk(observations) - deterministic
+    policy.noise_scale = 0.25
+    th.manual_seed(1)
+    narrow = policy.predict_chunk(observations) - deterministic
+    th.testing.assert_close(narrow, 0.25 * full)
+
+
+@pytest.mark.parametrize("scale", [-0.1, float("nan"), "0.5"])
+def test_a_bad_collection_noise_scale_is_named(scale):
+    with pytest.raises(ValueError, match="collection_noise_scale"):
+        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), collection_noise_scale=scale)

@@ -112,11 +112,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
     indicator_dropout: float = 0.0  # the share of minibatch steps trained with the indicator dropped
     guidance: float = 1.0  # the beta of predict, the deployed policy
     collection_guidance: float | None = None  # the beta while learn collects; None: guidance
+    collection_noise_scale: float = 1.0  # the actor's sampling noise while learn collects, times this
     # the parts a saved zip of this algorithm holds, checked before unpickling anything
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth",)
     # arguments added after models were first saved, and the value that keeps an older zip behaving as it was saved
     added_since_first_save: ClassVar[dict[str, Any]] = {
         "collection_guidance": None,
+        "collection_noise_scale": 1.0,
         "policy_ema_decay": 0.0,  # the averaged fit came in off
         "final_policy_epochs": None,
         "max_human_steps": None,
@@ -546,6 +548,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 deployed_guidance = self.policy.guidance
                 if self.collection_guidance is not None:
                     self.policy.guidance = self.collection_guidance
+                self.policy.noise_scale = self.collection_noise_scale
                 try:
                     if self.action_chunk == 1:
                         with th.no_grad():
@@ -554,6 +557,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                         actions, self._chunk_state = self._chunked_actions(observation_tensor, self._chunk_state, False)
                 finally:  # predict() between steps (a callback's evaluation) acts as deployed
                     self.policy.guidance = deployed_guidance
+                    self.policy.noise_scale = 1.0
                 actions = np.clip(actions, self.action_space.low, self.action_space.high)
                 self._before_env_step(env, observations)
             # the innermost VecEnv keeps the reset infos (a VecEnvWrapper's own copy is never filled)

@@ -42,6 +42,9 @@ class IndicatorConditionedPolicy(BasePolicy):
     :meth:`predict_chunk` (the guided "positive" chunk).
     """
 
+    # the sampling noise's scale when not deterministic (a temperature): RECAP's learn sets it while the robot collects
+    noise_scale: float = 1.0
+
     def __init__(
         self,
         observation_space: spaces.Space,
@@ -283,6 +286,8 @@ class GaussianActorPolicy(IndicatorConditionedPolicy):
 
     def predict_chunk(self, observations: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         mean, std = self.guided_gaussian(observations)
+        if not deterministic and self.noise_scale != 1.0:
+            std = std * self.noise_scale
         chunk = mean if deterministic else mean + std * th.randn_like(mean)
         return chunk.reshape(len(chunk), self.action_chunk, self.action_dim)
 
@@ -465,6 +470,8 @@ class FlowMatchingPolicy(IndicatorConditionedPolicy):
     def predict_chunk(self, observations: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         batch = len(observations)
         noise = self.fixed_noise.expand(batch, -1) if deterministic else th.randn(batch, self.chunk_dim, device=self.device)
+        if not deterministic and self.noise_scale != 1.0:
+            noise = noise * self.noise_scale  # a flow's temperature: its start noise, narrowed
         return self.sample(observations, noise).reshape(batch, self.action_chunk, self.action_dim)
 
 

@@ -101,6 +101,9 @@ class RECAP(EpisodicAlgorithm):
         conditioning).
     :param collection_guidance: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance``
         (what a model saved before this argument existed loads with).
+    :param collection_noise_scale: the actor's sampling noise while collecting in ``learn``, times this (a
+        temperature, >= 0: 1 samples as fitted, 0 collects with the deployed, deterministic actor). A policy fitted
+        on a noisy human keeps its noise, and its own attempts fail more often than it does once deployed.
     :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
         stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
         past the end or a pause); the step's label and advantage apply to the chunk.
@@ -229,6 +232,7 @@ class RECAP(EpisodicAlgorithm):
         policy_ema_decay: float = 0.99,
         guidance: float = 1.5,
         collection_guidance: float | None = 1.0,
+        collection_noise_scale: float = 1.0,
         action_chunk: int = 1,
         chunk_execution: str = "open_loop",
         temporal_ensemble_decay: float = 0.01,
@@ -329,10 +333,12 @@ class RECAP(EpisodicAlgorithm):
         check_guidance(guidance)
         if collection_guidance is not None:
             check_guidance(collection_guidance, "collection_guidance")
+        check_number("collection_noise_scale", collection_noise_scale, low=0)
         # set before the base class builds anything: its policy is made with guidance
         self.indicator_dropout = indicator_dropout
         self.guidance = float(guidance)
         self.collection_guidance = None if collection_guidance is None else float(collection_guidance)
+        self.collection_noise_scale = float(collection_noise_scale)
         super().__init__(
             policy,
             env,
