@@ -10,8 +10,6 @@ exclude_docs: |
   study_60k/
   study_averaged_fit/
   flow_study/
-  results_*_edition.md
-  images/*_edition/
 # Links to the repository's own files (benchmarks/results/*.md, the run records) point outside docs/, so mkdocs
 # cannot check them: tests/test_docs.py checks that every relative link of every page resolves to a file instead.
 validation:
