@@ -166,7 +166,7 @@ def test_unknown_attribute_raises_attribute_error():
 def test_nbytes_counts_steps():
     buffer = filled_buffer()
     step_bytes = 10 * (OBS_DIM * 4 + ACT_DIM * 4 + 8 + 5 * 1 + 8)  # five bool flags per step
-    assert buffer.nbytes() == step_bytes + 8 * len(EPISODE_FIELDS) * 3
+    assert buffer.nbytes() == step_bytes + (8 * len(EPISODE_FIELDS) + 4 * OBS_DIM) * 3  # and a final observation each
 
 
 @pytest.mark.parametrize("episodes", [[0, 1, 2], [2, 0], [1], []])
@@ -771,8 +771,11 @@ def test_load_missing_file(tmp_path):
         EpisodeBuffer.load(tmp_path / "nothing.npz")
 
 
-@pytest.mark.parametrize("version, absent", [(1, ("paused", "lapses")), (2, ("lapses",))])
-def test_an_older_file_without_the_later_flags_loads(tmp_path, version, absent):
+@pytest.mark.parametrize(
+    "version, absent",
+    [(1, ("paused", "lapses", "final_observations")), (2, ("lapses", "final_observations")), (3, ("final_observations",))],
+)
+def test_an_older_file_without_the_later_fields_loads(tmp_path, version, absent):
     buffer = filled_buffer()
     path = buffer.save(tmp_path / "current.npz")
     with np.load(path, allow_pickle=False) as archive:
@@ -782,7 +785,11 @@ def test_an_older_file_without_the_later_flags_loads(tmp_path, version, absent):
     loaded = EpisodeBuffer.load(tmp_path / "old.npz")
     assert loaded.n_steps == buffer.n_steps
     for name in absent:
-        assert not getattr(loaded, name).any()
+        if name == "final_observations":  # not known: NaN, one row per episode
+            assert loaded.final_observations.shape == (buffer.n_episodes, OBS_DIM)
+            assert np.isnan(loaded.final_observations).all()
+        else:
+            assert not getattr(loaded, name).any()
     np.testing.assert_array_equal(loaded.observations, buffer.observations)
 
 
@@ -814,9 +821,9 @@ def test_a_signal_during_add_arrives_after_the_whole_episode_is_in(monkeypatch, 
     buffer = filled_buffer()
     append = buffer._append
 
-    def append_with_a_signal_half_way(steps, episode, length):
+    def append_with_a_signal_half_way(*arguments):
         signal.raise_signal(number)  # the handler runs now, in this thread, before the episode is appended
-        append(steps, episode, length)
+        append(*arguments)
 
     monkeypatch.setattr(buffer, "_append", append_with_a_signal_half_way)
 
@@ -840,3 +847,44 @@ def test_add_without_signals_leaves_the_handlers_alone():
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     filled_buffer()
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+# -- final observations (version 4) ---------------------------------------------------------------------------------
+
+
+def test_final_observations_round_trip_and_follow_subsets(tmp_path):
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    episodes = make_episodes(3)
+    episodes[0].final_observation = np.arange(OBS_DIM, dtype=np.float32)
+    episodes[2].final_observation = -np.arange(OBS_DIM, dtype=np.float32)
+    for episode in episodes:  # the middle one has none: NaN
+        buffer.add(episode)
+    loaded = EpisodeBuffer.load(buffer.save(tmp_path / "episodes"))
+    np.testing.assert_array_equal(loaded.final_observations, buffer.final_observations)
+    assert np.isnan(loaded.final_observations[1]).all() and loaded.final_observations.dtype == np.float32
+    np.testing.assert_array_equal(loaded.subset(np.array([2, 0])).final_observations, buffer.final_observations[[2, 0]])
+    np.testing.assert_array_equal(loaded.episode(2).final_observation, episodes[2].final_observation)
+
+
+@pytest.mark.parametrize("final_observation", [np.zeros(OBS_DIM + 1), np.full(OBS_DIM, np.inf), np.zeros((2, OBS_DIM))])
+def test_a_bad_final_observation_is_refused(final_observation):
+    episode = make_episodes(1)[0]
+    episode.final_observation = final_observation
+    with pytest.raises(ValueError, match="final_observation"):
+        EpisodeBuffer(OBS_DIM, ACT_DIM).add(episode)
+
+
+@pytest.mark.parametrize("bad", ["inf", "shape", "dtype"])
+def test_a_file_with_bad_final_observations_is_named(tmp_path, bad):
+    path = filled_buffer().save(tmp_path / "current.npz")
+    with np.load(path, allow_pickle=False) as archive:
+        contents = {name: archive[name] for name in archive.files}
+    rows = contents["final_observations"]
+    contents["final_observations"] = {
+        "inf": np.full_like(rows, np.inf),
+        "shape": rows[:, :-1],
+        "dtype": np.zeros(rows.shape, dtype=np.int64),
+    }[bad]
+    np.savez(tmp_path / "bad.npz", **contents)
+    with pytest.raises(ValueError, match="final_observations"):
+        EpisodeBuffer.load(tmp_path / "bad.npz")

@@ -1329,3 +1329,17 @@ def test_a_narrower_collection_noise_gives_proportionally_closer_gaussian_action
 def test_a_bad_collection_noise_scale_is_named(scale):
     with pytest.raises(ValueError, match="collection_noise_scale"):
         RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), collection_noise_scale=scale)
+
+
+def test_every_collected_episode_keeps_the_observation_after_its_last_action():
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **TINY_RECAP).learn(TINY_RECAP["n_steps"])
+    buffer = model.episode_buffer
+    assert np.isfinite(buffer.final_observations).all() and len(buffer.final_observations) == buffer.n_episodes
+    last_stored = buffer.observations[buffer.episode_starts + buffer.episode_lengths - 1]
+    assert not np.array_equal(buffer.final_observations, last_stored)  # one step on, not a copy of the last one
+
+
+def test_an_episode_the_time_limit_cuts_keeps_its_final_observation_too():
+    model = RECAP("MlpPolicy", DummyVecEnv([NeverEnds]), expert=None, **{**NEVER_ENDS, "max_episode_steps": 10})
+    model.learn(40)
+    assert model.episode_buffer.truncations.all() and np.isfinite(model.episode_buffer.final_observations).all()

@@ -13,10 +13,14 @@ from sb3_recap.common.files import atomic_path
 from sb3_recap.common.utils import check_bool, check_int, signals_deferred
 
 FORMAT_NAME = "sb3_recap.EpisodeBuffer"
-FORMAT_VERSION = 3  # 2 added the per-step "paused" flag, 3 "lapses"; older files read with them all False
-READABLE_VERSIONS = (1, 2, 3)
+FORMAT_VERSION = 4  # 2 added the per-step "paused" flag, 3 "lapses"; older files read with them all False
+READABLE_VERSIONS = (1, 2, 3, 4)
 # the per-step flags each version added, and the version that added them
 ADDED_STEP_FLAGS = {"paused": 2, "lapses": 3}
+# Version 4 added each episode's final observation (the one after its last action, which datasets such as Minari's
+# hold): one row per episode, NaN where it is not known (files of older versions, episodes built without one).
+FINAL_OBSERVATIONS = "final_observations"
+FINAL_OBSERVATIONS_SINCE = 4
 
 STEP_FIELDS = (
     "observations",
@@ -63,6 +67,7 @@ FIELD_KINDS = {
     "sources": "iu",
     "iterations": "iu",
     "initial_distances": "f",
+    FINAL_OBSERVATIONS: "f",
 }
 KIND_NAMES = {"f": "floating point", "iu": "integer", "b": "bool"}
 
@@ -85,12 +90,16 @@ class Episode:
     initial_distance: float = float("nan")
     paused: np.ndarray | None = None  # the robot held still waiting for a human; all False when None
     lapses: np.ndarray | None = None  # the human's action was a lapse (an oracle, never a feature); all False when None
+    final_observation: np.ndarray | None = None  # the observation after the last action; NaN (unknown) when None
 
     def __post_init__(self) -> None:
         if self.paused is None:
             self.paused = np.zeros(len(self.actions), dtype=bool)
         if self.lapses is None:
             self.lapses = np.zeros(len(self.actions), dtype=bool)
+        if self.final_observation is None:
+            width = np.shape(self.observations)[-1] if np.ndim(self.observations) == 2 else 0
+            self.final_observation = np.full(width, np.nan, dtype=np.float32)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -116,6 +125,7 @@ class EpisodeBuffer:
         self.action_dim = int(action_dim)
         self._steps: dict[str, list[np.ndarray]] = {name: [] for name in STEP_FIELDS}
         self._episodes: dict[str, list] = {name: [] for name in EPISODE_FIELDS}
+        self._final_observations: list[np.ndarray] = []
         self._n_steps = 0
         self._cache: dict[str, np.ndarray] = {}
 
@@ -147,15 +157,22 @@ class EpisodeBuffer:
         for name in ("observations", "actions", "rewards"):
             if not np.all(np.isfinite(getattr(episode, name))):
                 raise ValueError(f"episode field {name!r} contains NaN or inf; refusing to store it")
+        final_observation = np.asarray(episode.final_observation, dtype=np.float32).reshape(-1)
+        if final_observation.shape != (self.observation_dim,) or np.isinf(final_observation).any():
+            raise ValueError(
+                f"episode field 'final_observation' must be {self.observation_dim} float32 values, finite or NaN "
+                f"(unknown), got shape {np.shape(episode.final_observation)}"
+            )
         dtypes: dict[str, Any] = dict.fromkeys(FLAG_FIELDS, bool)
         dtypes.update(observations=np.float32, actions=np.float32)
         steps = {name: np.asarray(getattr(episode, name), dtype=dtypes.get(name, np.float64)) for name in STEP_FIELDS}
         with signals_deferred():
-            self._append(steps, episode, length)
+            self._append(steps, episode, length, final_observation)
 
-    def _append(self, steps: dict[str, np.ndarray], episode: Episode, length: int) -> None:
+    def _append(self, steps: dict[str, np.ndarray], episode: Episode, length: int, final_observation: np.ndarray) -> None:
         for name in STEP_FIELDS:
             self._steps[name].append(steps[name])
+        self._final_observations.append(final_observation)
         self._episodes["episode_starts"].append(self._n_steps)
         self._episodes["episode_lengths"].append(length)
         self._episodes["successes"].append(bool(episode.success))
@@ -181,7 +198,7 @@ class EpisodeBuffer:
 
     def __getattr__(self, name: str) -> np.ndarray:
         # Concatenated per-step and per-episode arrays, built once per change: buffer.observations, buffer.successes...
-        if name in STEP_FIELDS or name in EPISODE_FIELDS:
+        if name in STEP_FIELDS or name in EPISODE_FIELDS or name == FINAL_OBSERVATIONS:
             cache = self.__dict__["_cache"]
             if name not in cache:
                 cache[name] = self._concatenate(name)
@@ -192,6 +209,9 @@ class EpisodeBuffer:
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def _concatenate(self, name: str) -> np.ndarray:
+        if name == FINAL_OBSERVATIONS:
+            rows = self._final_observations
+            return np.stack(rows) if rows else np.zeros((0, self.observation_dim), dtype=np.float32)
         if name in STEP_FIELDS:
             parts = self._steps[name]
             if parts:
@@ -213,6 +233,7 @@ class EpisodeBuffer:
             source=int(self.sources[index]),
             iteration=int(self.iterations[index]),
             initial_distance=float(self.initial_distances[index]),
+            final_observation=self.final_observations[index],
         )
 
     def subset(self, episodes: np.ndarray) -> EpisodeBuffer:
@@ -231,6 +252,7 @@ class EpisodeBuffer:
         if len(steps):
             subset._steps = {name: [getattr(self, name)[steps]] for name in STEP_FIELDS}
         subset._episodes = {name: list(getattr(self, name)[episodes]) for name in EPISODE_FIELDS}
+        subset._final_observations = list(self.final_observations[episodes])
         subset._episodes["episode_starts"] = list(np.cumsum(lengths) - lengths)
         subset._n_steps = int(lengths.sum())
         return subset
@@ -241,7 +263,8 @@ class EpisodeBuffer:
 
     def nbytes(self) -> int:
         """Memory held by the stored steps and episodes."""
-        return sum(array.nbytes for parts in self._steps.values() for array in parts) + 8 * len(EPISODE_FIELDS) * len(self)
+        steps = sum(array.nbytes for parts in self._steps.values() for array in parts)
+        return steps + (8 * len(EPISODE_FIELDS) + 4 * self.observation_dim) * len(self)
 
     # -- files ------------------------------------------------------------------------------------------------
 
@@ -256,7 +279,7 @@ class EpisodeBuffer:
         path = pathlib.Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {name: getattr(self, name) for name in STEP_FIELDS + EPISODE_FIELDS}
+        arrays = {name: getattr(self, name) for name in STEP_FIELDS + EPISODE_FIELDS + (FINAL_OBSERVATIONS,)}
         arrays["format"] = np.array(FORMAT_NAME)
         arrays["version"] = np.array(FORMAT_VERSION)
         arrays["dims"] = np.array([self.observation_dim, self.action_dim])
@@ -293,8 +316,8 @@ class EpisodeBuffer:
             raise ValueError(f"{path} is not a readable .npz episode buffer ({error})") from error
         observation_dim, action_dim = _check_contents(path, contents)
         buffer = cls(observation_dim, action_dim)
-        for start, length, success, truncated, source, iteration, initial_distance in zip(
-            *(contents[name] for name in EPISODE_FIELDS), strict=True
+        for start, length, success, truncated, source, iteration, initial_distance, final_observation in zip(
+            *(contents[name] for name in EPISODE_FIELDS + (FINAL_OBSERVATIONS,)), strict=True
         ):
             steps = {name: contents[name][start : start + length] for name in STEP_FIELDS}
             buffer.add(
@@ -305,6 +328,7 @@ class EpisodeBuffer:
                     source=source,
                     iteration=iteration,
                     initial_distance=initial_distance,
+                    final_observation=final_observation,
                 )
             )
         return buffer
@@ -358,6 +382,8 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
     expected_names = [
         name for name in STEP_FIELDS + EPISODE_FIELDS if name not in ADDED_STEP_FLAGS or version >= ADDED_STEP_FLAGS[name]
     ]
+    if version >= FINAL_OBSERVATIONS_SINCE:
+        expected_names.append(FINAL_OBSERVATIONS)
     missing = [name for name in [*expected_names, "dims"] if name not in contents]
     if missing:
         raise ValueError(f"{path} lacks the fields {missing} of an episode buffer")
@@ -379,6 +405,8 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
     for name, added in ADDED_STEP_FLAGS.items():
         if version < added:
             contents[name] = np.zeros(n_steps, dtype=bool)
+    if version < FINAL_OBSERVATIONS_SINCE:
+        contents[FINAL_OBSERVATIONS] = np.full((n_episodes, observation_dim), np.nan, dtype=np.float32)
     other_episode_fields = [name for name in EPISODE_FIELDS if name != "episode_lengths"]
     shapes = {
         "actions": ((n_steps, action_dim), "one row per step of the action size in 'dims'"),
@@ -386,6 +414,7 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
         **dict.fromkeys(STEP_FIELDS[2:], ((n_steps,), "one per step of 'actions'")),
         "episode_lengths": ((n_episodes,), "a flat array, one per episode"),
         **dict.fromkeys(other_episode_fields, ((n_episodes,), "one per episode of 'episode_lengths'")),
+        FINAL_OBSERVATIONS: ((n_episodes, observation_dim), "one row per episode, of the observation size in 'dims'"),
     }
     for name, (shape, meaning) in shapes.items():
         if contents[name].shape != shape:
@@ -399,6 +428,11 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
             step = int(np.argwhere(~finite)[0][0])
             bound = " within +-3.4e38 (float32, as stored)" if stored is np.float32 else ""
             raise _invalid(path, name, f"holds NaN or inf at step {step}, expected finite values{bound}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        infinite = np.isinf(contents[FINAL_OBSERVATIONS].astype(np.float32))
+    if infinite.any():
+        episode = int(np.argwhere(infinite)[0][0])
+        raise _invalid(path, FINAL_OBSERVATIONS, f"holds inf at episode {episode}, expected finite values or NaN (unknown)")
     if n_episodes and lengths.min() < 1:
         episode = int(np.argmax(lengths < 1))
         raise _invalid(path, "episode_lengths", f"gives episode {episode} {lengths[episode]} steps, expected lengths >= 1")

@@ -686,6 +686,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 source=source,
                 iteration=self.iteration,
                 initial_distance=float(record["initial_distance"]),
+                final_observation=info.get("terminal_observation"),
             )
         )
         self._in_progress[index] = self._new_episode_record()
