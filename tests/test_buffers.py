@@ -166,7 +166,9 @@ def test_unknown_attribute_raises_attribute_error():
 def test_nbytes_counts_steps():
     buffer = filled_buffer()
     step_bytes = 10 * (OBS_DIM * 4 + ACT_DIM * 4 + 8 + 5 * 1 + 8)  # five bool flags per step
-    assert buffer.nbytes() == step_bytes + (8 * len(EPISODE_FIELDS) + 4 * OBS_DIM) * 3  # and a final observation each
+    reason_bytes = 4 * int(buffer.help_requested.sum())  # an empty reason per request: one UCS-4 character each
+    episode_bytes = (8 * len(EPISODE_FIELDS) + 4 * OBS_DIM) * 3  # and a final observation each
+    assert buffer.nbytes() == step_bytes + reason_bytes + episode_bytes
 
 
 @pytest.mark.parametrize("episodes", [[0, 1, 2], [2, 0], [1], []])
@@ -773,7 +775,11 @@ def test_load_missing_file(tmp_path):
 
 @pytest.mark.parametrize(
     "version, absent",
-    [(1, ("paused", "lapses", "final_observations")), (2, ("lapses", "final_observations")), (3, ("final_observations",))],
+    [
+        (1, ("paused", "lapses", "final_observations", "help_reasons")),
+        (2, ("lapses", "final_observations", "help_reasons")),
+        (3, ("final_observations", "help_reasons")),
+    ],
 )
 def test_an_older_file_without_the_later_fields_loads(tmp_path, version, absent):
     buffer = filled_buffer()
@@ -788,6 +794,8 @@ def test_an_older_file_without_the_later_fields_loads(tmp_path, version, absent)
         if name == "final_observations":  # not known: NaN, one row per episode
             assert loaded.final_observations.shape == (buffer.n_episodes, OBS_DIM)
             assert np.isnan(loaded.final_observations).all()
+        elif name == "help_reasons":  # not known: "", one per request
+            assert list(loaded.help_reasons) == [""] * int(buffer.help_requested.sum())
         else:
             assert not getattr(loaded, name).any()
     np.testing.assert_array_equal(loaded.observations, buffer.observations)
@@ -887,4 +895,53 @@ def test_a_file_with_bad_final_observations_is_named(tmp_path, bad):
     }[bad]
     np.savez(tmp_path / "bad.npz", **contents)
     with pytest.raises(ValueError, match="final_observations"):
+        EpisodeBuffer.load(tmp_path / "bad.npz")
+
+
+def episodes_with_requests() -> list[Episode]:
+    """make_episodes' three, asking on every other step (the second episode's first step too)."""
+    episodes = make_episodes(5)
+    for episode in episodes:
+        episode.help_requested = np.arange(len(episode)) % 2 == 0
+        episode.help_reasons = None
+        episode.__post_init__()
+    return episodes
+
+
+def test_request_reasons_round_trip_episode_by_episode(tmp_path):
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    episodes = episodes_with_requests()
+    for index, episode in enumerate(episodes):
+        n_requests = int(episode.help_requested.sum())
+        episode.help_reasons = np.array([f"episode {index} request {k}" for k in range(n_requests)])
+        buffer.add(episode)
+    assert buffer.help_requested.sum() >= 2  # the test has requests to keep
+    loaded = EpisodeBuffer.load(buffer.save(tmp_path / "episodes"))
+    np.testing.assert_array_equal(loaded.help_reasons, buffer.help_reasons)
+    for index, episode in enumerate(episodes):
+        np.testing.assert_array_equal(loaded.episode(index).help_reasons, episode.help_reasons)
+    np.testing.assert_array_equal(loaded.subset(np.array([2])).help_reasons, episodes[2].help_reasons)
+
+
+@pytest.mark.parametrize("reasons", [lambda n: np.array(["x"] * (n + 1)), lambda n: np.zeros(n)])
+def test_reasons_that_do_not_match_the_requests_are_refused(reasons):
+    episode = episodes_with_requests()[0]
+    episode.help_reasons = reasons(int(episode.help_requested.sum()))
+    with pytest.raises(ValueError, match="help_reasons"):
+        EpisodeBuffer(OBS_DIM, ACT_DIM).add(episode)
+
+
+@pytest.mark.parametrize("bad", ["count", "dtype"])
+def test_a_file_with_bad_request_reasons_is_named(tmp_path, bad):
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    for episode in episodes_with_requests():
+        buffer.add(episode)
+    path = buffer.save(tmp_path / "current.npz")
+    with np.load(path, allow_pickle=False) as archive:
+        contents = {name: archive[name] for name in archive.files}
+    reasons = contents["help_reasons"]
+    assert len(reasons) > 0
+    contents["help_reasons"] = np.append(reasons, "one too many") if bad == "count" else np.zeros(len(reasons) + 1)
+    np.savez(tmp_path / "bad.npz", **contents)
+    with pytest.raises(ValueError, match="help_reasons"):
         EpisodeBuffer.load(tmp_path / "bad.npz")

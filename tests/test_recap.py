@@ -1343,3 +1343,11 @@ def test_an_episode_the_time_limit_cuts_keeps_its_final_observation_too():
     model = RECAP("MlpPolicy", DummyVecEnv([NeverEnds]), expert=None, **{**NEVER_ENDS, "max_episode_steps": 10})
     model.learn(40)
     assert model.episode_buffer.truncations.all() and np.isfinite(model.episode_buffer.final_observations).all()
+
+
+def test_each_request_keeps_its_reason():
+    settings = {**TINY_RECAP, "n_steps": 400, "seed": 0, "intervention": "requests", "n_critics": 2}
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(1200)
+    buffer = model.episode_buffer
+    assert buffer.help_requested.sum() > 0 and len(buffer.help_reasons) == buffer.help_requested.sum()
+    assert all(reason.strip() for reason in buffer.help_reasons)  # the wrapper's text, e.g. "value ensemble disagrees: ..."

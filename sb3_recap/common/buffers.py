@@ -20,6 +20,8 @@ ADDED_STEP_FLAGS = {"paused": 2, "lapses": 3}
 # Version 4 added each episode's final observation (the one after its last action, which datasets such as Minari's
 # hold): one row per episode, NaN where it is not known (files of older versions, episodes built without one).
 FINAL_OBSERVATIONS = "final_observations"
+# and each request's reason (the wrapper's info["help_reason"]): one string per step that asked, in step order
+HELP_REASONS = "help_reasons"
 FINAL_OBSERVATIONS_SINCE = 4
 
 STEP_FIELDS = (
@@ -68,8 +70,9 @@ FIELD_KINDS = {
     "iterations": "iu",
     "initial_distances": "f",
     FINAL_OBSERVATIONS: "f",
+    HELP_REASONS: "U",
 }
-KIND_NAMES = {"f": "floating point", "iu": "integer", "b": "bool"}
+KIND_NAMES = {"f": "floating point", "iu": "integer", "b": "bool", "U": "string"}
 
 
 @dataclass
@@ -91,6 +94,7 @@ class Episode:
     paused: np.ndarray | None = None  # the robot held still waiting for a human; all False when None
     lapses: np.ndarray | None = None  # the human's action was a lapse (an oracle, never a feature); all False when None
     final_observation: np.ndarray | None = None  # the observation after the last action; NaN (unknown) when None
+    help_reasons: np.ndarray | None = None  # one reason per step of help_requested; "" (unknown) each when None
 
     def __post_init__(self) -> None:
         if self.paused is None:
@@ -100,6 +104,8 @@ class Episode:
         if self.final_observation is None:
             width = np.shape(self.observations)[-1] if np.ndim(self.observations) == 2 else 0
             self.final_observation = np.full(width, np.nan, dtype=np.float32)
+        if self.help_reasons is None:
+            self.help_reasons = np.full(int(np.count_nonzero(self.help_requested)), "", dtype=np.str_)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -126,6 +132,7 @@ class EpisodeBuffer:
         self._steps: dict[str, list[np.ndarray]] = {name: [] for name in STEP_FIELDS}
         self._episodes: dict[str, list] = {name: [] for name in EPISODE_FIELDS}
         self._final_observations: list[np.ndarray] = []
+        self._help_reasons: list[np.ndarray] = []  # per episode
         self._n_steps = 0
         self._cache: dict[str, np.ndarray] = {}
 
@@ -163,16 +170,27 @@ class EpisodeBuffer:
                 f"episode field 'final_observation' must be {self.observation_dim} float32 values, finite or NaN "
                 f"(unknown), got shape {np.shape(episode.final_observation)}"
             )
+        help_reasons = np.asarray(episode.help_reasons)
+        n_requests = int(np.count_nonzero(np.asarray(episode.help_requested, dtype=bool)))
+        if help_reasons.shape != (n_requests,) or (help_reasons.size and help_reasons.dtype.kind != "U"):
+            raise ValueError(
+                f"episode field 'help_reasons' must hold one string per step of help_requested ({n_requests}), got "
+                f"{help_reasons.dtype} of shape {help_reasons.shape}"
+            )
+        help_reasons = help_reasons.astype(np.str_)
         dtypes: dict[str, Any] = dict.fromkeys(FLAG_FIELDS, bool)
         dtypes.update(observations=np.float32, actions=np.float32)
         steps = {name: np.asarray(getattr(episode, name), dtype=dtypes.get(name, np.float64)) for name in STEP_FIELDS}
         with signals_deferred():
-            self._append(steps, episode, length, final_observation)
+            self._append(steps, episode, length, final_observation, help_reasons)
 
-    def _append(self, steps: dict[str, np.ndarray], episode: Episode, length: int, final_observation: np.ndarray) -> None:
+    def _append(
+        self, steps: dict[str, np.ndarray], episode: Episode, length: int, final_observation: np.ndarray, reasons: np.ndarray
+    ) -> None:
         for name in STEP_FIELDS:
             self._steps[name].append(steps[name])
         self._final_observations.append(final_observation)
+        self._help_reasons.append(reasons)
         self._episodes["episode_starts"].append(self._n_steps)
         self._episodes["episode_lengths"].append(length)
         self._episodes["successes"].append(bool(episode.success))
@@ -198,7 +216,7 @@ class EpisodeBuffer:
 
     def __getattr__(self, name: str) -> np.ndarray:
         # Concatenated per-step and per-episode arrays, built once per change: buffer.observations, buffer.successes...
-        if name in STEP_FIELDS or name in EPISODE_FIELDS or name == FINAL_OBSERVATIONS:
+        if name in STEP_FIELDS or name in EPISODE_FIELDS or name in (FINAL_OBSERVATIONS, HELP_REASONS):
             cache = self.__dict__["_cache"]
             if name not in cache:
                 cache[name] = self._concatenate(name)
@@ -212,6 +230,8 @@ class EpisodeBuffer:
         if name == FINAL_OBSERVATIONS:
             rows = self._final_observations
             return np.stack(rows) if rows else np.zeros((0, self.observation_dim), dtype=np.float32)
+        if name == HELP_REASONS:
+            return np.concatenate([np.zeros(0, dtype="<U1"), *self._help_reasons])
         if name in STEP_FIELDS:
             parts = self._steps[name]
             if parts:
@@ -234,6 +254,7 @@ class EpisodeBuffer:
             iteration=int(self.iterations[index]),
             initial_distance=float(self.initial_distances[index]),
             final_observation=self.final_observations[index],
+            help_reasons=self._help_reasons[index],
         )
 
     def subset(self, episodes: np.ndarray) -> EpisodeBuffer:
@@ -253,6 +274,7 @@ class EpisodeBuffer:
             subset._steps = {name: [getattr(self, name)[steps]] for name in STEP_FIELDS}
         subset._episodes = {name: list(getattr(self, name)[episodes]) for name in EPISODE_FIELDS}
         subset._final_observations = list(self.final_observations[episodes])
+        subset._help_reasons = [self._help_reasons[index] for index in episodes]
         subset._episodes["episode_starts"] = list(np.cumsum(lengths) - lengths)
         subset._n_steps = int(lengths.sum())
         return subset
@@ -264,7 +286,8 @@ class EpisodeBuffer:
     def nbytes(self) -> int:
         """Memory held by the stored steps and episodes."""
         steps = sum(array.nbytes for parts in self._steps.values() for array in parts)
-        return steps + (8 * len(EPISODE_FIELDS) + 4 * self.observation_dim) * len(self)
+        reasons = sum(reasons.nbytes for reasons in self._help_reasons)
+        return steps + reasons + (8 * len(EPISODE_FIELDS) + 4 * self.observation_dim) * len(self)
 
     # -- files ------------------------------------------------------------------------------------------------
 
@@ -279,7 +302,7 @@ class EpisodeBuffer:
         path = pathlib.Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {name: getattr(self, name) for name in STEP_FIELDS + EPISODE_FIELDS + (FINAL_OBSERVATIONS,)}
+        arrays = {name: getattr(self, name) for name in STEP_FIELDS + EPISODE_FIELDS + (FINAL_OBSERVATIONS, HELP_REASONS)}
         arrays["format"] = np.array(FORMAT_NAME)
         arrays["version"] = np.array(FORMAT_VERSION)
         arrays["dims"] = np.array([self.observation_dim, self.action_dim])
@@ -315,9 +338,13 @@ class EpisodeBuffer:
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
             raise ValueError(f"{path} is not a readable .npz episode buffer ({error})") from error
         observation_dim, action_dim = _check_contents(path, contents)
+        n_steps = len(contents["actions"])
         buffer = cls(observation_dim, action_dim)
-        for start, length, success, truncated, source, iteration, initial_distance, final_observation in zip(
-            *(contents[name] for name in EPISODE_FIELDS + (FINAL_OBSERVATIONS,)), strict=True
+        asked = contents["help_requested"].astype(np.int64)
+        requests_per_episode = np.add.reduceat(asked, contents["episode_starts"]) if n_steps else []
+        reasons = np.split(contents[HELP_REASONS], np.cumsum(requests_per_episode)[:-1]) if n_steps else []
+        for start, length, success, truncated, source, iteration, initial_distance, final_observation, help_reasons in zip(
+            *(contents[name] for name in EPISODE_FIELDS + (FINAL_OBSERVATIONS,)), reasons, strict=True
         ):
             steps = {name: contents[name][start : start + length] for name in STEP_FIELDS}
             buffer.add(
@@ -329,6 +356,7 @@ class EpisodeBuffer:
                     iteration=iteration,
                     initial_distance=initial_distance,
                     final_observation=final_observation,
+                    help_reasons=help_reasons,
                 )
             )
         return buffer
@@ -383,7 +411,7 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
         name for name in STEP_FIELDS + EPISODE_FIELDS if name not in ADDED_STEP_FLAGS or version >= ADDED_STEP_FLAGS[name]
     ]
     if version >= FINAL_OBSERVATIONS_SINCE:
-        expected_names.append(FINAL_OBSERVATIONS)
+        expected_names += [FINAL_OBSERVATIONS, HELP_REASONS]
     missing = [name for name in [*expected_names, "dims"] if name not in contents]
     if missing:
         raise ValueError(f"{path} lacks the fields {missing} of an episode buffer")
@@ -407,6 +435,7 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
             contents[name] = np.zeros(n_steps, dtype=bool)
     if version < FINAL_OBSERVATIONS_SINCE:
         contents[FINAL_OBSERVATIONS] = np.full((n_episodes, observation_dim), np.nan, dtype=np.float32)
+        contents[HELP_REASONS] = np.full(int(np.count_nonzero(contents["help_requested"])), "", dtype=np.str_)
     other_episode_fields = [name for name in EPISODE_FIELDS if name != "episode_lengths"]
     shapes = {
         "actions": ((n_steps, action_dim), "one row per step of the action size in 'dims'"),
@@ -415,6 +444,7 @@ def _check_contents(path: pathlib.Path, contents: dict[str, np.ndarray]) -> tupl
         "episode_lengths": ((n_episodes,), "a flat array, one per episode"),
         **dict.fromkeys(other_episode_fields, ((n_episodes,), "one per episode of 'episode_lengths'")),
         FINAL_OBSERVATIONS: ((n_episodes, observation_dim), "one row per episode, of the observation size in 'dims'"),
+        HELP_REASONS: ((int(np.count_nonzero(contents["help_requested"])),), "one string per step of 'help_requested'"),
     }
     for name, (shape, meaning) in shapes.items():
         if contents[name].shape != shape:

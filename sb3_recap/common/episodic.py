@@ -498,6 +498,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
 
     def _new_episode_record(self) -> dict[str, list]:
         record: dict[str, Any] = {name: [] for name in STEP_FIELDS}
+        record["help_reasons"] = []  # one per step that asked
         record["initial_distance"] = None  # read from the reset info at the episode's first step
         return record
 
@@ -582,6 +583,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 record["interventions"].append(intervened)
                 record["attention"].append(demonstration or bool(info.get("attention", False)))
                 record["help_requested"].append(bool(info.get("help_requested", False)))
+                if record["help_requested"][-1]:
+                    record["help_reasons"].append(str(info.get("help_reason", "")))
                 record["paused"].append(bool(info.get("paused", False)))
                 # a robot waiting in a fleet's queue has asked already, whether it holds still or acts meanwhile
                 busy = bool(info.get("paused", False) or info.get("intervention", False) or info.get("waiting_for_human"))
@@ -687,6 +690,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 iteration=self.iteration,
                 initial_distance=float(record["initial_distance"]),
                 final_observation=info.get("terminal_observation"),
+                help_reasons=np.array(record["help_reasons"], dtype=np.str_),
             )
         )
         self._in_progress[index] = self._new_episode_record()
