@@ -18,7 +18,7 @@ $(BIN)/python:
 # dependencies: its mujoco==3.3.0 pin is stale (it runs on mujoco 4.x); the `metaworld` extra lists what it needs.
 $(STAMP): setup.cfg pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[tests,study,fleet,metaworld,docs]" mujoco==$(MUJOCO_VERSION)
+	$(BIN)/pip install --quiet -e ".[tests,study,fleet,metaworld,docs,datasets]" mujoco==$(MUJOCO_VERSION)
 	$(BIN)/pip install --quiet --no-deps metaworld==$(METAWORLD_VERSION)
 	touch $(STAMP)
 

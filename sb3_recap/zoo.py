@@ -83,7 +83,8 @@ def check_recap_config(hyperparams: dict[str, Any], source: str = "config", algo
             if key == "threshold":
                 ok = ok or value == "auto"
         elif isinstance(default, str):
-            ok = isinstance(value, str) or (key == "threshold" and isinstance(value, (int, float)))
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            ok = isinstance(value, str) or (number and (key == "threshold" or default == "auto"))  # "auto" or a number
         else:
             ok = True
         if not ok:

@@ -12,7 +12,7 @@ import pathlib
 import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "sb3_recap"
-LAYERS = {"envs": 0, "common": 0, "recap": 1, "hg_dagger": 1, "sacfd": 1, "zoo": 2, "plots": 2}
+LAYERS = {"envs": 0, "common": 0, "recap": 1, "hg_dagger": 1, "sacfd": 1, "zoo": 2, "plots": 2, "datasets": 2}
 ALGORITHMS = ("recap", "hg_dagger", "sacfd")
 
 

@@ -169,6 +169,7 @@ def test_hg_dagger_trains_from_its_config_and_reloads(tmp_path):
         (["positive_fraction:'a lot'"], "'positive_fraction' must be a float"),
         (["labeling:3"], "'labeling' must be a str"),
         (["labeling:'trajectory'"], "unknown HGDAgger hyperparameter 'labeling'"),
+        (["failure_cost:True"], "'failure_cost' must be"),
     ],
 )
 def test_bad_configs_fail_in_one_line_before_training(tmp_path, params, message):
@@ -271,3 +272,8 @@ def test_the_metaworld_template_fills_in_the_task():
     }
     assert config_section(sections, "RecapReach-v0") is sections["RecapReach-v0"]
     assert config_section({}, "RecapMW-door-open-v3") is None
+
+
+@pytest.mark.parametrize("hyperparams", [{"failure_cost": 450}, {"failure_cost": "auto"}, {"progress_threshold": 5.0}])
+def test_a_number_is_accepted_where_the_default_is_auto(hyperparams):
+    check_recap_config(hyperparams)

@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_recap.common import chunking
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, STEP_FIELDS, Episode, EpisodeBuffer
+from sb3_recap.common.datasets import episodes_from
 from sb3_recap.common.effort import human_effort
 from sb3_recap.common.files import atomic_path
 from sb3_recap.common.persistence import check_saved_model, npz_path
@@ -119,6 +120,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
     added_since_first_save: ClassVar[dict[str, Any]] = {
         "collection_guidance": None,
         "collection_noise_scale": 1.0,
+        "demonstrations_imported": False,
         "policy_ema_decay": 0.0,  # the averaged fit came in off
         "final_policy_epochs": None,
         "max_human_steps": None,
@@ -156,6 +158,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         seed: int | None,
         device: th.device | str,
         max_human_steps: int | None = None,
+        demonstrations: Any = None,
     ):
         check_int("n_steps", n_steps)
         if max_human_steps is not None:
@@ -229,6 +232,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.human_steps = 0  # steps the human controlled in this run, demonstrations included (dropped ones too)
         self.iteration = 0
         self.demonstrations_collected = False
+        self.demonstrations = demonstrations
+        self.demonstrations_imported = False
         self.episode_buffer: EpisodeBuffer | None = None
         self._in_progress: list[dict[str, Any]] = []
         self._human_busy = np.zeros(0, dtype=bool)
@@ -342,6 +347,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             *super()._excluded_save_params(),
             "episode_buffer",
             "expert",
+            "demonstrations",  # a dataset object need not pickle; once imported its episodes are in the episode file
             "_in_progress",
             "_rng",
             "last_labels",
@@ -373,6 +379,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             )
         self.episode_buffer = buffer
         self.demonstrations_collected = self.demonstrations_collected or bool(np.any(buffer.sources == SOURCE_DEMONSTRATION))
+        self.demonstrations_imported = True  # the file holds every episode the run had, imported ones included
 
     # SB3's replay-buffer names, so that CheckpointCallback(save_replay_buffer=True) and the zoo's --save-replay-buffer
     # keep the episodes too. Nothing is pickled: a ".pkl" path is written as ".npz".
@@ -848,6 +855,18 @@ class EpisodicAlgorithm(BaseAlgorithm):
         check_episode_successes(infos, dones)  # SB3 keeps them for rollout/success_rate: a string fails only at the log dump
         super()._update_info_buffer(infos, dones)
 
+    def _import_demonstrations(self) -> None:
+        """
+        Add the episodes of ``demonstrations`` (a Minari dataset or a saved episode file) to the buffer, checked
+        against this model's spaces and env. They are not this run's env steps, nor its human's: neither counter moves.
+        """
+        specs = self.env.get_attr("spec", indices=[0]) if self.env is not None else [None]
+        env_id = getattr(specs[0], "id", None)
+        imported = episodes_from(self.demonstrations, self.observation_space, self.action_space, env_id=env_id)
+        for index in range(imported.n_episodes):
+            self.episode_buffer.add(imported.episode(index))
+        self.demonstrations_imported = True
+
     def _collect_demonstrations(self, callback: BaseCallback, n_steps: int) -> bool:
         if self.corrections_enabled:
             self.env.env_method("set_enabled", False)
@@ -917,9 +936,16 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self.verbose >= 1 and self.iteration == 0:
             print(self._describe_setup())
 
+        imported_now = self.demonstrations is not None and not self.demonstrations_imported
+        if imported_now:
+            self._import_demonstrations()
         wants_demonstrations = (
             self.uses_expert and self.n_demo_episodes > 0 and not self.demonstrations_collected and not self.human_budget_spent
         )
+        if imported_now and not (wants_demonstrations and self.num_timesteps < total_timesteps):
+            self._pretrain()  # on the imported episodes alone: no live demonstrations are coming
+            self.logger.record("recap/demonstration_steps", int(self.episode_buffer.n_steps))
+            self.dump_logs()
         if wants_demonstrations and self.num_timesteps < total_timesteps:
             if not self._collect_demonstrations(callback, total_timesteps - self.num_timesteps):
                 callback.on_training_end()

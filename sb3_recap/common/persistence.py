@@ -14,7 +14,7 @@ from collections.abc import Iterable
 from typing import Any
 
 # constructor arguments a zip does not hold under their own name: objects passed again at load, and SB3's renamed one
-UNSAVED_ARGUMENTS = ("self", "policy", "env", "expert", "device", "_init_setup_model", "stats_window_size")
+UNSAVED_ARGUMENTS = ("self", "policy", "env", "expert", "demonstrations", "device", "_init_setup_model", "stats_window_size")
 
 
 def check_saved_model(path: pathlib.Path, algorithm: type[Any], given: Iterable[str]) -> set[str]:

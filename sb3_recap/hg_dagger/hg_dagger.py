@@ -70,6 +70,10 @@ class HGDAgger(EpisodicAlgorithm):
     :param n_demo_episodes: demonstrations collected before the first iteration.
     :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included); past
         it the human no longer comes and the robot learns from its own steps alone. None: no limit.
+    :param demonstrations: episodes to learn from beside (or, with ``expert=None``, instead of) the expert's: a
+        Minari dataset id or ``MinariDataset``, or a saved episode file (``.npz``). Checked against this env's spaces
+        and id, added to the buffer before the first fit, and counted neither as env steps nor as human steps
+        (:mod:`sb3_recap.datasets`).
     :param n_iterations: iterations after which ``learn`` stops though budget is left; 0: behaviour cloning of the
         demonstrations alone; None: until the budget is spent.
     :param max_episode_steps: the env's time limit (None: from the env).
@@ -110,6 +114,7 @@ class HGDAgger(EpisodicAlgorithm):
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
         max_human_steps: int | None = None,
+        demonstrations: Any = None,
         n_iterations: int | None = None,
         max_episode_steps: int | None = None,
         intervention_kwargs: dict[str, Any] | None = None,
@@ -150,6 +155,7 @@ class HGDAgger(EpisodicAlgorithm):
             expert_kwargs=expert_kwargs,
             n_demo_episodes=n_demo_episodes,
             max_human_steps=max_human_steps,
+            demonstrations=demonstrations,
             n_iterations=n_iterations,
             intervention_kwargs=intervention_kwargs,
             stats_window_size=stats_window_size,

@@ -169,6 +169,10 @@ class RECAP(EpisodicAlgorithm):
         pre-trained on them, all positive (the SFT stage).
     :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included); past
         it the human no longer comes and the robot learns from its own steps alone. None: no limit.
+    :param demonstrations: episodes to learn from beside (or, with ``expert=None``, instead of) the expert's: a
+        Minari dataset id or ``MinariDataset``, or a saved episode file (``.npz``). Checked against this env's spaces
+        and id, added to the buffer before the first fit, and counted neither as env steps nor as human steps
+        (:mod:`sb3_recap.datasets`).
     :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as
         ``iteration`` is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning);
         None: until the budget is spent.
@@ -261,6 +265,7 @@ class RECAP(EpisodicAlgorithm):
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
         max_human_steps: int | None = None,
+        demonstrations: Any = None,
         n_iterations: int | None = None,
         demonstration_labels: str = "advantage",
         correction_labels: str = "positive",
@@ -361,6 +366,7 @@ class RECAP(EpisodicAlgorithm):
             expert_kwargs=expert_kwargs,
             n_demo_episodes=n_demo_episodes,
             max_human_steps=max_human_steps,
+            demonstrations=demonstrations,
             n_iterations=n_iterations,
             intervention_kwargs=intervention_kwargs,
             stats_window_size=stats_window_size,

@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.common.callbacks import HumanEffortCallback
+from sb3_recap.common.datasets import episodes_from
 from sb3_recap.common.ray_vec_env import record_fleet_faults
 from sb3_recap.common.utils import check_episode_successes, check_fraction, check_int
 from sb3_recap.common.wrappers import InterventionWrapper
@@ -112,6 +113,9 @@ class SACfD(SAC):
     under ``human/...`` as RECAP logs it. All other arguments are SB3 ``SAC``'s.
 
     :param n_demo_episodes: demonstrations recorded before the first robot step.
+    :param demonstrations: episodes for the human buffer beside (or, with ``n_demo_episodes=0``, instead of) the
+        expert's: a Minari dataset id or ``MinariDataset``, or a saved episode file (``.npz``), with their own rewards.
+        They are not this run's env steps (:mod:`sb3_recap.datasets`).
     :param demonstration_fraction: share of every minibatch drawn from the human's transitions.
     :param intervention: ``"passive"`` or ``"requests"`` (must match the wrapper's trigger).
     :param target_request_rate: requests: share of the recent u values above the threshold, in (0, 1).
@@ -130,6 +134,7 @@ class SACfD(SAC):
         request_window: int = 2000,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
+        demonstrations: Any = None,
         **kwargs: Any,
     ):
         check_int("n_demo_episodes", n_demo_episodes, minimum=0)
@@ -148,6 +153,8 @@ class SACfD(SAC):
         self.n_demo_episodes = int(n_demo_episodes)
         self.demonstration_fraction = demonstration_fraction
         self.demonstrations_collected = False
+        self.demonstrations = demonstrations
+        self.demonstrations_imported = False
         super().__init__(
             policy, env, replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs, **kwargs
         )
@@ -184,7 +191,8 @@ class SACfD(SAC):
         return super()._init_callback([self._human_effort, *callbacks], progress_bar)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_human_effort", "_recent_uncertainties", "_since_calibration"]
+        excluded = ["_human_effort", "_recent_uncertainties", "_since_calibration", "demonstrations"]
+        return [*super()._excluded_save_params(), *excluded]
 
     def collect_rollouts(
         self,
@@ -197,6 +205,8 @@ class SACfD(SAC):
         log_interval: int | None = None,
     ) -> RolloutReturn:
         """SAC's collection, preceded once by the demonstrations."""
+        if getattr(self, "demonstrations", None) is not None and not getattr(self, "demonstrations_imported", True):
+            self._import_demonstrations(replay_buffer)
         wants_demonstrations = not self.demonstrations_collected and self.n_demo_episodes > 0
         if wants_demonstrations and not self._collect_demonstrations(env, callback, replay_buffer):
             return RolloutReturn(0, 0, continue_training=False)
@@ -229,6 +239,32 @@ class SACfD(SAC):
             callback.update_locals({"demonstration": False})  # callbacks keep the locals they were given last
         self.demonstrations_collected = True
         return True
+
+    def _import_demonstrations(self, replay_buffer: ReplayBuffer) -> None:
+        """The ``demonstrations``' transitions into the human buffer, next observations from each episode's own."""
+        spec = self.env.get_attr("spec", indices=[0])[0] if self.env is not None else None
+        episodes = episodes_from(self.demonstrations, self.observation_space, self.action_space, getattr(spec, "id", None))
+        if np.isnan(episodes.final_observations).any():
+            raise ValueError("SACfD's demonstrations need each episode's final observation (episode files of version >= 4)")
+        human = replay_buffer.demonstrations
+        for index in range(episodes.n_episodes):
+            episode = episodes.episode(index)
+            next_observations = np.concatenate([episode.observations[1:], episode.final_observation[None]])
+            actions = self.policy.scale_action(episode.actions)
+            last = len(episode) - 1
+            for step in range(len(episode)):
+                done = step == last
+                info = {"TimeLimit.truncated": done and episode.truncated}
+                row = slice(step, step + 1)
+                human.add(
+                    episode.observations[row],
+                    next_observations[row],
+                    actions[row],
+                    episode.rewards[row],
+                    np.array([done]),
+                    [info],
+                )
+        self.demonstrations_imported = True
 
     def dump_logs(self) -> None:
         record_fleet_faults(self.logger, self.env)
