@@ -33,6 +33,7 @@ nav:
       - RecapReach-v0: guide/reach.md
       - Meta-World: guide/metaworld.md
       - Saving, loading and continuing: saving.md
+      - Datasets and your own demonstrations: guide/datasets.md
   - The study:
       - Results: results.md
       - The reading: results_reading.md

@@ -1,6 +1,7 @@
 """sb3_recap.datasets: episodes out as Minari datasets and back in as demonstrations (skipped without Minari)."""
 
 import json
+import pathlib
 
 import gymnasium as gym
 import numpy as np
@@ -220,3 +221,27 @@ def test_sacfd_puts_the_dataset_into_its_human_buffer():
     np.testing.assert_allclose(human.observations[:imported, 0], live.episode_buffer.observations, rtol=1e-6)
     last = live.episode_buffer.episode_lengths[0] - 1
     np.testing.assert_allclose(human.next_observations[last, 0], live.episode_buffer.final_observations[0], rtol=1e-6)
+
+
+def test_the_zoo_takes_demonstrations_from_the_yaml(tmp_path, minari_folder):
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+
+    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    datasets.to_minari(live, "tests/zoo-v0")
+    config = tmp_path / "from_dataset.yml"
+    config.write_text(
+        "RecapReach-v0:\n  n_timesteps: 300\n  policy: MlpPolicy\n  intervention: none\n  demonstrations: tests/zoo-v0\n"
+        "  n_steps: 300\n  pretrain_gradient_steps: 5\n  policy_gradient_steps: 5\n  policy_epochs: null\n"
+        "  critic_gradient_steps: 5\n  final_policy_epochs: null\n"
+    )
+    command = [sys.executable, str(root / "train.py"), "--algo", "recap", "--env", "RecapReach-v0", "-conf", str(config)]
+    command += ["-f", str(tmp_path / "logs"), "--seed", "1", "--save-replay-buffer"]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=3600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    folder = tmp_path / "logs" / "recap" / "RecapReach-v0_1"
+    saved = EpisodeBuffer.load(folder / "replay_buffer.npz")
+    assert (saved.sources[: live.episode_buffer.n_episodes] == SOURCE_DEMONSTRATION).all()
+    np.testing.assert_array_equal(saved.observations[: live.episode_buffer.n_steps], live.episode_buffer.observations)

@@ -19,7 +19,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 DOCUMENTS = [
     "README.md",
     *(f"docs/guide/{page}.md" for page in ("commands", "zoo", "recap", "failure_points", "requests", "fleet", "sacfd")),
-    *(f"docs/guide/{page}.md" for page in ("hg_dagger", "reach", "metaworld")),
+    *(f"docs/guide/{page}.md" for page in ("hg_dagger", "reach", "metaworld", "datasets")),
     "docs/saving.md",
     "docs/speed.md",
     "docs/study_summary.md",
