@@ -7,6 +7,7 @@ on 100 seeded episodes (10**6 + seed) with no human; one JSON line per method.
 
     OMP_NUM_THREADS=1 python benchmarks/dataset_demonstrations.py --seed S --output ROWS.jsonl
     python benchmarks/dataset_demonstrations.py --table ROWS.jsonl
+    OMP_NUM_THREADS=1 python benchmarks/dataset_demonstrations.py --export-timing RUN [RUN ...] --env ENV --output ROWS.jsonl
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ from scipy import stats
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
-from sb3_recap.datasets import to_minari
+from sb3_recap.datasets import episodes_from, to_minari
 from sb3_recap.envs import ReachExpert
 
 ENV_ID = "RecapReach-v0"
@@ -96,6 +98,32 @@ def table(path: str) -> None:
             print(f"RECAP - {peer} over {len(pairs)} paired seeds: {mean:+.3f} [{low:+.3f}, {high:+.3f}] (95% bootstrap)")
 
 
+def export_timing(runs: list[str], env_id: str, output: str | None) -> None:
+    """Export and import times and the dataset's size for the saved runs' episodes together (labelled by the first)."""
+    th.set_num_threads(1)
+    model = RECAP.load(pathlib.Path(runs[0]) / "model", device="cpu")
+    episodes = [EpisodeBuffer.load(pathlib.Path(run) / "episodes.npz") for run in runs]
+    together = EpisodeBuffer(episodes[0].observation_dim, episodes[0].action_dim)
+    for buffer in episodes:
+        for index in range(buffer.n_episodes):
+            together.add(buffer.episode(index))
+    model.episode_buffer = together
+    with tempfile.TemporaryDirectory() as folder:
+        os.environ["MINARI_DATASETS_PATH"] = folder
+        started = time.perf_counter()
+        to_minari(model, "timing/run-v0", env=env_id)
+        exported = time.perf_counter() - started
+        size = sum(path.stat().st_size for path in pathlib.Path(folder).rglob("*") if path.is_file())
+        started = time.perf_counter()
+        imported = episodes_from("timing/run-v0", model.observation_space, model.action_space)
+        import_seconds = time.perf_counter() - started
+        assert imported.n_steps == together.n_steps
+        npz = together.save(pathlib.Path(folder) / "episodes.npz").stat().st_size
+    row = {"env": env_id, "runs": len(runs), "steps": together.n_steps, "episodes": together.n_episodes}
+    row |= {"export_seconds": exported, "import_seconds": import_seconds, "dataset_bytes": size, "episode_file_bytes": npz}
+    report(row, output)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seed", type=int, default=0)
@@ -103,8 +131,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=20_000, help="RECAP's own env steps (the zoo's budget)")
     parser.add_argument("--output", help="append the rows to this .jsonl file")
     parser.add_argument("--table", help="print the paired table of these rows instead of running")
+    parser.add_argument("--export-timing", nargs="+", metavar="RUN", help="time export and import of these saved runs")
+    parser.add_argument("--env", default=ENV_ID, help="--export-timing: the runs' env")
     args = parser.parse_args(argv)
-    if args.table:
+    if args.export_timing:
+        export_timing(args.export_timing, args.env, args.output)
+    elif args.table:
         table(args.table)
     else:
         run(args.seed, args.episodes, args.steps, args.output)

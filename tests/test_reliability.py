@@ -603,3 +603,25 @@ def test_a_zip_without_a_key_loads_when_the_caller_gives_it(tmp_path):
     RECAP("MlpPolicy", "RecapReach-v0", expert=None, guidance=2.0, **SMALL).save(tmp_path / "model.zip")
     rewrite_zip_data(tmp_path / "model.zip", lambda data: without(data, "guidance"))
     assert RECAP.load(tmp_path / "model.zip", guidance=2.0).guidance == 2.0
+
+
+@pytest.mark.parametrize("fail_at", ["write", "fsync"])
+def test_a_failed_sacfd_save_keeps_the_good_file(tmp_path, monkeypatch, fail_at):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_recap import SACfD
+    from sb3_recap.common.wrappers import InterventionWrapper
+
+    env = make_vec_env("RecapReach-v0", wrapper_class=InterventionWrapper, wrapper_kwargs=dict(expert=ReachExpert()))
+    model = SACfD("MlpPolicy", env, n_demo_episodes=0, seed=0)
+    path = tmp_path / "sacfd.zip"
+    model.save(tmp_path / "sacfd")  # SB3's suffix, as RECAP's save adds it
+    good = path.read_bytes()
+    if fail_at == "write":
+        monkeypatch.setattr(th, "save", lambda *args, **kwargs: (_ for _ in ()).throw(OSError("No space left on device")))
+    else:
+        monkeypatch.setattr(os, "fsync", lambda _fd: (_ for _ in ()).throw(OSError("I/O error")))
+    with pytest.raises(OSError):
+        model.save(path)
+    assert path.read_bytes() == good and sorted(p.name for p in tmp_path.iterdir()) == ["sacfd.zip"]
+    SACfD.load(path, env=env)

@@ -10,6 +10,7 @@ corrections and the human-effort accounting are the same.
 from __future__ import annotations
 
 import collections
+import pathlib
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.common.callbacks import HumanEffortCallback
 from sb3_recap.common.datasets import episodes_from
+from sb3_recap.common.files import atomic_path
 from sb3_recap.common.ray_vec_env import record_fleet_faults
 from sb3_recap.common.utils import check_episode_successes, check_fraction, check_int
 from sb3_recap.common.wrappers import InterventionWrapper
@@ -189,6 +191,20 @@ class SACfD(SAC):
             self._human_effort = HumanEffortCallback(log=True)
         callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
         return super()._init_callback([self._human_effort, *callbacks], progress_bar)
+
+    def save(self, path: str | pathlib.Path | Any, exclude: Any = None, include: Any = None) -> None:
+        """
+        SB3's save, written atomically as RECAP's is: to a temporary file in the same folder, flushed, then renamed
+        (a Ctrl-C during it takes effect once the file is whole), so a crash never leaves half a zip.
+        """
+        if not isinstance(path, (str, pathlib.Path)):
+            super().save(path, exclude, include)
+            return
+        final = pathlib.Path(path)
+        if final.suffix == "":
+            final = final.with_suffix(".zip")  # as SB3 does
+        with atomic_path(final) as temporary:
+            super().save(temporary, exclude, include)
 
     def _excluded_save_params(self) -> list[str]:
         excluded = ["_human_effort", "_recent_uncertainties", "_since_calibration", "demonstrations"]
