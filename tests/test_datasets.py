@@ -245,3 +245,30 @@ def test_the_zoo_takes_demonstrations_from_the_yaml(tmp_path, minari_folder):
     saved = EpisodeBuffer.load(folder / "replay_buffer.npz")
     assert (saved.sources[: live.episode_buffer.n_episodes] == SOURCE_DEMONSTRATION).all()
     np.testing.assert_array_equal(saved.observations[: live.episode_buffer.n_steps], live.episode_buffer.observations)
+
+
+def test_from_the_same_state_the_dataset_run_and_the_live_run_are_the_same_run():
+    settings = {**TINY_RECAP, "seed": 5, "n_iterations": 0, "intervention": "none"}
+    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(10_000)
+    datasets.to_minari(live.episode_buffer, "tests/same-run-v0", env="RecapReach-v0")
+    offline = RECAP("MlpPolicy", "RecapReach-v0", expert=None, demonstrations="tests/same-run-v0", **settings).learn(10_000)
+    for model in (live, offline):  # recording the demonstrations live moved the env's stream: start both from one state
+        model.n_iterations = None
+        model.set_random_seed(7)  # the env and the process-wide torch and numpy streams (both models share them)
+        model._last_obs = model.env.reset()
+        model.learn(600, reset_num_timesteps=False)
+    assert_same_episodes(offline.episode_buffer, live.episode_buffer)
+    for one, other in zip(live.policy.parameters(), offline.policy.parameters(), strict=True):
+        th.testing.assert_close(one, other, rtol=0, atol=0)
+
+
+def test_hg_dagger_takes_the_dataset_beside_its_human():
+    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    datasets.to_minari(live, "tests/hg-dagger-v0")
+    tiny = {key: value for key, value in TINY_RECAP.items() if key != "critic_gradient_steps"}
+    model = HGDAgger("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), demonstrations="tests/hg-dagger-v0", seed=0, **tiny)
+    model.learn(400)
+    buffer, imported = model.episode_buffer, live.episode_buffer.n_episodes
+    np.testing.assert_array_equal(buffer.observations[: live.episode_buffer.n_steps], live.episode_buffer.observations)
+    assert (buffer.sources[imported : imported + TINY_RECAP["n_demo_episodes"]] == SOURCE_DEMONSTRATION).all()  # its own
+    assert model.human_steps > 0 and model.num_timesteps >= 400  # the live human's steps count, the dataset's do not
