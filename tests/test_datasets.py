@@ -137,7 +137,7 @@ def test_a_saved_run_exports_from_the_command_line(tmp_path, capsys):
 # -- bad input ---------------------------------------------------------------------------------------------------
 
 
-def foreign_dataset(dataset_id: str, env_id: str = "Pendulum-v1", with_success: bool = True):
+def foreign_dataset(dataset_id: str, env_id: str = "Pendulum-v1", with_success: bool = True, success_dtype=bool):
     """A dataset another tool wrote: observations, actions and rewards, and (or not) infos['is_success']."""
     from minari.data_collector import EpisodeBuffer as MinariEpisode
 
@@ -145,7 +145,8 @@ def foreign_dataset(dataset_id: str, env_id: str = "Pendulum-v1", with_success: 
     rng = np.random.default_rng(0)
     length = 5
     observations = np.stack([env.observation_space.sample() for _ in range(length + 1)])
-    infos = {"is_success": np.r_[np.zeros(length, dtype=bool), True]} if with_success else {"other": np.zeros(length + 1)}
+    success = np.r_[np.zeros(length, dtype=bool), True].astype(success_dtype)
+    infos = {"is_success": success} if with_success else {"other": np.zeros(length + 1)}
     episode = MinariEpisode(
         id=0,
         observations=observations,
@@ -272,3 +273,9 @@ def test_hg_dagger_takes_the_dataset_beside_its_human():
     np.testing.assert_array_equal(buffer.observations[: live.episode_buffer.n_steps], live.episode_buffer.observations)
     assert (buffer.sources[imported : imported + TINY_RECAP["n_demo_episodes"]] == SOURCE_DEMONSTRATION).all()  # its own
     assert model.human_steps > 0 and model.num_timesteps >= 400  # the live human's steps count, the dataset's do not
+
+
+def test_success_flags_that_are_not_bool_are_refused():
+    foreign_dataset("tests/float-success-v0", success_dtype=np.float64)
+    with pytest.raises(ValueError, match=r"infos\['is_success'\] is float64, expected bool"):
+        datasets.episodes_from("tests/float-success-v0")

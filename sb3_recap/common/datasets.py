@@ -147,6 +147,11 @@ def _episode(episode: Any, name: str) -> Episode:
             f"Minari dataset {name!r}, episode {episode.id}, has no infos['is_success']: RECAP's value is steps-to-success "
             "and needs each episode's outcome, True in infos['is_success'] at the last step of a successful episode"
         )
+    if np.asarray(infos["is_success"]).dtype != bool:  # a float 0.3 or a string would read as True
+        raise ValueError(
+            f"Minari dataset {name!r}, episode {episode.id}: infos['is_success'] is {np.asarray(infos['is_success']).dtype}, "
+            "expected bool"
+        )
     success = _info(infos, "is_success", length, False, bool)[-1]
     actor = _info(infos, "actor", length, ACTOR_HUMAN, np.int8)
     help_requested = _info(infos, "help_requested", length, False, bool)
