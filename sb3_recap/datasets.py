@@ -209,6 +209,8 @@ def to_minari(
         data_format=data_format,
     )
     dataset.storage.update_metadata({METADATA_KEY: json.dumps(run)})
+    if made is not env:  # made here only to read its spaces and spec
+        made.close()
     return dataset
 
 
