@@ -179,6 +179,7 @@ def to_minari(
         infos["is_success"] = np.r_[np.zeros(length, dtype=bool), bool(buffer.successes[index])]
         infos["source"] = np.full(length + 1, buffer.sources[index], dtype=np.int8)
         infos["iteration"] = np.full(length + 1, buffer.iterations[index], dtype=np.int64)
+        infos["initial_distance"] = np.full(length + 1, buffer.initial_distances[index], dtype=np.float64)
         truncated = bool(buffer.truncations[index])
         last = np.r_[np.zeros(length - 1, dtype=bool), True]
         episodes.append(

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import TINY_RECAP
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger
@@ -189,14 +190,8 @@ def test_consistent_with_recaps_own_accounting():
         "MlpPolicy",
         "RecapReach-v0",
         expert=ReachExpert(noise=1.0),
-        n_steps=200,
-        n_demo_episodes=2,
-        pretrain_gradient_steps=5,
-        policy_gradient_steps=5,
-        policy_epochs=None,
-        critic_gradient_steps=5,
-        batch_size=32,
         seed=0,
+        **TINY_RECAP,
     )
     callback = HumanEffortCallback(log=False)
     model.learn(600, callback=callback)

@@ -11,31 +11,20 @@ from helpers import TINY_RECAP
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP, HGDAgger
-from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
+from sb3_recap.common.buffers import (
+    EPISODE_FIELDS,
+    FINAL_OBSERVATIONS,
+    HELP_REASONS,
+    SOURCE_DEMONSTRATION,
+    STEP_FIELDS,
+    EpisodeBuffer,
+)
 from sb3_recap.envs import ReachExpert
 
 minari = pytest.importorskip("minari")
 from sb3_recap import datasets  # noqa: E402
 
-FIELDS = (
-    "observations",
-    "actions",
-    "rewards",
-    "interventions",
-    "attention",
-    "help_requested",
-    "paused",
-    "distances",
-    "lapses",
-    "episode_starts",
-    "episode_lengths",
-    "successes",
-    "truncations",
-    "sources",
-    "iterations",
-    "final_observations",
-    "help_reasons",
-)
+FIELDS = (*STEP_FIELDS, *EPISODE_FIELDS, FINAL_OBSERVATIONS, HELP_REASONS)  # every field a buffer saves
 
 
 @pytest.fixture(autouse=True)

@@ -12,7 +12,8 @@ actions (the reset's first). Each step ``t``'s facts are in ``infos[...][t + 1]`
 - ``label`` (1 positive, 0 negative, -1 discarded, -2 not labelled), ``advantage`` and ``value`` (NaN where unknown)
   and ``failure_point`` (this step is K of its failed episode), from the exporting model's value ensemble;
 - ``is_success``, True at the last step of a successful episode (what RECAP needs of any dataset), and the episode's
-  ``source`` (0 collected by the robot, 1 a demonstration) and ``iteration`` at every step.
+  ``source`` (0 collected by the robot, 1 a demonstration), ``iteration`` and ``initial_distance`` (the oracle
+  distance at its reset) at every step.
 """
 
 from __future__ import annotations
@@ -173,6 +174,7 @@ def _episode(episode: Any, name: str) -> Episode:
         truncated=bool(np.asarray(episode.truncations)[-1]),
         source=int(source[0]),
         iteration=int(_info(infos, "iteration", length, 0, np.int64)[0]),
+        initial_distance=float(_info(infos, "initial_distance", length, np.nan, np.float64)[0]),
         final_observation=observations[-1].astype(np.float32),
         help_reasons=np.char.decode(reasons.astype(np.bytes_), "utf-8").astype(np.str_),
     )

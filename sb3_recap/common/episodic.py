@@ -27,7 +27,7 @@ from sb3_recap.common import chunking
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, STEP_FIELDS, Episode, EpisodeBuffer
 from sb3_recap.common.datasets import episodes_from
 from sb3_recap.common.effort import human_effort
-from sb3_recap.common.files import atomic_path
+from sb3_recap.common.files import save_atomically
 from sb3_recap.common.persistence import check_saved_model, npz_path
 from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, NEGATIVE, POSITIVE, IndicatorConditionedPolicy
 from sb3_recap.common.ray_vec_env import record_fleet_faults
@@ -409,11 +409,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if not isinstance(path, (str, pathlib.Path)):
             super().save(path, exclude, include)
             return
-        final = pathlib.Path(path)
-        if final.suffix == "":
-            final = final.with_suffix(".zip")  # as SB3 does
-        with atomic_path(final) as temporary:
-            super().save(temporary, exclude, include)  # the temporary's ".tmp-..." suffix keeps SB3 from adding .zip
+        save_atomically(lambda temporary: super(EpisodicAlgorithm, self).save(temporary, exclude, include), path)
 
     @classmethod
     def load(  # type: ignore[override]

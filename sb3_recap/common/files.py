@@ -7,7 +7,7 @@ import glob
 import os
 import pathlib
 import secrets
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from sb3_recap.common.utils import signals_deferred
 
@@ -42,6 +42,18 @@ def _running(pid: int) -> bool:
     except PermissionError:
         return True  # another user's process
     return True
+
+
+def save_atomically(save: Callable[[pathlib.Path], None], path: str | pathlib.Path) -> None:
+    """
+    An SB3 ``save(path)`` written atomically: ``.zip`` appended as SB3 does, then ``save`` writes a temporary file in
+    the same folder that is flushed and renamed over the path (:func:`atomic_path`).
+    """
+    final = pathlib.Path(path)
+    if final.suffix == "":
+        final = final.with_suffix(".zip")
+    with atomic_path(final) as temporary:
+        save(temporary)  # the temporary's ".tmp-..." suffix keeps SB3 from adding .zip
 
 
 @contextlib.contextmanager

@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.common.callbacks import HumanEffortCallback
 from sb3_recap.common.datasets import episodes_from
-from sb3_recap.common.files import atomic_path
+from sb3_recap.common.files import save_atomically
 from sb3_recap.common.ray_vec_env import record_fleet_faults
 from sb3_recap.common.utils import check_episode_successes, check_fraction, check_int
 from sb3_recap.common.wrappers import InterventionWrapper
@@ -200,11 +200,7 @@ class SACfD(SAC):
         if not isinstance(path, (str, pathlib.Path)):
             super().save(path, exclude, include)
             return
-        final = pathlib.Path(path)
-        if final.suffix == "":
-            final = final.with_suffix(".zip")  # as SB3 does
-        with atomic_path(final) as temporary:
-            super().save(temporary, exclude, include)
+        save_atomically(lambda temporary: super(SACfD, self).save(temporary, exclude, include), path)
 
     def _excluded_save_params(self) -> list[str]:
         excluded = ["_human_effort", "_recent_uncertainties", "_since_calibration", "demonstrations"]
