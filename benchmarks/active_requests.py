@@ -24,6 +24,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.common.fleet import Fleet
 from sb3_recap.common.wrappers import InterventionWrapper
@@ -73,7 +74,9 @@ def main(argv: list[str] | None = None) -> None:
                     wrapper_kwargs={"expert": expert, "trigger": intervention, **wrapper_params},
                 )
                 env = fleet = Fleet(venv, humans, **fleet_params) if intervention == "requests" else venv
-            model = RECAP("MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **params)
+            model = RECAP(
+                "MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **group_arguments(RECAP, params)
+            )
             model.learn(args.timesteps)
             buffer = model.episode_buffer
             effort = human_effort(buffer)

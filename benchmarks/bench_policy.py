@@ -24,6 +24,7 @@ from reporting import report
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 
 VARIANTS = {
     "MlpPolicy": dict(policy="MlpPolicy"),
@@ -35,7 +36,7 @@ VARIANTS = {
 
 
 def make_model(policy: str, **kwargs) -> RECAP:
-    return RECAP(policy, "RecapReach-v0", intervention="none", n_demo_episodes=0, seed=0, **kwargs)
+    return RECAP(policy, "RecapReach-v0", intervention="none", n_demo_episodes=0, seed=0, **group_arguments(RECAP, kwargs))
 
 
 def predict_seconds(model: RECAP, observation: np.ndarray, calls: int) -> float:

@@ -26,6 +26,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
@@ -129,7 +130,14 @@ def micro_benchmarks(args: argparse.Namespace) -> None:
             )
 
         none = RECAP("MlpPolicy", wrapped_envs(), intervention="none", seed=0)
-        requests = RECAP("MlpPolicy", wrapped_envs(), intervention="requests", expert=ReachExpert(), threshold=1e9, seed=0)
+        requests = RECAP(
+            "MlpPolicy",
+            wrapped_envs(),
+            intervention="requests",
+            expert=ReachExpert(),
+            request_kwargs=dict(threshold=1e9),
+            seed=0,
+        )
         # alternated pairs, the order swapped each time: the host's speed drifts by more than the difference measured
         ratios, speeds, shares = [], [], []
         for repeat in range(args.collection_repeats):
@@ -163,7 +171,12 @@ def learn_benchmarks(args: argparse.Namespace) -> None:
     print(f"\nRECAP+both (failure points, requests), {args.timesteps} env steps: searched defaults vs first study's")
     both = dict(labeling="failure_point", intervention="requests", seed=0)
     searched = learn_fps(RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=0), **both), args.timesteps)
-    first = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(noise=1.0, seed=0), **both, **FIRST_STUDY_SETTINGS)
+    first = RECAP(
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=ReachExpert(noise=1.0, seed=0),
+        **group_arguments(RECAP, {**both, **FIRST_STUDY_SETTINGS}),
+    )
     first_fps = learn_fps(first, args.timesteps)
     print(
         f"  searched defaults: {args.timesteps / searched:6.1f} s ({searched:5.0f} env steps/s, {searched / ppo_fps:.2f}x PPO)"

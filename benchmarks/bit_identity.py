@@ -16,6 +16,7 @@ import torch as th
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP, HGDAgger
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert
 
 SHORT = dict(
@@ -44,7 +45,7 @@ def fingerprint() -> dict[str, np.ndarray]:
     arrays = {}
     for name, (algorithm, policy, kwargs) in runs.items():
         expert = ReachExpert(noise=1.0, seed=0)
-        model = algorithm(policy, "RecapReach-v0", expert=expert, seed=0, **SHORT, **kwargs)
+        model = algorithm(policy, "RecapReach-v0", expert=expert, seed=0, **group_arguments(algorithm, {**SHORT, **kwargs}))
         if name.endswith("_reseeded"):
             th.manual_seed(0)
         model.learn(1200)

@@ -17,6 +17,7 @@ from reporting import key_values, report  # benchmarks/reporting.py, next to thi
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import label_accuracy
 
@@ -52,7 +53,7 @@ def main() -> None:
     for seed in args.seeds:
         start = time.perf_counter()
         expert = ReachExpert(noise=args.expert_noise, seed=seed)
-        model = RECAP("MlpPolicy", "RecapReach-v0", expert=expert, seed=seed, **params)
+        model = RECAP("MlpPolicy", "RecapReach-v0", expert=expert, seed=seed, **group_arguments(RECAP, params))
         model.learn(args.timesteps)
         row = {
             "seed": seed,

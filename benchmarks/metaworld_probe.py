@@ -17,6 +17,7 @@ import time
 from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 
 from sb3_recap import RECAP, HGDAgger
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.envs.metaworld import MetaWorldExpert
 
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
         expert=MetaWorldExpert(args.task, seed=args.seed),
         intervention=args.intervention,
         seed=args.seed,
-        **kwargs,
+        **group_arguments(algorithm, kwargs),
     )
     model.learn(args.steps)
     wall = time.perf_counter() - started

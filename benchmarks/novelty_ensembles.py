@@ -5,9 +5,9 @@ less a random ``--held-out-fraction`` of its rollout episodes (the run's own ste
 robot's steps of the held-out ones: states the ensemble has not been fitted on, as at collection time. (Holding out
 the newest iterations instead leaves no failures to foresee: with the human correcting, the last iterations'
 episodes all succeed.) Variants: plain ensembles of 2, 5 and 10 members, a bootstrap of episodes (each member's
-fixed Poisson(1) weight per episode, ``RECAP(critic_bootstrap=True)``) of 5 and 10, randomized prior functions, and
-the bootstrap with priors. For each: the AUROC of the novelty ``u = Var_i V_i(s)`` and of the risk (failure-bin
-probability) for the three failure events of ``benchmarks/request_signals.py``.
+fixed Poisson(1) weight per episode, RECAP's ``critic_kwargs=dict(critic_bootstrap=True)``) of 5 and 10, randomized
+prior functions, and the bootstrap with priors. For each: the AUROC of the novelty ``u = Var_i V_i(s)`` and of the
+risk (failure-bin probability) for the three failure events of ``benchmarks/request_signals.py``.
 
     python benchmarks/novelty_ensembles.py logs/study5/main/RECAP_both/seed_0 logs/study5/main/RECAP_both/seed_5
 """

@@ -52,7 +52,12 @@ def main(argv: list[str] | None = None) -> None:
             outcomes = []
             for seed in range(args.policy_seeds):
                 fresh = RECAP(
-                    "MlpPolicy", "RecapReach-v0", seed=seed, intervention="none", expert=None, policy_ema_decay=decay
+                    "MlpPolicy",
+                    "RecapReach-v0",
+                    seed=seed,
+                    intervention="none",
+                    expert=None,
+                    fit_kwargs=dict(policy_ema_decay=decay),
                 )
                 fresh.fit_policy(labels, buffer, weights, gradient_steps=args.gradient_steps)
                 outcomes.append(throughput(*evaluate_outcomes(fresh, "RecapReach-v0", args.eval_episodes, args.eval_seed)))

@@ -115,7 +115,7 @@ def main() -> None:
         "RecapReach-v0",
         expert=ReachExpert(noise=1.0, seed=args.seed),
         seed=args.seed,
-        relabel_steps=relabel_steps,
+        fit_kwargs=dict(relabel_steps=relabel_steps),
     )
     timer = IterationTimer(args.output)
     start = time.perf_counter()

@@ -18,6 +18,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_recap.common.argument_groups import group_arguments, group_of
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.common.ray_vec_env import RayVecEnv, import_ray
 from sb3_recap.common.utils import signals_deferred
@@ -59,39 +60,57 @@ def recap_hyperparameters(algorithm: type[BaseAlgorithm] = RECAP) -> dict[str, i
 
 def check_recap_config(hyperparams: dict[str, Any], source: str = "config", algorithm: type[BaseAlgorithm] = RECAP) -> None:
     """
-    Fail fast, before any env or training: every key must be a keyword of ``algorithm`` (RECAP or HGDAgger) or a
-    zoo key, and every value must have its default's type (numbers may be int or float; None and "auto" where the
-    default allows them).
+    Fail fast, before any env or training: every key must be a keyword of ``algorithm`` (RECAP or HGDAgger), a key
+    of one of its groups (``critic_kwargs``, ...: given on its own, it is merged into its group) or a zoo key; every
+    key inside a group must be one of that group's; and every value must have its default's type (numbers may be int
+    or float; None and "auto" where the default allows them).
 
     :raises ValueError: one line naming the key and what is allowed.
     """
     allowed = recap_hyperparameters(algorithm)
+    groups: dict[str, dict[str, Any]] = getattr(algorithm, "argument_groups", {})
     name = algorithm.__name__
     for key, value in hyperparams.items():
         if key in ZOO_KEYS:
             continue
+        group = group_of(groups, key)
+        if key not in allowed and group is not None:  # a group's key on its own: merged into its group
+            _check_type(f"{source}: {name} {group}", key, value, groups[group][key])
+            continue
         if key not in allowed:
             names = sorted(set(allowed) | ZOO_KEYS)
             raise ValueError(f"{source}: unknown {name} hyperparameter {key!r}; allowed: {', '.join(names)}")
-        default = allowed[key].default
-        if default is None or value is None or isinstance(value, str) and value.startswith(("lin_", "sb3_recap")):
+        if key in groups and value is not None:
+            if not isinstance(value, dict):
+                raise ValueError(f"{source}: {name} hyperparameter {key!r} must be a dict of {', '.join(groups[key])}")
+            for inner, inner_value in value.items():
+                if inner not in groups[key]:
+                    raise ValueError(f"{source}: {name}'s {key} has no key {inner!r}; its keys: {', '.join(groups[key])}")
+                _check_type(f"{source}: {name} {key}", inner, inner_value, groups[key][inner])
             continue
-        if isinstance(default, bool):
-            ok = isinstance(value, bool)
-        elif isinstance(default, (int, float)):
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if key == "threshold":
-                ok = ok or value == "auto"
-        elif isinstance(default, str):
-            number = isinstance(value, (int, float)) and not isinstance(value, bool)
-            ok = isinstance(value, str) or (number and (key == "threshold" or default == "auto"))  # "auto" or a number
-        else:
-            ok = True
-        if not ok:
-            raise ValueError(
-                f"{source}: {name} hyperparameter {key!r} must be a {type(default).__name__} like its default "
-                f"{default!r}, got {value!r} ({type(value).__name__})"
-            )
+        _check_type(f"{source}: {name} hyperparameter", key, value, allowed[key].default)
+
+
+def _check_type(what: str, key: str, value: Any, default: Any) -> None:
+    """A value of ``default``'s type, with the exceptions :func:`check_recap_config` names."""
+    if default is None or value is None or isinstance(value, str) and value.startswith(("lin_", "sb3_recap")):
+        return
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, (int, float)):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if key == "threshold":
+            ok = ok or value == "auto"
+    elif isinstance(default, str):
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = isinstance(value, str) or (number and (key == "threshold" or default == "auto"))  # "auto" or a number
+    else:
+        ok = True
+    if not ok:
+        raise ValueError(
+            f"{what} {key!r} must be a {type(default).__name__} like its default {default!r}, got {value!r} "
+            f"({type(value).__name__})"
+        )
 
 
 def sample_policy_fit_params(trial: optuna.Trial) -> dict[str, Any]:
@@ -127,8 +146,13 @@ def sample_hg_dagger_params(trial: optuna.Trial, n_actions: int, n_envs: int, ad
 
 
 def convert_recap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
-    """The sampled values are RECAP keywords already."""
-    return dict(sampled_params)
+    """The sampled values as RECAP's keywords (each in its group)."""
+    return group_arguments(RECAP, sampled_params)
+
+
+def convert_hg_dagger_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """The sampled values as HGDAgger's keywords (each in its group)."""
+    return group_arguments(HGDAgger, sampled_params)
 
 
 METAWORLD_PREFIX = "RecapMW-"
@@ -185,6 +209,11 @@ class RecapExperimentManager(ExperimentManager):
                     os.unlink(filled.name)
         return super().read_hyperparameters()
 
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[no-untyped-def]
+        # a group's key given on its own (-params n_critics:10, or in the YAML) joins its group, over the YAML's value
+        processed, *rest = super()._preprocess_hyperparams(hyperparams)
+        return (group_arguments(utils.ALGOS[self.algo], processed, flat_wins=True), *rest)
+
     def _create_sampler(self, sampler_method: str) -> optuna.samplers.BaseSampler:
         # workers sharing a study (one --seed, the tuning seeds) must not propose the same trials: each seeds its own
         first_seed = self.seed
@@ -198,7 +227,7 @@ class RecapExperimentManager(ExperimentManager):
         if self.algo not in CHECKED_ALGORITHMS:
             return super().objective(trial)
         sampled = hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo](trial, self.n_actions, self.n_envs, {})
-        kwargs = {**self._hyperparams, **sampled}
+        kwargs = group_arguments(utils.ALGOS[self.algo], {**self._hyperparams, **sampled}, flat_wins=True)
         first_seed, scores = self.seed, []
         try:
             for index in range(TUNING_SEEDS_PER_TRIAL):
@@ -282,7 +311,7 @@ def register(vec_env: str = "dummy") -> None:
     hyperparams_opt.HYPERPARAMS_SAMPLER["recap"] = sample_recap_params
     hyperparams_opt.HYPERPARAMS_CONVERTER["recap"] = convert_recap_params
     hyperparams_opt.HYPERPARAMS_SAMPLER["hg_dagger"] = sample_hg_dagger_params
-    hyperparams_opt.HYPERPARAMS_CONVERTER["hg_dagger"] = convert_recap_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER["hg_dagger"] = convert_hg_dagger_params
     hyperparams_opt.HYPERPARAMS_SAMPLER["sacfd"] = hyperparams_opt.HYPERPARAMS_SAMPLER["sac"]
     hyperparams_opt.HYPERPARAMS_CONVERTER["sacfd"] = hyperparams_opt.HYPERPARAMS_CONVERTER["sac"]
 

@@ -10,6 +10,7 @@ import pytest
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.envs import ReachExpert
@@ -92,21 +93,23 @@ class BadExpert:
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_observation_from_the_env(value):
     env = CorruptObservation(gym.make("RecapReach-v0"), value)
-    model = RECAP("MlpPolicy", env, expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", env, expert=None, seed=0, **group_arguments(RECAP, SMALL))
     with pytest.raises(ValueError, match="non-finite observation"):
         model.learn(200)
     assert model.episode_buffer.n_steps == 0  # nothing corrupt was stored
 
 
 def test_env_without_is_success():
-    model = RECAP("MlpPolicy", NoSuccessKey(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", NoSuccessKey(gym.make("RecapReach-v0")), expert=None, seed=0, **group_arguments(RECAP, SMALL))
     with pytest.raises(ValueError, match=r"info\['is_success'\]"):
         model.learn(300)
 
 
 @pytest.mark.parametrize("value", ["False", "True", 0.1, 1, 0, None, np.float64(1.0), np.array(True)])
 def test_a_success_that_is_not_a_bool_is_refused(value):
-    model = RECAP("MlpPolicy", SuccessAs(gym.make("RecapReach-v0"), value), expert=None, seed=0, **SMALL)
+    model = RECAP(
+        "MlpPolicy", SuccessAs(gym.make("RecapReach-v0"), value), expert=None, seed=0, **group_arguments(RECAP, SMALL)
+    )
     with pytest.raises(ValueError, match=rf"info\['is_success'\] must be a bool .*got {type(value).__name__}"):
         model.learn(300)
     assert model.episode_buffer.n_episodes == 0  # refused at the first episode end: nothing stored as a success
@@ -115,14 +118,22 @@ def test_a_success_that_is_not_a_bool_is_refused(value):
 
 @pytest.mark.parametrize("value", [True, False, np.bool_(True), np.bool_(False)])
 def test_bool_and_numpy_bool_successes_are_stored(value):
-    model = RECAP("MlpPolicy", SuccessAs(gym.make("RecapReach-v0"), value), expert=None, seed=0, **SMALL)
+    model = RECAP(
+        "MlpPolicy", SuccessAs(gym.make("RecapReach-v0"), value), expert=None, seed=0, **group_arguments(RECAP, SMALL)
+    )
     model.learn(200)
     assert model.episode_buffer.n_episodes >= 1 and model.episode_buffer.successes.all() == bool(value)
     assert model.episode_buffer.successes.any() == bool(value)
 
 
 def test_a_truncated_flag_that_is_not_a_bool_is_refused():
-    model = RECAP("MlpPolicy", EndsAtStep5WithTruncatedZero(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
+    model = RECAP(
+        "MlpPolicy",
+        EndsAtStep5WithTruncatedZero(gym.make("RecapReach-v0")),
+        expert=None,
+        seed=0,
+        **group_arguments(RECAP, SMALL),
+    )
     with pytest.raises(ValueError, match=r"info\['TimeLimit.truncated'\].* must be a bool .*got int 0"):
         model.learn(100)
     assert model.episode_buffer.n_episodes == 0
@@ -141,13 +152,15 @@ def test_a_truncated_flag_that_is_not_a_bool_is_refused():
 def test_bad_expert(mode, error, message, where):
     demos = 1 if where == "demonstrations" else 0
     params = {**SMALL, "n_demo_episodes": demos}
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=BadExpert(mode), intervention="passive", seed=0, **params)
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=BadExpert(mode), intervention="passive", seed=0, **group_arguments(RECAP, params)
+    )
     with pytest.raises(error, match=message):
         model.learn(2000)
 
 
 def test_train_on_an_empty_buffer():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **group_arguments(RECAP, SMALL))
     with pytest.raises(RuntimeError, match="episode buffer is empty"):
         model.train()
 
@@ -164,20 +177,20 @@ def test_value_ensemble_wrong_observation_dimension(shape):
 
 
 def test_value_ensemble_wrong_dimension_through_the_model():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **group_arguments(RECAP, SMALL))
     with pytest.raises(ValueError, match=r"shape \(n, 24\)"):
         model.values(np.zeros((3, 10), dtype=np.float32))
 
 
 def test_total_timesteps_zero_collects_nothing():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, SMALL))
     model.learn(0)
     assert model.num_timesteps == 0 and model.episode_buffer.n_steps == 0 and not model.demonstrations_collected
 
 
 @pytest.mark.parametrize("total_timesteps", [-1, 1.5, "100", None])
 def test_bad_total_timesteps(total_timesteps):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **group_arguments(RECAP, SMALL))
     with pytest.raises(ValueError, match="total_timesteps must be an integer >= 0"):
         model.learn(total_timesteps)
 
@@ -186,7 +199,13 @@ def test_bad_total_timesteps(total_timesteps):
 @pytest.mark.parametrize("value", [0.0, 1.0, -0.1, 1.5, float("nan")])
 def test_target_rates_outside_the_open_interval(name, value):
     with pytest.raises(ValueError, match=name):
-        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), intervention="requests", **{name: value})
+        RECAP(
+            "MlpPolicy",
+            "RecapReach-v0",
+            expert=ReachExpert(),
+            intervention="requests",
+            **group_arguments(RECAP, {name: value}),
+        )
 
 
 @pytest.mark.parametrize("rate", [0.0, 1.0, -0.5, 2.0])
@@ -199,13 +218,15 @@ def test_calibration_rejects_degenerate_rates(rate):
 @pytest.mark.parametrize("value", [0, -1, float("nan"), float("inf"), True, np.bool_(True), "20", np.int64(0)])
 def test_bad_epoch_counts(name, value):
     with pytest.raises(ValueError, match=rf"{name} must be None or a finite number > 0, got"):
-        RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **{**SMALL, name: value})
+        RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **group_arguments(RECAP, {**SMALL, name: value}))
 
 
 @pytest.mark.parametrize("value", [20, 2.5, np.int64(20), np.float32(2.5), None])
 def test_epoch_counts_from_numpy_are_taken(value):
     """A count read from a numpy array (a search's grid) is a number like any other."""
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, seed=0, **{**SMALL, "final_policy_epochs": value})
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=None, seed=0, **group_arguments(RECAP, {**SMALL, "final_policy_epochs": value})
+    )
     assert model.final_policy_epochs == value
 
 
@@ -232,7 +253,13 @@ class Float64Observations(gym.ObservationWrapper):
 
 @pytest.mark.parametrize("value", [1e300, -1e39])
 def test_an_observation_beyond_float32_is_named_as_the_observation(value):
-    model = RECAP("MlpPolicy", Float64Observations(gym.make("RecapReach-v0"), value), expert=None, seed=0, **SMALL)
+    model = RECAP(
+        "MlpPolicy",
+        Float64Observations(gym.make("RecapReach-v0"), value),
+        expert=None,
+        seed=0,
+        **group_arguments(RECAP, SMALL),
+    )
     with pytest.raises(ValueError, match="non-finite observation.*float32"):
         model.learn(200)
     assert model.episode_buffer.n_steps == 0
@@ -242,12 +269,24 @@ def test_an_observation_beyond_float32_is_named_as_the_observation(value):
 @pytest.mark.parametrize("setting", [{"intervention": "requests"}, {"intervention": "passive", "dry_run_requests": True}])
 def test_requests_on_disagreement_need_two_members(signal_name, setting):
     with pytest.raises(ValueError, match=r"n_critics >= 2, got n_critics=1"):
-        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), n_critics=1, request_on=signal_name, **setting)
+        RECAP(
+            "MlpPolicy",
+            "RecapReach-v0",
+            expert=ReachExpert(),
+            **group_arguments(RECAP, {**setting, "n_critics": 1, "request_on": signal_name}),
+        )
 
 
 @pytest.mark.parametrize("signal_name", ["risk", "progress"])
 def test_requests_on_a_single_members_signals_are_allowed(signal_name):
-    RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), intervention="requests", n_critics=1, request_on=signal_name)
+    RECAP(
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=ReachExpert(),
+        intervention="requests",
+        critic_kwargs=dict(n_critics=1),
+        request_kwargs=dict(request_on=signal_name),
+    )
 
 
 @pytest.mark.parametrize(
@@ -279,7 +318,7 @@ def test_requests_on_a_single_members_signals_are_allowed(signal_name):
 )
 def test_a_hyperparameter_of_the_wrong_type_or_range_is_named(name, value):
     with pytest.raises(ValueError, match=rf"\b{name}\b"):
-        RECAP("MlpPolicy", "RecapReach-v0", expert=None, **{name: value})
+        RECAP("MlpPolicy", "RecapReach-v0", expert=None, **group_arguments(RECAP, {name: value}))
 
 
 @pytest.mark.parametrize("net_arch", [[0], [64, 0], [-1], "64", [True]])
@@ -298,7 +337,7 @@ def rewrite_npz(path, **replaced):
 
 @pytest.mark.parametrize("field, value", [("observations", 1e300), ("actions", -1e39)])
 def test_an_episode_file_value_beyond_float32_is_named_at_load(tmp_path, field, value):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, SMALL))
     model.learn(150)
     path = model.save_episode_buffer(tmp_path / "episodes.npz")
     array = getattr(model.episode_buffer, field).astype(np.float64)
@@ -309,7 +348,7 @@ def test_an_episode_file_value_beyond_float32_is_named_at_load(tmp_path, field, 
 
 
 def test_an_episode_file_header_claiming_terabytes_is_named_before_allocating(tmp_path):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, SMALL))
     model.learn(150)
     path = model.save_episode_buffer(tmp_path / "episodes.npz")
     header = io.BytesIO()

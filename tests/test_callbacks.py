@@ -10,6 +10,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
 from sb3_recap.common.callbacks import HumanEffortCallback, LearningCurveCallback
 from sb3_recap.common.wrappers import InterventionWrapper
@@ -191,7 +192,7 @@ def test_consistent_with_recaps_own_accounting():
         "RecapReach-v0",
         expert=ReachExpert(noise=1.0),
         seed=0,
-        **TINY_RECAP,
+        **group_arguments(RECAP, TINY_RECAP),
     )
     callback = HumanEffortCallback(log=False)
     model.learn(600, callback=callback)

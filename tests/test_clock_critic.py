@@ -32,7 +32,11 @@ def short_successes_and_time_outs(n_repeats: int) -> EpisodeBuffer:
 def model():
     # a learning rate 10x the default: the small fits below converge in a second
     return RECAP(
-        "MlpPolicy", "RecapReach-v0", n_critics=2, critic_net_arch=[16], critic_learning_rate=3e-3, batch_size=64, seed=0
+        "MlpPolicy",
+        "RecapReach-v0",
+        batch_size=64,
+        seed=0,
+        critic_kwargs=dict(n_critics=2, critic_net_arch=[16], critic_learning_rate=3e-3),
     )
 
 

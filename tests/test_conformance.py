@@ -11,6 +11,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_recap import RECAP, HGDAgger, SACfD
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 
@@ -41,7 +42,9 @@ def make(name: str, n_envs: int = 1, seed: int = 0):
     algorithm, policy, kwargs = ALGORITHMS[name]
     if algorithm is not SACfD:  # SACfD's human is the envs' InterventionWrapper alone
         kwargs = {**kwargs, "expert": ReachExpert(noise=1.0, seed=0)}
-    return algorithm(policy, human_envs(n_envs), seed=seed, policy_kwargs=dict(net_arch=[16]), **kwargs)
+    return algorithm(
+        policy, human_envs(n_envs), seed=seed, policy_kwargs=dict(net_arch=[16]), **group_arguments(algorithm, kwargs)
+    )
 
 
 def observations(n: int = 4) -> np.ndarray:

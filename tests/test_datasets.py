@@ -11,6 +11,7 @@ from helpers import TINY_RECAP
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP, HGDAgger
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import (
     EPISODE_FIELDS,
     FINAL_OBSERVATIONS,
@@ -50,7 +51,9 @@ RUNS = {
 def trained(request):
     algorithm, settings = RUNS[request.param]
     tiny = {key: value for key, value in TINY_RECAP.items() if key != "critic_gradient_steps" or algorithm is RECAP}
-    model = algorithm("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **tiny, **settings)
+    model = algorithm(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(algorithm, {**tiny, **settings})
+    )
     return model.learn(800)
 
 
@@ -67,7 +70,14 @@ def test_an_exported_buffer_imports_identical(trained):
 
 
 def test_the_steps_carry_the_labels_values_and_failure_points_of_the_run():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, labeling="failure_point", **TINY_RECAP)
+    model = RECAP(
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=ReachExpert(),
+        seed=0,
+        labeling="failure_point",
+        **group_arguments(RECAP, TINY_RECAP),
+    )
     model.learn(800)
     dataset = datasets.to_minari(model, "tests/labels-v0")
     episodes = list(dataset.iterate_episodes())
@@ -85,10 +95,15 @@ def test_the_steps_carry_the_labels_values_and_failure_points_of_the_run():
 
 def test_behaviour_cloning_from_the_dataset_equals_it_from_the_live_demonstrations():
     settings = {**TINY_RECAP, "seed": 3, "n_iterations": 0}
-    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(10_000)
+    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(10_000)
     datasets.to_minari(live.episode_buffer, "tests/demonstrations-v0", env="RecapReach-v0")
     offline = RECAP(
-        "MlpPolicy", "RecapReach-v0", expert=None, intervention="none", demonstrations="tests/demonstrations-v0", **settings
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=None,
+        intervention="none",
+        demonstrations="tests/demonstrations-v0",
+        **group_arguments(RECAP, settings),
     ).learn(10_000)
     assert offline.num_timesteps == 0 and offline.human_steps == 0  # the dataset is not this run's steps
     assert_same_episodes(offline.episode_buffer, live.episode_buffer)
@@ -98,13 +113,21 @@ def test_behaviour_cloning_from_the_dataset_equals_it_from_the_live_demonstratio
 
 @pytest.mark.parametrize("source", ["dataset", "episode_file"])
 def test_recap_learns_from_demonstrations_and_its_own_steps_with_no_human(tmp_path, source):
-    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    live = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, {**TINY_RECAP, "n_iterations": 0})
+    ).learn(1000)
     if source == "dataset":
         demonstrations = datasets.to_minari(live, "tests/no-human-v0")
     else:
         demonstrations = str(live.save_episode_buffer(tmp_path / "demonstrations"))
     model = RECAP(
-        "MlpPolicy", "RecapReach-v0", expert=None, intervention="none", demonstrations=demonstrations, seed=1, **TINY_RECAP
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=None,
+        intervention="none",
+        demonstrations=demonstrations,
+        seed=1,
+        **group_arguments(RECAP, TINY_RECAP),
     )
     model.learn(400)
     buffer = model.episode_buffer
@@ -115,7 +138,7 @@ def test_recap_learns_from_demonstrations_and_its_own_steps_with_no_human(tmp_pa
 
 
 def test_a_saved_run_exports_from_the_command_line(tmp_path, capsys):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **TINY_RECAP).learn(600)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, TINY_RECAP)).learn(600)
     model.save(tmp_path / "run" / "model")
     model.save_episode_buffer(tmp_path / "run" / "episodes")
     datasets.main(["export", str(tmp_path / "run"), "tests/cli-v0", "--env", "RecapReach-v0"])
@@ -157,7 +180,13 @@ def test_a_dataset_of_other_spaces_is_refused_naming_both():
 def test_a_dataset_of_another_env_with_the_same_spaces_is_refused():
     gym.register("RecapReachTwin-v0", entry_point="sb3_recap.envs.reach:RecapReachEnv", max_episode_steps=100)
     try:
-        model = RECAP("MlpPolicy", "RecapReachTwin-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0})
+        model = RECAP(
+            "MlpPolicy",
+            "RecapReachTwin-v0",
+            expert=ReachExpert(),
+            seed=0,
+            **group_arguments(RECAP, {**TINY_RECAP, "n_iterations": 0}),
+        )
         datasets.to_minari(model.learn(1000), "tests/twin-v0")
     finally:
         del gym.registry["RecapReachTwin-v0"]
@@ -186,7 +215,9 @@ def test_a_corrupt_dataset_file_is_named(minari_folder):
 
 
 def test_episodes_saved_without_their_final_observations_cannot_be_exported():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, {**TINY_RECAP, "n_iterations": 0})
+    ).learn(1000)
     buffer = model.episode_buffer.subset(np.arange(model.episode_buffer.n_episodes))
     buffer._final_observations[0] = np.full(buffer.observation_dim, np.nan, dtype=np.float32)
     buffer._cache.clear()
@@ -200,7 +231,9 @@ def test_sacfd_puts_the_dataset_into_its_human_buffer():
     from sb3_recap import SACfD
     from sb3_recap.common.wrappers import InterventionWrapper
 
-    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    live = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, {**TINY_RECAP, "n_iterations": 0})
+    ).learn(1000)
     datasets.to_minari(live, "tests/sacfd-v0")
     env = make_vec_env("RecapReach-v0", wrapper_class=InterventionWrapper, wrapper_kwargs=dict(expert=ReachExpert()))
     model = SACfD("MlpPolicy", env, n_demo_episodes=0, demonstrations="tests/sacfd-v0", learning_starts=50, seed=0)
@@ -219,7 +252,9 @@ def test_the_zoo_takes_demonstrations_from_the_yaml(tmp_path, minari_folder):
 
     root = pathlib.Path(__file__).resolve().parents[1]
 
-    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    live = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, {**TINY_RECAP, "n_iterations": 0})
+    ).learn(1000)
     datasets.to_minari(live, "tests/zoo-v0")
     config = tmp_path / "from_dataset.yml"
     config.write_text(
@@ -239,9 +274,11 @@ def test_the_zoo_takes_demonstrations_from_the_yaml(tmp_path, minari_folder):
 
 def test_from_the_same_state_the_dataset_run_and_the_live_run_are_the_same_run():
     settings = {**TINY_RECAP, "seed": 5, "n_iterations": 0, "intervention": "none"}
-    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(10_000)
+    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(10_000)
     datasets.to_minari(live.episode_buffer, "tests/same-run-v0", env="RecapReach-v0")
-    offline = RECAP("MlpPolicy", "RecapReach-v0", expert=None, demonstrations="tests/same-run-v0", **settings).learn(10_000)
+    offline = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=None, demonstrations="tests/same-run-v0", **group_arguments(RECAP, settings)
+    ).learn(10_000)
     for model in (live, offline):  # recording the demonstrations live moved the env's stream: start both from one state
         model.n_iterations = None
         model.set_random_seed(7)  # the env and the process-wide torch and numpy streams (both models share them)
@@ -253,10 +290,19 @@ def test_from_the_same_state_the_dataset_run_and_the_live_run_are_the_same_run()
 
 
 def test_hg_dagger_takes_the_dataset_beside_its_human():
-    live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **{**TINY_RECAP, "n_iterations": 0}).learn(1000)
+    live = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, {**TINY_RECAP, "n_iterations": 0})
+    ).learn(1000)
     datasets.to_minari(live, "tests/hg-dagger-v0")
     tiny = {key: value for key, value in TINY_RECAP.items() if key != "critic_gradient_steps"}
-    model = HGDAgger("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), demonstrations="tests/hg-dagger-v0", seed=0, **tiny)
+    model = HGDAgger(
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=ReachExpert(),
+        demonstrations="tests/hg-dagger-v0",
+        seed=0,
+        **group_arguments(HGDAgger, tiny),
+    )
     model.learn(400)
     buffer, imported = model.episode_buffer, live.episode_buffer.n_episodes
     np.testing.assert_array_equal(buffer.observations[: live.episode_buffer.n_steps], live.episode_buffer.observations)

@@ -8,6 +8,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.fleet import Fleet
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
@@ -130,15 +131,14 @@ def small_recap(fleet, **kwargs):
         n_steps=400,
         n_demo_episodes=2,
         batch_size=64,
-        policy_gradient_steps=10,
         policy_epochs=None,
-        critic_gradient_steps=10,
         pretrain_gradient_steps=10,
-        n_critics=2,
-        critic_net_arch=[32],
         policy_kwargs=dict(net_arch=[32]),
         seed=0,
-        **kwargs,
+        **group_arguments(
+            RECAP,
+            {**kwargs, "policy_gradient_steps": 10, "critic_gradient_steps": 10, "n_critics": 2, "critic_net_arch": [32]},
+        ),
     )
 
 

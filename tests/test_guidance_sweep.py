@@ -9,6 +9,7 @@ from helpers import TINY_RECAP
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.envs import ReachExpert
 
@@ -19,7 +20,9 @@ import guidance_sweep  # noqa: E402
 @pytest.fixture(scope="module")
 def saved_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("run")
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=4, guidance=1.5, **TINY_RECAP)
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=4, **group_arguments(RECAP, {**TINY_RECAP, "guidance": 1.5})
+    )
     model.learn(TINY_RECAP["n_steps"])
     model.save(run / "model")
     return run, model

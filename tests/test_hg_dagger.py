@@ -5,6 +5,7 @@ import pytest
 from stable_baselines3.common.logger import configure
 
 import sb3_recap  # noqa: F401
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.envs import ReachExpert
@@ -24,7 +25,11 @@ FAST = dict(
 
 
 def fast_peer(**kwargs):
-    return HGDAgger("MlpPolicy", "RecapReach-v0", **{**FAST, "expert": ReachExpert(noise=0.5, seed=0), "seed": 0, **kwargs})
+    return HGDAgger(
+        "MlpPolicy",
+        "RecapReach-v0",
+        **group_arguments(HGDAgger, {**FAST, "expert": ReachExpert(noise=0.5, seed=0), "seed": 0, **kwargs}),
+    )
 
 
 @pytest.fixture(scope="module")

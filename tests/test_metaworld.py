@@ -148,13 +148,11 @@ def test_lapses_reach_the_buffer_only_on_human_steps(intervention):
         n_demo_episodes=2,
         batch_size=32,
         policy_epochs=None,
-        policy_gradient_steps=5,
-        final_policy_epochs=None,
         pretrain_gradient_steps=5,
-        critic_gradient_steps=5,
-        n_critics=2,
         max_episode_steps=60,
         seed=0,
+        fit_kwargs=dict(policy_gradient_steps=5, final_policy_epochs=None),
+        critic_kwargs=dict(critic_gradient_steps=5, n_critics=2),
     )
     model.learn(420)
     buffer = model.episode_buffer

@@ -24,7 +24,9 @@ def episode(length, success, offset):
 def run(tmp_path):
     run = tmp_path / "seed_0"
     run.mkdir()
-    RECAP("MlpPolicy", "RecapReach-v0", n_critics=2, critic_net_arch=[16], batch_size=32, seed=0).save(run / "model.zip")
+    RECAP("MlpPolicy", "RecapReach-v0", batch_size=32, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])).save(
+        run / "model.zip"
+    )
     buffer = EpisodeBuffer(observation_dim=24, action_dim=7)
     for index in range(20):
         buffer.add(episode(10 if index % 2 else 30, success=bool(index % 2), offset=index % 2))

@@ -24,7 +24,9 @@ def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:
 
 
 def test_out_of_fold_values_cannot_recall_the_outcome_that_in_sample_values_do():
-    model = RECAP("MlpPolicy", "RecapReach-v0", n_critics=2, critic_net_arch=[32], critic_learning_rate=3e-3, seed=0)
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[32], critic_learning_rate=3e-3)
+    )
     buffer = unrelated_outcomes(40)
     model.episode_buffer = buffer
     targets = model.value_targets(buffer)
@@ -43,7 +45,9 @@ def test_bad_cross_fit_arguments_are_refused(tmp_path, capsys, argv):
 
 
 def test_fresh_critics_refit_on_the_saved_episodes_with_another_failure_cost(tmp_path):
-    model = RECAP("MlpPolicy", "RecapReach-v0", n_critics=2, critic_net_arch=[16], n_demo_episodes=0, seed=0)
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", n_demo_episodes=0, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])
+    )
     model.save(tmp_path / "model.zip")
     unrelated_outcomes(6).save(tmp_path / "episodes.npz")
     argv = [str(tmp_path), "--fresh-critics", "--critic-steps", "20", "--failure-cost", "300", "--only", "bc"]

@@ -53,14 +53,12 @@ def test_command_line_on_model_and_buffer(tmp_path, capsys):
         n_steps=300,
         n_demo_episodes=1,
         batch_size=32,
-        policy_gradient_steps=5,
         policy_epochs=None,
-        critic_gradient_steps=5,
         pretrain_gradient_steps=5,
-        n_critics=2,
-        critic_net_arch=[16],
         policy_kwargs=dict(net_arch=[16]),
         seed=0,
+        fit_kwargs=dict(policy_gradient_steps=5),
+        critic_kwargs=dict(critic_gradient_steps=5, n_critics=2, critic_net_arch=[16]),
     )
     model.learn(600)
     model.save(tmp_path / "run")

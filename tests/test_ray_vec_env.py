@@ -260,9 +260,9 @@ def test_recap_survives_a_killed_actor_keeps_every_finished_episode_once_and_sav
         n_steps=400,
         n_demo_episodes=4,
         policy_epochs=2,
-        critic_gradient_steps=20,
         pretrain_gradient_steps=20,
         seed=0,
+        critic_kwargs=dict(critic_gradient_steps=20),
     )
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
     callback = KillAnActor(at=50)

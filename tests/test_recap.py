@@ -1,6 +1,5 @@
 """RECAP as an SB3 algorithm (sb3_recap/recap/recap.py): runs, save/load conformance, VecEnvs, bad input."""
 
-import inspect
 import json
 import zipfile
 
@@ -17,8 +16,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP, calibration, labeling, metrics
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT
 from sb3_recap.common.evaluation import evaluate_success_rate
+from sb3_recap.common.persistence import saved_arguments
 from sb3_recap.common.policies import FlowMatchingPolicy
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
@@ -41,7 +42,7 @@ FAST = dict(
 
 def fast_model(env="RecapReach-v0", policy="MlpPolicy", **kwargs):
     arguments = {**FAST, "expert": ReachExpert(noise=0.5, seed=0), "seed": 0, **kwargs}
-    return RECAP(policy, env, **arguments)
+    return RECAP(policy, env, **group_arguments(RECAP, arguments))
 
 
 def train_fast_model(log_folder):
@@ -229,7 +230,7 @@ def test_bad_policy_ema_decay(decay, algorithm):
         if algorithm == "recap":
             fast_model(policy_ema_decay=decay)
         else:
-            HGDAgger("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), policy_ema_decay=decay)
+            HGDAgger("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), fit_kwargs=dict(policy_ema_decay=decay))
 
 
 @pytest.mark.parametrize("epochs, usable, expected", [(None, 1000, 20), (1, 640, 10), (2.5, 640, 25), (1, 10, 1)])
@@ -258,7 +259,11 @@ def test_final_policy_epochs_set_only_the_last_fit_of_learn(algorithm, final_epo
         model = fast_model(**settings)
     else:
         peer = {key: value for key, value in FAST.items() if "critic" not in key}
-        model = HGDAgger("MlpPolicy", "RecapReach-v0", **{**peer, "expert": ReachExpert(noise=0.5, seed=0), **settings})
+        model = HGDAgger(
+            "MlpPolicy",
+            "RecapReach-v0",
+            **group_arguments(HGDAgger, {**peer, "expert": ReachExpert(noise=0.5, seed=0), **settings}),
+        )
     fits = []
     fit_policy = type(model).fit_policy
 
@@ -312,18 +317,13 @@ def test_recap_with_corrections_learns_where_pretraining_fails(fit):
         n_steps=1000,
         batch_size=128,
         policy_epochs=10 if fit else None,
-        final_policy_epochs=None,  # the control's last fit would fit too (0.72 after it: the long last fit alone works)
-        policy_gradient_steps=0,
-        policy_reset=False,  # the control keeps its pre-trained policy; the settings below are pinned, not the defaults
         learning_rate=3e-4,
-        advantage_n_steps=None,
         positive_fraction=0.3,
-        indicator_dropout=0.3,
-        critic_gradient_steps=100,
-        n_critics=2,
-        critic_net_arch=[64, 64],
         policy_kwargs=dict(net_arch=[64, 64]),
         n_iterations=0,
+        fit_kwargs=dict(final_policy_epochs=None, policy_gradient_steps=0, policy_reset=False, indicator_dropout=0.3),
+        labeling_kwargs=dict(advantage_n_steps=None),
+        critic_kwargs=dict(critic_gradient_steps=100, n_critics=2, critic_net_arch=[64, 64]),
     )
     model.learn(10_000)  # demonstrations and pre-training only
     before = evaluate_success_rate(model, n_episodes=50, seed=123)
@@ -474,7 +474,7 @@ def test_reset_num_timesteps_false_continues(trained):
 
 
 def test_exclude_and_include_params(trained, tmp_path):
-    defaults = {name: parameter.default for name, parameter in inspect.signature(RECAP).parameters.items()}
+    defaults = saved_arguments(RECAP)
     trained.positive_fraction = 0.25
     trained.save(tmp_path / "recap", exclude=["positive_fraction"])
     with pytest.warns(UserWarning, match=r"does not hold \['positive_fraction'\]: loading it with today's defaults"):
@@ -617,7 +617,7 @@ NEVER_ENDS = dict(  # n_steps and n_demo_episodes stay at their defaults, 2000 a
 
 @pytest.mark.parametrize("expert", [StillExpert(), None], ids=["demonstrations", "autonomous"])
 def test_episodes_that_never_end_are_truncated_at_max_episode_steps(expert):
-    model = RECAP("MlpPolicy", NeverEnds(), expert=expert, **NEVER_ENDS)
+    model = RECAP("MlpPolicy", NeverEnds(), expert=expert, **group_arguments(RECAP, NEVER_ENDS))
     model.learn(300, callback=StopAt(3000))  # the demonstrations never ended here before
     buffer = model.episode_buffer
     assert model.num_timesteps == 300
@@ -628,7 +628,7 @@ def test_episodes_that_never_end_are_truncated_at_max_episode_steps(expert):
 
 
 def test_each_env_is_truncated_on_its_own():
-    model = RECAP("MlpPolicy", make_vec_env(NeverEnds, n_envs=2, seed=0), expert=None, **NEVER_ENDS)
+    model = RECAP("MlpPolicy", make_vec_env(NeverEnds, n_envs=2, seed=0), expert=None, **group_arguments(RECAP, NEVER_ENDS))
     model.learn(300, callback=StopAt(3000))
     assert model.num_timesteps == 300
     np.testing.assert_array_equal(model.episode_buffer.episode_lengths, [100, 100])
@@ -636,7 +636,7 @@ def test_each_env_is_truncated_on_its_own():
 
 
 def test_a_budget_shorter_than_one_demonstration():
-    model = RECAP("MlpPolicy", NeverEnds(), expert=StillExpert(), **NEVER_ENDS)
+    model = RECAP("MlpPolicy", NeverEnds(), expert=StillExpert(), **group_arguments(RECAP, NEVER_ENDS))
     model.learn(50, callback=StopAt(3000))
     assert model.num_timesteps == 50 and model.episode_buffer.n_episodes == 0
 
@@ -644,7 +644,12 @@ def test_a_budget_shorter_than_one_demonstration():
 def test_an_episode_past_max_episode_steps_under_a_vec_env_wrapper_is_refused():
     from stable_baselines3.common.vec_env import VecMonitor
 
-    model = RECAP("MlpPolicy", VecMonitor(DummyVecEnv([NeverEnds])), expert=None, **{**NEVER_ENDS, "max_episode_steps": 10})
+    model = RECAP(
+        "MlpPolicy",
+        VecMonitor(DummyVecEnv([NeverEnds])),
+        expert=None,
+        **group_arguments(RECAP, {**NEVER_ENDS, "max_episode_steps": 10}),
+    )
     with pytest.raises(ValueError, match=r"env 0's episode reached max_episode_steps=10 without ending.*VecMonitor"):
         model.learn(100)
 
@@ -1154,7 +1159,7 @@ def test_chunked_model_trains_saves_and_evaluates(policy, tmp_path):
         ({"action_chunk": 2.5}, "action_chunk"),
         ({"chunk_execution": "sometimes"}, "chunk_execution"),
         ({"temporal_ensemble_decay": -0.1}, "temporal_ensemble_decay"),
-        ({"policy_kwargs": {"action_chunk": 2}}, "RECAP's own argument"),
+        ({"policy_kwargs": {"action_chunk": 2}}, "RECAP's acting_kwargs"),
         ({"policy": "FlowMlpPolicy", "policy_kwargs": {"n_integration_steps": 0}}, "n_integration_steps"),
         ({"policy": "DiffusionPolicy"}, "DiffusionPolicy"),
     ],
@@ -1219,7 +1224,9 @@ def test_min_advantage_leaves_no_failing_step_positive_where_the_value_expected_
 )
 def test_failure_cost_auto_is_the_time_limit(failure_cost, time_limit, expected):
     env = gym.wrappers.TimeLimit(gym.make("RecapReach-v0").unwrapped, max_episode_steps=time_limit)
-    model = RECAP("MlpPolicy", env, expert=ReachExpert(), failure_cost=failure_cost, seed=0, **TINY_RECAP)
+    model = RECAP(
+        "MlpPolicy", env, expert=ReachExpert(), seed=0, **group_arguments(RECAP, {**TINY_RECAP, "failure_cost": failure_cost})
+    )
     assert model.failure_cost_value == expected
     model.learn(TINY_RECAP["n_steps"])
     failed = ~np.repeat(model.episode_buffer.successes, model.episode_buffer.episode_lengths)
@@ -1232,7 +1239,7 @@ def test_failure_cost_auto_is_the_time_limit(failure_cost, time_limit, expected)
 
 
 def test_failure_cost_auto_needs_the_time_limit():
-    model = RECAP("MlpPolicy", None, expert=None, failure_cost="auto", _init_setup_model=False)
+    model = RECAP("MlpPolicy", None, expert=None, _init_setup_model=False, labeling_kwargs=dict(failure_cost="auto"))
     model.max_episode_steps = None
     with pytest.raises(ValueError, match="failure_cost='auto'"):
         _ = model.failure_cost_value
@@ -1249,10 +1256,10 @@ def _episode_actions(model: RECAP) -> list[np.ndarray]:
 def test_a_run_continued_in_memory_at_an_iteration_end_is_the_uninterrupted_run():
     # final_policy_epochs lengthens the last fit of each learn(): a split run differs by design where it is set
     settings = {**TINY_RECAP, "final_policy_epochs": None, "seed": 0}
-    whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(1000)
+    whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(1000)
     demonstration_steps = int(whole.episode_buffer.episode_lengths[whole.episode_buffer.sources == SOURCE_DEMONSTRATION].sum())
     split = demonstration_steps + 2 * TINY_RECAP["n_steps"]
-    halves = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(split)
+    halves = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(split)
     halves.learn(1000 - split, reset_num_timesteps=False)
     assert len(_episode_actions(whole)) == len(_episode_actions(halves))
     for one, other in zip(_episode_actions(whole), _episode_actions(halves), strict=True):
@@ -1263,8 +1270,8 @@ def test_a_run_continued_in_memory_at_an_iteration_end_is_the_uninterrupted_run(
 
 def test_a_loaded_run_continues_on_the_episodes_it_saved(tmp_path):
     settings = {**TINY_RECAP, "seed": 0}
-    whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(800)
-    first = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(400)
+    whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(800)
+    first = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(400)
     first.save(tmp_path / "model")
     first.save_episode_buffer(tmp_path / "episodes")
     saved = _episode_actions(first)
@@ -1301,7 +1308,9 @@ class _CollectedActions(BaseCallback):
 def test_collection_noise_scale_narrows_the_robots_sampling_only(policy, scale):
     # collection_guidance=None: the robot collects with the deployed guidance, so the deterministic twin is comparable
     settings = {**TINY_RECAP, "seed": 0, "intervention": "none", "n_iterations": 1, "collection_guidance": None}
-    model = RECAP(policy, "RecapReach-v0", expert=ReachExpert(), collection_noise_scale=scale, **settings)
+    model = RECAP(
+        policy, "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, {**settings, "collection_noise_scale": scale})
+    )
     probe = _CollectedActions()
     model.learn(10_000, callback=probe)
     gaps = np.array([np.abs(taken - deterministic).mean() for taken, deterministic in probe.pairs])
@@ -1314,7 +1323,7 @@ def test_collection_noise_scale_narrows_the_robots_sampling_only(policy, scale):
 
 
 def test_a_narrower_collection_noise_gives_proportionally_closer_gaussian_actions():
-    policy = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **TINY_RECAP).policy
+    policy = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, TINY_RECAP)).policy
     observations = th.zeros((64, *policy.observation_space.shape))
     deterministic = policy.predict_chunk(observations, deterministic=True)
     th.manual_seed(1)
@@ -1328,11 +1337,13 @@ def test_a_narrower_collection_noise_gives_proportionally_closer_gaussian_action
 @pytest.mark.parametrize("scale", [-0.1, float("nan"), "0.5"])
 def test_a_bad_collection_noise_scale_is_named(scale):
     with pytest.raises(ValueError, match="collection_noise_scale"):
-        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), collection_noise_scale=scale)
+        RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), acting_kwargs=dict(collection_noise_scale=scale))
 
 
 def test_every_collected_episode_keeps_the_observation_after_its_last_action():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **TINY_RECAP).learn(TINY_RECAP["n_steps"])
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, TINY_RECAP)).learn(
+        TINY_RECAP["n_steps"]
+    )
     buffer = model.episode_buffer
     assert np.isfinite(buffer.final_observations).all() and len(buffer.final_observations) == buffer.n_episodes
     last_stored = buffer.observations[buffer.episode_starts + buffer.episode_lengths - 1]
@@ -1340,14 +1351,16 @@ def test_every_collected_episode_keeps_the_observation_after_its_last_action():
 
 
 def test_an_episode_the_time_limit_cuts_keeps_its_final_observation_too():
-    model = RECAP("MlpPolicy", DummyVecEnv([NeverEnds]), expert=None, **{**NEVER_ENDS, "max_episode_steps": 10})
+    model = RECAP(
+        "MlpPolicy", DummyVecEnv([NeverEnds]), expert=None, **group_arguments(RECAP, {**NEVER_ENDS, "max_episode_steps": 10})
+    )
     model.learn(40)
     assert model.episode_buffer.truncations.all() and np.isfinite(model.episode_buffer.final_observations).all()
 
 
 def test_each_request_keeps_its_reason():
     settings = {**TINY_RECAP, "n_steps": 400, "seed": 0, "intervention": "requests", "n_critics": 2}
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **settings).learn(1200)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(1200)
     buffer = model.episode_buffer
     assert buffer.help_requested.sum() > 0 and len(buffer.help_reasons) == buffer.help_requested.sum()
     assert all(reason.strip() for reason in buffer.help_reasons)  # the wrapper's text, e.g. "value ensemble disagrees: ..."

@@ -91,11 +91,11 @@ def test_tensorboard_log_writes_recap_scalars(tmp_path):
         batch_size=64,
         n_demo_episodes=2,
         pretrain_gradient_steps=10,
-        critic_gradient_steps=10,
-        policy_gradient_steps=10,
         policy_epochs=None,
         policy_kwargs=dict(net_arch=[32, 32]),
         seed=0,
+        critic_kwargs=dict(critic_gradient_steps=10),
+        fit_kwargs=dict(policy_gradient_steps=10),
     )
     model.learn(200)
     events = list(tmp_path.rglob("events.out.tfevents.*"))

@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.episodic import _dead_worker_error
 from sb3_recap.common.utils import sigterm_as_keyboard_interrupt
@@ -48,7 +49,9 @@ NEEDS_RAY = pytest.mark.skipif(find_spec("ray") is None, reason="needs the [flee
 
 def small_model(seed: int = 0, env=None, **kwargs) -> RECAP:
     env = env or "RecapReach-v0"
-    return RECAP("MlpPolicy", env, expert=ReachExpert(noise=1.0, seed=seed), seed=seed, **{**SMALL, **kwargs})
+    return RECAP(
+        "MlpPolicy", env, expert=ReachExpert(noise=1.0, seed=seed), seed=seed, **group_arguments(RECAP, {**SMALL, **kwargs})
+    )
 
 
 def first_observations(buffer: EpisodeBuffer) -> np.ndarray:
@@ -205,7 +208,7 @@ def end_workers(env) -> None:
 def test_a_dead_subprocvecenv_worker_is_named_and_the_episodes_are_kept(tmp_path):
     # "module:id": each worker imports sb3_recap, which registers the env there
     env = make_vec_env("sb3_recap:RecapReach-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
-    model = RECAP("MlpPolicy", env, expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", env, expert=None, seed=0, **group_arguments(RECAP, SMALL))
     try:
         with pytest.raises(RuntimeError) as error:
             model.learn(5000, callback=KillWorker(index=1, at=300))
@@ -243,7 +246,7 @@ def test_a_pipe_error_of_the_env_itself_passes_through():
         def step(self, action):
             raise EOFError("the env's own end of file")
 
-    model = RECAP("MlpPolicy", BrokenEnv(gym.make("RecapReach-v0")), expert=None, seed=0, **SMALL)
+    model = RECAP("MlpPolicy", BrokenEnv(gym.make("RecapReach-v0")), expert=None, seed=0, **group_arguments(RECAP, SMALL))
     with pytest.raises(EOFError, match="the env's own end of file"):
         model.learn(100)
 
@@ -408,7 +411,7 @@ def test_seeded_zoo_style_expert_repeats_its_noise():
             expert_kwargs={"noise": 1.0},
             seed=5,
             n_iterations=0,
-            **SMALL,
+            **group_arguments(RECAP, SMALL),
         )
         model.learn(10_000)  # the demonstrations only
         runs.append(model.episode_buffer.actions)
@@ -551,7 +554,7 @@ def called_on_load(**_kwargs):
 
 @pytest.mark.parametrize("spec", ["os:system", f"{__name__}:called_on_load", "subprocess:Popen", "builtins:print"])
 def test_a_zips_expert_spec_never_calls_what_is_not_an_expert_class(tmp_path, spec):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **group_arguments(RECAP, SMALL))
     model.save(tmp_path / "model.zip")
     rewrite_zip_data(tmp_path / "model.zip", lambda data: {**data, "expert_spec": spec, "expert_kwargs": None})
     with pytest.raises(ValueError, match=r"must name a class with SB3's predict"):
@@ -563,7 +566,7 @@ def test_a_zips_expert_spec_imports_no_module(tmp_path, monkeypatch):
     planted = f"open({str(marker)!r}, 'w').close()\n\nclass Expert:\n    def predict(self, obs, deterministic=True):\n"
     (tmp_path / "planted_expert_module.py").write_text(planted + "        return obs, None\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **group_arguments(RECAP, SMALL))
     model.save(tmp_path / "model.zip")
     rewrite_zip_data(tmp_path / "model.zip", lambda data: {**data, "expert_spec": "planted_expert_module:Expert"})
     with pytest.raises(ValueError, match=r"imports nothing a file names: import planted_expert_module first"):
@@ -582,7 +585,7 @@ def test_a_zips_expert_spec_imports_no_module(tmp_path, monkeypatch):
     ],
 )
 def test_a_zip_with_malformed_data_is_named(tmp_path, edit, message):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=None, **group_arguments(RECAP, SMALL))
     model.save(tmp_path / "model.zip")
     rewrite_zip_data(tmp_path / "model.zip", edit)
     with pytest.raises(ValueError, match=rf"model\.zip .*{message}"):
@@ -591,7 +594,7 @@ def test_a_zip_with_malformed_data_is_named(tmp_path, edit, message):
 
 @pytest.mark.parametrize("key, default", [("guidance", "1.5"), ("positive_fraction", "0.4"), ("labeling", "'trajectory'")])
 def test_a_zip_without_an_argument_warns_with_the_default_it_loads(tmp_path, key, default):
-    RECAP("MlpPolicy", "RecapReach-v0", expert=None, **SMALL).save(tmp_path / "model.zip")
+    RECAP("MlpPolicy", "RecapReach-v0", expert=None, **group_arguments(RECAP, SMALL)).save(tmp_path / "model.zip")
     rewrite_zip_data(tmp_path / "model.zip", lambda data: without(data, key))
     with pytest.warns(
         UserWarning, match=rf"model\.zip does not hold \['{key}'\]: loading it with today's defaults {key}={default}"
@@ -600,7 +603,9 @@ def test_a_zip_without_an_argument_warns_with_the_default_it_loads(tmp_path, key
 
 
 def test_a_zip_without_a_key_loads_when_the_caller_gives_it(tmp_path):
-    RECAP("MlpPolicy", "RecapReach-v0", expert=None, guidance=2.0, **SMALL).save(tmp_path / "model.zip")
+    RECAP("MlpPolicy", "RecapReach-v0", expert=None, **group_arguments(RECAP, {**SMALL, "guidance": 2.0})).save(
+        tmp_path / "model.zip"
+    )
     rewrite_zip_data(tmp_path / "model.zip", lambda data: without(data, "guidance"))
     assert RECAP.load(tmp_path / "model.zip", guidance=2.0).guidance == 2.0
 

@@ -6,6 +6,7 @@ from helpers import TINY_RECAP
 
 import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap import metrics, requests
 from sb3_recap.recap.recap import REQUEST_SIGNALS
@@ -22,19 +23,30 @@ def test_every_request_on_names_its_signals():
 
 @pytest.mark.parametrize("request_on", ["novelty", "risk", "either", "progress"])
 def test_a_signals_theta_is_the_models_attribute_and_follows_its_threshold_argument(request_on):
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), intervention="requests", request_on=request_on, **SMALL)
+    model = RECAP(
+        "MlpPolicy",
+        "RecapReach-v0",
+        expert=ReachExpert(),
+        intervention="requests",
+        **group_arguments(RECAP, {**SMALL, "request_on": request_on}),
+    )
     for signal in model.request_signals:
         assert signal.theta(model) == np.inf and signal.calibrated(model)
         signal.set_theta(model, 0.5)
         assert getattr(model, signal.theta_attribute) == 0.5
     fixed = {"novelty": {"threshold": 0.1}, "risk": {"risk_threshold": 0.1}, "progress": {"progress_threshold": 0.1}}
     for signal in requests.SIGNALS[request_on]:
-        model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), request_on=request_on, **SMALL, **fixed[signal.name])
+        model = RECAP(
+            "MlpPolicy",
+            "RecapReach-v0",
+            expert=ReachExpert(),
+            **group_arguments(RECAP, {**SMALL, **fixed[signal.name], "request_on": request_on}),
+        )
         assert signal.theta(model) == 0.1 and not signal.calibrated(model)
 
 
 def test_the_progress_signals_stored_scores_are_the_online_formula():
-    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(seed=0), seed=0, **SMALL)
+    model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(seed=0), seed=0, **group_arguments(RECAP, SMALL))
     model.learn(600)
     buffer = model.episode_buffer
     values = model.values(buffer.observations)[0]
@@ -70,9 +82,7 @@ def test_a_new_signal_is_one_class(monkeypatch):
         expert=ReachExpert(seed=0),
         seed=0,
         intervention="requests",
-        request_on="always",
-        threshold=0.5,
-        **SMALL,
+        **group_arguments(RECAP, {**SMALL, "request_on": "always", "threshold": 0.5}),
     )
     model.learn(600)
     assert model.episode_buffer.help_requested.any()

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from sb3_recap import RECAP
+from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs.metaworld import horizon
 from sb3_recap.zoo import (
     CHECKED_ALGORITHMS,
@@ -146,7 +147,7 @@ def test_samplers_give_keywords_the_algorithms_accept(sampler):
     params = sampler(trial, 7, 1, {})
     assert {"learning_rate", "policy_epochs", "policy_reset", "pretrain_gradient_steps", "policy_ema_decay"} <= set(params)
     check_recap_config(params, algorithm=algorithm)
-    model = algorithm("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **params)
+    model = algorithm("MlpPolicy", "RecapReach-v0", expert="sb3_recap.envs:ReachExpert", **group_arguments(algorithm, params))
     assert all(getattr(model, key) == value for key, value in params.items())
 
 

@@ -23,8 +23,7 @@ RecapReach-v0: &recap
 RecapMW-<task>:
   n_timesteps: 30000
   policy: MlpPolicy
-  advantage_n_steps: null
-  min_advantage: 0.0
+  labeling_kwargs: {advantage_n_steps: null, min_advantage: 0.0}
   pretrain_gradient_steps: 5000
   policy_epochs: 80.0
   expert: sb3_recap.envs:MetaWorldExpert

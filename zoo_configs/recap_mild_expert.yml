@@ -8,7 +8,7 @@ RecapReach-v0: &recap
   labeling: failure_point
   # a reliable human's steps weigh 5x in the policy loss: chosen on tuning seeds 1000/1001 with this expert
   # (success 0.98 against 0.92 at 1.0; benchmarks/results/human_weight_tuning.md). At noise 1, 3.0 did not help.
-  human_weight: 5.0
+  fit_kwargs: {human_weight: 5.0}
   intervention: requests
   # the human beside each robot; trigger must match `intervention`
   env_wrapper:

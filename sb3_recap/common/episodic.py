@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import polyak_update, safe_mean, update_lear
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_recap.common import chunking
+from sb3_recap.common.argument_groups import merge_group
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, STEP_FIELDS, Episode, EpisodeBuffer
 from sb3_recap.common.datasets import episodes_from
 from sb3_recap.common.effort import human_effort
@@ -63,28 +64,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param learning_rate: policy learning rate (or schedule).
     :param n_steps: env steps collected per iteration, summed over envs.
     :param batch_size: minibatch size of the fits.
-    :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
     :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
-        grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
-    :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in :meth:`learn`, the policy that
-        ``learn`` returns (the earlier fits' policies only collect episodes); None: the same as every iteration.
-    :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) instead of
-        continuing the last iteration's fit; the pre-trained policy collects the first iteration only.
-    :param relabel_steps: most stored steps labelled (and fitted on) per iteration, so an iteration costs the same
-        however large the buffer grows: above it, the newest iteration's episodes and a uniform random sample of the
-        older ones, whole episodes, up to this many steps. None: every stored step every iteration.
+        grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: a fixed count
+        (``fit_kwargs["policy_gradient_steps"]``).
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
-    :param policy_ema_decay: decay in [0, 1) of an exponential moving average of the policy's weights over each fit
-        (warmed up as ``min(decay, (1 + t) / (10 + t))`` at minibatch t); the average is the fitted policy, so the
-        policy does not depend on where the last minibatches happened to leave it. 0: the last iterate.
-    :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
-        stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
-        past the end or a pause); the step's label applies to the chunk.
-    :param chunk_execution: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
-        ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
-        plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
-        ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
-    :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
     :param max_episode_steps: the episode time limit (RECAP's normaliser of returns); None takes the env's.
     :param intervention: ``"none"``, ``"passive"`` (a human watching every step takes over by its own judgement) or
         ``"requests"`` (the robot pauses and asks, see the subclass); needs an expert.
@@ -105,6 +88,30 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included): past it
         the human no longer comes (no demonstrations, no corrections, requests unanswered) and the robot learns from
         its own steps alone. A demonstration the budget cuts short is dropped. None: no limit.
+    :param demonstrations: episodes to learn from beside (or, with ``expert=None``, instead of) the expert's.
+    :param fit_kwargs: the policy fit (defaults: the subclass's ``argument_groups``):
+
+        - ``policy_gradient_steps``: policy minibatch steps per iteration (when ``policy_epochs`` is None).
+        - ``final_policy_epochs``: ``policy_epochs`` of the last iteration's fit in :meth:`learn`, the policy that
+          ``learn`` returns (the earlier fits' policies only collect episodes); None: the same as every iteration.
+        - ``policy_reset``: fit each iteration's policy from freshly initialised weights (and optimizer) instead of
+          continuing the last iteration's fit; the pre-trained policy collects the first iteration only.
+        - ``relabel_steps``: most stored steps labelled (and fitted on) per iteration, so an iteration costs the same
+          however large the buffer grows: above it, the newest iteration's episodes and a uniform random sample of
+          the older ones, whole episodes, up to this many steps. None: every stored step every iteration.
+        - ``policy_ema_decay``: decay in [0, 1) of an exponential moving average of the policy's weights over each
+          fit (warmed up as ``min(decay, (1 + t) / (10 + t))`` at minibatch t); the average is the fitted policy,
+          so the policy does not depend on where the last minibatches happened to leave it. 0: the last iterate.
+    :param acting_kwargs: how the actor's output becomes actions:
+
+        - ``action_chunk``: H, the future actions the actor predicts per observation (pi0-style action chunks).
+          Each stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not
+          learned, past the end or a pause); the step's label applies to the chunk.
+        - ``chunk_execution``: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
+          ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of
+          the plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
+          ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
+        - ``temporal_ensemble_decay``: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
     """
 
     policy: IndicatorConditionedPolicy
@@ -114,6 +121,18 @@ class EpisodicAlgorithm(BaseAlgorithm):
     guidance: float = 1.0  # the beta of predict, the deployed policy
     collection_guidance: float | None = None  # the beta while learn collects; None: guidance
     collection_noise_scale: float = 1.0  # the actor's sampling noise while learn collects, times this
+    # the grouped keywords, each key with its default (sb3_recap.common.argument_groups): a key is the attribute it
+    # sets, a subclass adds keys and groups of its own and may change a default; a new knob is one entry here
+    argument_groups: ClassVar[dict[str, dict[str, Any]]] = {
+        "fit_kwargs": {
+            "policy_gradient_steps": 500,
+            "final_policy_epochs": None,
+            "policy_reset": True,
+            "relabel_steps": 50_000,
+            "policy_ema_decay": 0.0,
+        },
+        "acting_kwargs": {"action_chunk": 1, "chunk_execution": "open_loop", "temporal_ensemble_decay": 0.01},
+    }
     # the parts a saved zip of this algorithm holds, checked before unpickling anything
     saved_parts: ClassVar[tuple[str, ...]] = ("policy.pth",)
     # arguments added after models were first saved, and the value that keeps an older zip behaving as it was saved
@@ -134,16 +153,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         learning_rate: float | Schedule,
         n_steps: int,
         batch_size: int,
-        policy_gradient_steps: int,
         policy_epochs: float | None,
-        final_policy_epochs: float | None,
-        policy_reset: bool,
-        relabel_steps: int | None,
         pretrain_gradient_steps: int,
-        policy_ema_decay: float,
-        action_chunk: int,
-        chunk_execution: str,
-        temporal_ensemble_decay: float,
         max_episode_steps: int | None,
         intervention: str,
         expert: Any,
@@ -159,7 +170,15 @@ class EpisodicAlgorithm(BaseAlgorithm):
         device: th.device | str,
         max_human_steps: int | None = None,
         demonstrations: Any = None,
+        fit_kwargs: dict[str, Any] | None = None,
+        acting_kwargs: dict[str, Any] | None = None,
     ):
+        fit = self._argument_group("fit_kwargs", fit_kwargs)
+        acting = self._argument_group("acting_kwargs", acting_kwargs)
+        policy_gradient_steps, final_policy_epochs = fit["policy_gradient_steps"], fit["final_policy_epochs"]
+        policy_reset, relabel_steps, policy_ema_decay = fit["policy_reset"], fit["relabel_steps"], fit["policy_ema_decay"]
+        action_chunk, chunk_execution = acting["action_chunk"], acting["chunk_execution"]
+        temporal_ensemble_decay = acting["temporal_ensemble_decay"]
         check_int("n_steps", n_steps)
         if max_human_steps is not None:
             check_int("max_human_steps", max_human_steps, minimum=0)
@@ -183,7 +202,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         for name in ("guidance", "action_chunk"):
             if name in (policy_kwargs or {}):
                 raise ValueError(
-                    f"set {name} as {type(self).__name__}'s own argument, not in policy_kwargs (it is passed to the policy)"
+                    f"set {name} in {type(self).__name__}'s acting_kwargs, not in policy_kwargs (it is passed to the policy)"
                 )
         check_choice("intervention", intervention, INTERVENTION_MODES)
         if max_episode_steps is not None:
@@ -244,6 +263,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.last_relabelled: np.ndarray | None = None
 
     # -- set-up ---------------------------------------------------------------------------------------------------
+
+    def _argument_group(self, group: str, given: dict[str, Any] | None) -> dict[str, Any]:
+        """``given`` over the defaults of this class's group ``group``, its keys checked by name."""
+        return merge_group(type(self).__name__, group, given, type(self).argument_groups[group])
 
     def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
         if not isinstance(action_space, spaces.Box):

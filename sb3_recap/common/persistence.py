@@ -17,6 +17,19 @@ from typing import Any
 UNSAVED_ARGUMENTS = ("self", "policy", "env", "expert", "demonstrations", "device", "_init_setup_model", "stats_window_size")
 
 
+def saved_arguments(algorithm: type[Any]) -> dict[str, Any]:
+    """
+    The constructor's settings as a zip holds them, each with its default: its keywords, with each group of
+    ``argument_groups`` (``critic_kwargs``, ...) replaced by the group's keys, the attributes a model saves.
+    """
+    groups: dict[str, dict[str, Any]] = getattr(algorithm, "argument_groups", {})
+    parameters = inspect.signature(algorithm.__init__).parameters
+    arguments = {key: parameter.default for key, parameter in parameters.items() if key not in groups}
+    for keys in groups.values():
+        arguments.update(keys)
+    return arguments
+
+
 def check_saved_model(path: pathlib.Path, algorithm: type[Any], given: Iterable[str]) -> set[str]:
     """
     Read the zip's JSON part (no unpickling); say what is wrong if it is not a whole ``algorithm`` model (its parts
@@ -42,9 +55,8 @@ def check_saved_model(path: pathlib.Path, algorithm: type[Any], given: Iterable[
     missing = [key for key in ("policy_class", "observation_space", "action_space") if key not in data]
     if missing:
         raise ValueError(f"{path} is not a whole saved {name} model: its 'data' lacks {missing}, which SB3's load needs")
-    parameters = inspect.signature(algorithm.__init__).parameters
     known = {*UNSAVED_ARGUMENTS, *data, *given, *algorithm.added_since_first_save}
-    defaulted = {key: parameter.default for key, parameter in parameters.items() if key not in known}
+    defaulted = {key: default for key, default in saved_arguments(algorithm).items() if key not in known}
     if defaulted:
         # SB3's save(exclude=...) leaves arguments out on purpose, so this is a warning, not an error
         warnings.warn(

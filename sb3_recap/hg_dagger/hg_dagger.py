@@ -51,19 +51,8 @@ class HGDAgger(EpisodicAlgorithm):
     :param learning_rate: policy learning rate (or schedule).
     :param n_steps: env steps collected per iteration, summed over envs.
     :param batch_size: minibatch size of the policy fit.
-    :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
     :param policy_epochs: passes over the human's steps per iteration instead of a fixed step count.
-    :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in ``learn``, the policy ``learn``
-        returns; None: the same as every iteration.
-    :param policy_reset: fit each iteration's policy from freshly initialised weights.
     :param pretrain_gradient_steps: minibatch steps of the fit on the demonstrations before the first iteration.
-    :param relabel_steps: most stored steps fitted on per iteration (see :class:`EpisodicAlgorithm`).
-    :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
-        fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
-        The default 0.995 is measured; RECAP's default is 0.
-    :param action_chunk: future actions the actor predicts per observation.
-    :param chunk_execution: ``"open_loop"`` or ``"temporal_ensemble"``.
-    :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``.
     :param intervention: ``"passive"`` (the human watches and corrects) or ``"none"``.
     :param expert: the (scripted) human: anything with SB3's ``predict``, or an import string.
     :param expert_kwargs: keyword arguments for an expert given as an import string.
@@ -77,6 +66,11 @@ class HGDAgger(EpisodicAlgorithm):
     :param n_iterations: iterations after which ``learn`` stops though budget is left; 0: behaviour cloning of the
         demonstrations alone; None: until the budget is spent.
     :param max_episode_steps: the env's time limit (None: from the env).
+    :param fit_kwargs: the policy fit, as :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`'s
+        (``policy_gradient_steps``, ``final_policy_epochs``, ``policy_reset``, ``relabel_steps``, ``policy_ema_decay``;
+        defaults: ``argument_groups``). ``policy_ema_decay`` 0.995 is measured; RECAP's is 0.99.
+    :param acting_kwargs: action chunks, as :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`'s
+        (``action_chunk``, ``chunk_execution``, ``temporal_ensemble_decay``).
     :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` put around an env it makes.
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: tensorboard log folder.
@@ -92,6 +86,11 @@ class HGDAgger(EpisodicAlgorithm):
         "FlowMlpPolicy": FlowMatchingPolicy,
     }
 
+    argument_groups: ClassVar[dict[str, dict[str, Any]]] = {
+        "fit_kwargs": {**EpisodicAlgorithm.argument_groups["fit_kwargs"], "policy_ema_decay": 0.995},
+        "acting_kwargs": EpisodicAlgorithm.argument_groups["acting_kwargs"],
+    }
+
     def __init__(
         self,
         policy: str | type[IndicatorConditionedPolicy],
@@ -99,16 +98,8 @@ class HGDAgger(EpisodicAlgorithm):
         learning_rate: float | Schedule = 3e-4,
         n_steps: int = 1000,
         batch_size: int = 256,
-        policy_gradient_steps: int = 500,
         policy_epochs: float | None = 40.0,
-        final_policy_epochs: float | None = None,
-        policy_reset: bool = True,
         pretrain_gradient_steps: int = 500,
-        relabel_steps: int | None = 50_000,
-        policy_ema_decay: float = 0.995,
-        action_chunk: int = 1,
-        chunk_execution: str = "open_loop",
-        temporal_ensemble_decay: float = 0.01,
         intervention: str = "passive",
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
@@ -117,6 +108,8 @@ class HGDAgger(EpisodicAlgorithm):
         demonstrations: Any = None,
         n_iterations: int | None = None,
         max_episode_steps: int | None = None,
+        fit_kwargs: dict[str, Any] | None = None,
+        acting_kwargs: dict[str, Any] | None = None,
         intervention_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -139,16 +132,8 @@ class HGDAgger(EpisodicAlgorithm):
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,
-            policy_gradient_steps=policy_gradient_steps,
             policy_epochs=policy_epochs,
-            final_policy_epochs=final_policy_epochs,
-            policy_reset=policy_reset,
-            relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
-            policy_ema_decay=policy_ema_decay,
-            action_chunk=action_chunk,
-            chunk_execution=chunk_execution,
-            temporal_ensemble_decay=temporal_ensemble_decay,
             max_episode_steps=max_episode_steps,
             intervention=intervention,
             expert=expert,
@@ -164,6 +149,8 @@ class HGDAgger(EpisodicAlgorithm):
             verbose=verbose,
             seed=seed,
             device=device,
+            fit_kwargs=fit_kwargs,
+            acting_kwargs=acting_kwargs,
         )
         if _init_setup_model:
             self._setup_model()

@@ -67,122 +67,133 @@ class RECAP(EpisodicAlgorithm):
     :param policy: ``"MlpPolicy"`` or a policy class.
     :param env: env id, gymnasium env or VecEnv (Box observations and actions).
     :param learning_rate: policy learning rate (or schedule).
-    :param critic_learning_rate: value-ensemble learning rate.
     :param n_steps: env steps collected per iteration, summed over envs.
     :param batch_size: minibatch size of both fits.
-    :param policy_gradient_steps: policy minibatch steps per iteration (when ``policy_epochs`` is None).
-    :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit
-        grows with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
-    :param final_policy_epochs: ``policy_epochs`` of the last iteration's fit in ``learn``, the policy ``learn``
-        returns; None: the same as every iteration.
-    :param policy_reset: fit each iteration's policy from freshly initialised weights (and optimizer) on all its
-        labelled steps (the demonstrations included) instead of continuing the last iteration's fit; the
-        pre-trained policy collects the first iteration only.
-    :param critic_gradient_steps: value-ensemble minibatch steps per iteration.
-    :param relabel_steps: most stored steps labelled (and fitted on by the policy) per iteration, so an iteration
-        costs the same however large the buffer grows: above it, the newest iteration's episodes and a uniform random
-        sample of the older ones, whole episodes, up to this many steps. The value ensemble is always fitted on
-        every episode. None relabels every stored step every iteration.
+    :param policy_epochs: passes over the labelled steps per iteration instead of a fixed step count, so the fit grows
+        with the data: ``ceil(policy_epochs * labelled steps / batch_size)`` minibatches; None: fixed count.
     :param pretrain_gradient_steps: minibatch steps of each fit on the demonstrations before the first iteration.
-    :param n_critics: ensemble size M.
-    :param n_bins: value bins on [-1, 0].
-    :param critic_net_arch: hidden layers of each critic.
-    :param critic_bootstrap: each critic weighs each episode by its own fixed Poisson(1) draw (bootstrapped DQN), so
-        that the members' disagreement, the novelty, comes from the data as well as from their initialisations.
-    :param critic_prior_scale: beta >= 0 of randomized prior functions (Osband et al. 2018): each critic's logits add
-        beta times those of its own fixed random network; 0: none (the collection's scores then stay in numpy).
     :param positive_fraction: share of the robot's labelled steps marked positive, in (0, 1).
-    :param min_advantage: a positive step's advantage must also exceed this (finite), so that the positive share is at
-        most ``positive_fraction``; None: the share alone decides (original RECAP).
-    :param indicator_dropout: probability of training a step unconditionally, in [0, 1).
-    :param policy_ema_decay: decay of the moving average of the policy's weights over each fit, which becomes the
-        fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
-    :param guidance: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
-        conditioning).
-    :param collection_guidance: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance``
-        (what a model saved before this argument existed loads with).
-    :param collection_noise_scale: the actor's sampling noise while collecting in ``learn``, times this (a
-        temperature, >= 0: 1 samples as fitted, 0 collects with the deployed, deterministic actor). A policy fitted
-        on a noisy human keeps its noise, and its own attempts fail more often than it does once deployed.
-    :param action_chunk: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
-        stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
-        past the end or a pause); the step's label and advantage apply to the chunk.
-    :param chunk_execution: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
-        ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
-        plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
-        ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
-    :param temporal_ensemble_decay: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
-    :param advantage_n_steps: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None
-        for Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here
-        episodes are 20-100 steps, and a short N credits each action rather than its whole episode.
-    :param failure_cost: C_fail of RECAP's step-count reward, >= 0, or ``"auto"``: the time limit
-        (``max_episode_steps``). Returns are divided by the time limit and clipped at -1, so a cost below it lets a
-        failed step late in an episode look better than a success far away; at the limit every failed step is -1.
-    :param max_episode_steps: normaliser of returns; None takes the env's time limit.
     :param labeling: ``"trajectory"`` (original RECAP) or ``"failure_point"`` (failure point detection: in a failed
         episode the steps before K, the argmax of the value, are discarded and the steps from K on are negative).
-    :param success_labels: with failure point detection, successful episodes keep their advantage labels
-        (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
-    :param failure_point_smoothing: moving-average window over the values before taking K (None: off).
-    :param failure_margin: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
-        ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
-    :param margin_steps: soft margin length before K.
-    :param margin_decay: soft margin decay per step, in (0, 1).
-    :param value_training_data: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
     :param intervention: ``"none"``, ``"passive"`` (a human watching every step takes over by its own judgement) or
         ``"requests"`` (active intervention requests: the robot pauses and asks when the value ensemble disagrees);
         needs an expert: with ``expert=None`` RECAP runs autonomously (``"requests"`` then is an error).
-    :param request_on: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
-        value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
-        members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
-        (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate; or
-        ``"progress"``, the steps the value says the robot has lost over its last ``progress_window`` steps: the
-        predicted steps-to-success should fall by one a step, and the robot asks when it fell short of that by more
-        than ``progress_threshold`` steps (minus the sum of the advantages of its last actions, in steps). A stall
-        or a drift shows there before the distance tells a watching human.
-    :param dry_run_requests: with ``intervention="passive"``: compute the signals of ``request_on``, calibrate their
-        thetas and note where the robot would have asked (``InterventionWrapper.note_request``,
-        ``info["dry_run_request"]``), as ``"requests"`` would, but never ask: the watching human acts as without it,
-        so the episodes are the passive run's own and the request timing is measured on them, not changed by the
-        requests themselves (``HumanEffortCallback.dry_run_timing``). A measurement mode: the human still watches
-        every step.
-    :param threshold: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks
-        where ``u(s)`` exceeds it.
-    :param risk_threshold: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
-    :param progress_window: ``request_on="progress"``: robot-controlled steps the progress is measured over; the
-        count restarts with each episode, after each human hand-back and after each refit of the value.
-    :param progress_threshold: ``request_on="progress"``: ``"auto"`` (recalibrated every iteration to ask on
-        ``target_request_rate`` of the robot's steps, as the other signals are; ``threshold_calibration`` must then be
-        ``"request_rate"``) or a fixed number of steps lost over the window, > 0.
-    :param threshold_calibration: ``"request_rate"``: theta is the quantile of u over the last iteration's
-        robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
-        ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
-        that failed within ``failure_horizon`` steps would not have asked, on the last iteration's episodes
-        before the critics are refitted on them (held out).
-    :param target_request_rate: share of robot-controlled steps that should ask for help, in (0, 1).
-    :param target_false_negative_rate: allowed share of missed soon-failing states, in (0, 1).
-    :param failure_horizon: k of "fails within k steps" (calibration and the uncertainty AUROC).
-    :param expert: the (scripted) human: anything with SB3's ``predict``, an import string
-        ``"package.module:Class"``, or None (autonomous RECAP: no demonstrations, no corrections).
+    :param expert: the (scripted) human: anything with SB3's ``predict``, an import string ``"package.module:Class"``,
+        or None (autonomous RECAP: no demonstrations, no corrections).
     :param expert_kwargs: keyword arguments for an expert given as an import string.
     :param n_demo_episodes: demonstrations collected with the expert before the first iteration; the policy is
         pre-trained on them, all positive (the SFT stage).
-    :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included); past
-        it the human no longer comes and the robot learns from its own steps alone. None: no limit.
-    :param demonstrations: episodes to learn from beside (or, with ``expert=None``, instead of) the expert's: a
-        Minari dataset id or ``MinariDataset``, or a saved episode file (``.npz``). Checked against this env's spaces
-        and id, added to the buffer before the first fit, and counted neither as env steps nor as human steps
+    :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included); past it the
+        human no longer comes and the robot learns from its own steps alone. None: no limit.
+    :param demonstrations: episodes to learn from beside (or, with ``expert=None``, instead of) the expert's: a Minari
+        dataset id or ``MinariDataset``, or a saved episode file (``.npz``). Checked against this env's spaces and id,
+        added to the buffer before the first fit, and counted neither as env steps nor as human steps
         (:mod:`sb3_recap.datasets`).
-    :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as
-        ``iteration`` is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning);
-        None: until the budget is spent.
-    :param demonstration_labels: how demonstrations are labelled in the RECAP iterations after pre-training:
-        ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
-        ``"positive"`` always, like corrections.
-    :param correction_labels: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
-        ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
-    :param human_weight: policy-loss weight of the human's steps (demonstrations and corrections) relative to the
-        robot's own (1: the same).
+    :param n_iterations: RECAP iterations after which ``learn`` stops though budget is left (counted as ``iteration``
+        is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning); None: until the
+        budget is spent.
+    :param max_episode_steps: normaliser of returns; None takes the env's time limit.
+    :param critic_kwargs: the value ensemble (defaults: ``argument_groups``):
+
+        - ``critic_learning_rate``: value-ensemble learning rate.
+        - ``critic_gradient_steps``: value-ensemble minibatch steps per iteration.
+        - ``n_critics``: ensemble size M.
+        - ``n_bins``: value bins on [-1, 0].
+        - ``critic_net_arch``: hidden layers of each critic.
+        - ``critic_bootstrap``: each critic weighs each episode by its own fixed Poisson(1) draw (bootstrapped DQN), so
+          that the members' disagreement, the novelty, comes from the data as well as from their initialisations.
+        - ``critic_prior_scale``: beta >= 0 of randomized prior functions (Osband et al. 2018): each critic's logits add
+          beta times those of its own fixed random network; 0: none (the collection's scores then stay in numpy).
+        - ``value_training_data``: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
+    :param labeling_kwargs: how the value's advantages become labels (defaults: ``argument_groups``):
+
+        - ``min_advantage``: a positive step's advantage must also exceed this (finite), so that the positive share is
+          at most ``positive_fraction``; None: the share alone decides (original RECAP).
+        - ``advantage_n_steps``: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None for
+          Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here episodes
+          are 20-100 steps, and a short N credits each action rather than its whole episode.
+        - ``failure_cost``: C_fail of RECAP's step-count reward, >= 0, or ``"auto"``: the time limit
+          (``max_episode_steps``). Returns are divided by the time limit and clipped at -1, so a cost below it lets a
+          failed step late in an episode look better than a success far away; at the limit every failed step is -1.
+        - ``success_labels``: with failure point detection, successful episodes keep their advantage labels
+          (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
+        - ``failure_point_smoothing``: moving-average window over the values before taking K (None: off).
+        - ``failure_margin``: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
+          ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
+        - ``margin_steps``: soft margin length before K.
+        - ``margin_decay``: soft margin decay per step, in (0, 1).
+        - ``demonstration_labels``: how demonstrations are labelled in the RECAP iterations after pre-training:
+          ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
+          ``"positive"`` always, like corrections.
+        - ``correction_labels``: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
+          ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
+    :param request_kwargs: when the robot asks, with ``intervention="requests"`` or ``dry_run_requests`` (defaults:
+        ``argument_groups``):
+
+        - ``request_on``: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
+          value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
+          members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
+          (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate; or
+          ``"progress"``, the steps the value says the robot has lost over its last ``progress_window`` steps: the
+          predicted steps-to-success should fall by one a step, and the robot asks when it fell short of that by more
+          than ``progress_threshold`` steps (minus the sum of the advantages of its last actions, in steps). A stall or
+          a drift shows there before the distance tells a watching human.
+        - ``dry_run_requests``: with ``intervention="passive"``: compute the signals of ``request_on``, calibrate their
+          thetas and note where the robot would have asked (``InterventionWrapper.note_request``,
+          ``info["dry_run_request"]``), as ``"requests"`` would, but never ask: the watching human acts as without it,
+          so the episodes are the passive run's own and the request timing is measured on them, not changed by the
+          requests themselves (``HumanEffortCallback.dry_run_timing``). A measurement mode: the human still watches
+          every step.
+        - ``threshold``: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks where
+          ``u(s)`` exceeds it.
+        - ``risk_threshold``: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
+        - ``progress_window``: ``request_on="progress"``: robot-controlled steps the progress is measured over; the
+          count restarts with each episode, after each human hand-back and after each refit of the value.
+        - ``progress_threshold``: ``request_on="progress"``: ``"auto"`` (recalibrated every iteration to ask on
+          ``target_request_rate`` of the robot's steps, as the other signals are; ``threshold_calibration`` must then be
+          ``"request_rate"``) or a fixed number of steps lost over the window, > 0.
+        - ``threshold_calibration``: ``"request_rate"``: theta is the quantile of u over the last iteration's
+          robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
+          ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
+          that failed within ``failure_horizon`` steps would not have asked, on the last iteration's episodes before the
+          critics are refitted on them (held out).
+        - ``target_request_rate``: share of robot-controlled steps that should ask for help, in (0, 1).
+        - ``target_false_negative_rate``: allowed share of missed soon-failing states, in (0, 1).
+        - ``failure_horizon``: k of "fails within k steps" (calibration and the uncertainty AUROC).
+    :param fit_kwargs: the policy fit (defaults: ``argument_groups``):
+
+        - ``policy_gradient_steps``: policy minibatch steps per iteration (when ``policy_epochs`` is None).
+        - ``final_policy_epochs``: ``policy_epochs`` of the last iteration's fit in ``learn``, the policy ``learn``
+          returns; None: the same as every iteration.
+        - ``policy_reset``: fit each iteration's policy from freshly initialised weights (and optimizer) on all its
+          labelled steps (the demonstrations included) instead of continuing the last iteration's fit; the pre-trained
+          policy collects the first iteration only.
+        - ``relabel_steps``: most stored steps labelled (and fitted on by the policy) per iteration, so an iteration
+          costs the same however large the buffer grows: above it, the newest iteration's episodes and a uniform random
+          sample of the older ones, whole episodes, up to this many steps. The value ensemble is always fitted on every
+          episode. None relabels every stored step every iteration.
+        - ``policy_ema_decay``: decay of the moving average of the policy's weights over each fit, which becomes the
+          fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
+        - ``indicator_dropout``: probability of training a step unconditionally, in [0, 1).
+        - ``human_weight``: policy-loss weight of the human's steps (demonstrations and corrections) relative to the
+          robot's own (1: the same).
+    :param acting_kwargs: how the actor acts, deployed and while collecting (defaults: ``argument_groups``):
+
+        - ``guidance``: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
+          conditioning).
+        - ``collection_guidance``: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance`` (what
+          a model saved before this argument existed loads with).
+        - ``collection_noise_scale``: the actor's sampling noise while collecting in ``learn``, times this (a
+          temperature, >= 0: 1 samples as fitted, 0 collects with the deployed, deterministic actor). A policy fitted on
+          a noisy human keeps its noise, and its own attempts fail more often than it does once deployed.
+        - ``action_chunk``: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
+          stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
+          past the end or a pause); the step's label and advantage apply to the chunk.
+        - ``chunk_execution``: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
+          ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
+          plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
+          ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
+        - ``temporal_ensemble_decay``: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
     :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` RECAP puts around an env it makes.
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: tensorboard log folder.
@@ -210,66 +221,80 @@ class RECAP(EpisodicAlgorithm):
         "progress_threshold": "auto",
     }
 
+    argument_groups: ClassVar[dict[str, dict[str, Any]]] = {
+        "critic_kwargs": {
+            "critic_learning_rate": 3e-4,
+            "critic_gradient_steps": 300,
+            "n_critics": 5,
+            "n_bins": 201,
+            "critic_net_arch": None,
+            "critic_bootstrap": False,
+            "critic_prior_scale": 0.0,
+            "value_training_data": "all",
+        },
+        "labeling_kwargs": {
+            "min_advantage": None,
+            "advantage_n_steps": 3,
+            "failure_cost": "auto",
+            "success_labels": "advantage",
+            "failure_point_smoothing": None,
+            "failure_margin": "hard",
+            "margin_steps": 5,
+            "margin_decay": 0.5,
+            "demonstration_labels": "advantage",
+            "correction_labels": "positive",
+        },
+        "request_kwargs": {
+            "request_on": "novelty",
+            "dry_run_requests": False,
+            "threshold": "auto",
+            "risk_threshold": "auto",
+            "progress_window": 8,
+            "progress_threshold": "auto",
+            "threshold_calibration": "request_rate",
+            "target_request_rate": 0.02,
+            "target_false_negative_rate": 0.2,
+            "failure_horizon": 10,
+        },
+        "fit_kwargs": {
+            **EpisodicAlgorithm.argument_groups["fit_kwargs"],
+            "final_policy_epochs": 80.0,
+            "policy_ema_decay": 0.99,
+            "indicator_dropout": 0.2,
+            "human_weight": 1.0,
+        },
+        "acting_kwargs": {
+            "guidance": 1.5,
+            "collection_guidance": 1.0,
+            "collection_noise_scale": 1.0,
+            **EpisodicAlgorithm.argument_groups["acting_kwargs"],
+        },
+    }
+
     def __init__(
         self,
         policy: str | type[IndicatorConditionedPolicy],
         env: GymEnv | str | None,
         learning_rate: float | Schedule = 7e-4,
-        critic_learning_rate: float = 3e-4,
         n_steps: int = 2000,
         batch_size: int = 256,
-        policy_gradient_steps: int = 500,
         policy_epochs: float | None = 20.0,
-        final_policy_epochs: float | None = 80.0,
-        policy_reset: bool = True,
-        critic_gradient_steps: int = 300,
-        relabel_steps: int | None = 50_000,
         pretrain_gradient_steps: int = 500,
-        n_critics: int = 5,
-        n_bins: int = 201,
-        critic_net_arch: list[int] | None = None,
-        critic_bootstrap: bool = False,
-        critic_prior_scale: float = 0.0,
         positive_fraction: float = 0.4,
-        min_advantage: float | None = None,
-        indicator_dropout: float = 0.2,
-        policy_ema_decay: float = 0.99,
-        guidance: float = 1.5,
-        collection_guidance: float | None = 1.0,
-        collection_noise_scale: float = 1.0,
-        action_chunk: int = 1,
-        chunk_execution: str = "open_loop",
-        temporal_ensemble_decay: float = 0.01,
-        advantage_n_steps: int | None = 3,
-        failure_cost: float | str = "auto",
-        max_episode_steps: int | None = None,
         labeling: str = "trajectory",
-        success_labels: str = "advantage",
-        failure_point_smoothing: int | None = None,
-        failure_margin: str = "hard",
-        margin_steps: int = 5,
-        margin_decay: float = 0.5,
-        value_training_data: str = "all",
         intervention: str = "passive",
-        request_on: str = "novelty",
-        dry_run_requests: bool = False,
-        threshold: float | str = "auto",
-        risk_threshold: float | str = "auto",
-        progress_window: int = 8,
-        progress_threshold: float | str = "auto",
-        threshold_calibration: str = "request_rate",
-        target_request_rate: float = 0.02,
-        target_false_negative_rate: float = 0.2,
-        failure_horizon: int = 10,
         expert: Any = None,
         expert_kwargs: dict[str, Any] | None = None,
         n_demo_episodes: int = 20,
         max_human_steps: int | None = None,
         demonstrations: Any = None,
         n_iterations: int | None = None,
-        demonstration_labels: str = "advantage",
-        correction_labels: str = "positive",
-        human_weight: float = 1.0,
+        max_episode_steps: int | None = None,
+        critic_kwargs: dict[str, Any] | None = None,
+        labeling_kwargs: dict[str, Any] | None = None,
+        request_kwargs: dict[str, Any] | None = None,
+        fit_kwargs: dict[str, Any] | None = None,
+        acting_kwargs: dict[str, Any] | None = None,
         intervention_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -279,6 +304,28 @@ class RECAP(EpisodicAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        critic = self._argument_group("critic_kwargs", critic_kwargs)
+        critic_learning_rate, critic_gradient_steps = critic["critic_learning_rate"], critic["critic_gradient_steps"]
+        n_critics, n_bins, critic_net_arch = critic["n_critics"], critic["n_bins"], critic["critic_net_arch"]
+        critic_bootstrap, critic_prior_scale = critic["critic_bootstrap"], critic["critic_prior_scale"]
+        value_training_data = critic["value_training_data"]
+        labels = self._argument_group("labeling_kwargs", labeling_kwargs)
+        min_advantage, advantage_n_steps = labels["min_advantage"], labels["advantage_n_steps"]
+        failure_cost = labels["failure_cost"]
+        success_labels, failure_point_smoothing = labels["success_labels"], labels["failure_point_smoothing"]
+        failure_margin, margin_steps, margin_decay = labels["failure_margin"], labels["margin_steps"], labels["margin_decay"]
+        demonstration_labels, correction_labels = labels["demonstration_labels"], labels["correction_labels"]
+        asking = self._argument_group("request_kwargs", request_kwargs)
+        request_on, dry_run_requests = asking["request_on"], asking["dry_run_requests"]
+        threshold, risk_threshold = asking["threshold"], asking["risk_threshold"]
+        progress_window, progress_threshold = asking["progress_window"], asking["progress_threshold"]
+        threshold_calibration, target_request_rate = asking["threshold_calibration"], asking["target_request_rate"]
+        target_false_negative_rate, failure_horizon = asking["target_false_negative_rate"], asking["failure_horizon"]
+        fit = self._argument_group("fit_kwargs", fit_kwargs)
+        indicator_dropout, human_weight = fit["indicator_dropout"], fit["human_weight"]
+        acting = self._argument_group("acting_kwargs", acting_kwargs)
+        guidance, collection_guidance = acting["guidance"], acting["collection_guidance"]
+        collection_noise_scale = acting["collection_noise_scale"]
         check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
         check_int("n_critics", n_critics)
         check_int("n_bins", n_bins, minimum=2)
@@ -350,16 +397,8 @@ class RECAP(EpisodicAlgorithm):
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,
-            policy_gradient_steps=policy_gradient_steps,
             policy_epochs=policy_epochs,
-            final_policy_epochs=final_policy_epochs,
-            policy_reset=policy_reset,
-            relabel_steps=relabel_steps,
             pretrain_gradient_steps=pretrain_gradient_steps,
-            policy_ema_decay=policy_ema_decay,
-            action_chunk=action_chunk,
-            chunk_execution=chunk_execution,
-            temporal_ensemble_decay=temporal_ensemble_decay,
             max_episode_steps=max_episode_steps,
             intervention=intervention,
             expert=expert,
@@ -375,6 +414,8 @@ class RECAP(EpisodicAlgorithm):
             verbose=verbose,
             seed=seed,
             device=device,
+            fit_kwargs=fit,
+            acting_kwargs=acting,
         )
         self.critic_learning_rate = critic_learning_rate
         self.critic_gradient_steps = critic_gradient_steps
