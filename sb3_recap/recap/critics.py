@@ -9,10 +9,54 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_recap.common.utils import check_int
+from sb3_recap.common.utils import check_bool, check_choice, check_int, check_net_arch, check_number
 from sb3_recap.recap import request_kernel
 
 DEFAULT_CRITIC_NET_ARCH = (128, 128)
+VALUE_TRAINING_DATA = ("all", "success")
+# RECAP's critic_kwargs, each key with its default
+CRITIC_SETTINGS = {
+    "critic_learning_rate": 3e-4,
+    "critic_gradient_steps": 300,
+    "n_critics": 5,
+    "n_bins": 201,
+    "critic_net_arch": None,
+    "critic_bootstrap": False,
+    "critic_prior_scale": 0.0,
+    "value_training_data": "all",
+}
+
+
+def check_critic_settings(settings: dict) -> dict:
+    """
+    RECAP's ``critic_kwargs`` (all of :data:`CRITIC_SETTINGS`), checked, as the model keeps them.
+
+    - ``critic_learning_rate``: value-ensemble learning rate.
+    - ``critic_gradient_steps``: value-ensemble minibatch steps per iteration.
+    - ``n_critics``: ensemble size M.
+    - ``n_bins``: value bins on [-1, 0].
+    - ``critic_net_arch``: hidden layers of each critic.
+    - ``critic_bootstrap``: each critic weighs each episode by its own fixed Poisson(1) draw (bootstrapped DQN), so
+      that the members' disagreement, the novelty, comes from the data as well as from their initialisations.
+    - ``critic_prior_scale``: beta >= 0 of randomized prior functions (Osband et al. 2018): each critic's logits add
+      beta times those of its own fixed random network; 0: none (the collection's scores then stay in numpy).
+    - ``value_training_data``: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
+    """
+    check_number("critic_learning_rate", settings["critic_learning_rate"], low=0, low_open=True)
+    check_int("critic_gradient_steps", settings["critic_gradient_steps"], minimum=0)
+    check_int("n_critics", settings["n_critics"])
+    check_int("n_bins", settings["n_bins"], minimum=2)
+    check_net_arch("critic_net_arch", settings["critic_net_arch"])
+    check_bool("critic_bootstrap", settings["critic_bootstrap"])
+    check_number("critic_prior_scale", settings["critic_prior_scale"], low=0)
+    check_choice("value_training_data", settings["value_training_data"], VALUE_TRAINING_DATA)
+    net_arch = settings["critic_net_arch"]
+    return {
+        **settings,
+        "critic_net_arch": list(DEFAULT_CRITIC_NET_ARCH if net_arch is None else net_arch),
+        "critic_bootstrap": bool(settings["critic_bootstrap"]),
+        "critic_prior_scale": float(settings["critic_prior_scale"]),
+    }
 
 
 class ValueEnsemble(nn.Module):

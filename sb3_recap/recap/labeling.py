@@ -11,10 +11,72 @@ from __future__ import annotations
 import numpy as np
 
 from sb3_recap.common.policies import DISCARDED, NEGATIVE, POSITIVE
-from sb3_recap.common.utils import check_choice, check_fraction
+from sb3_recap.common.utils import check_choice, check_fraction, check_int, check_number
 
 LABELING_MODES = ("trajectory", "failure_point")
 SUCCESS_LABELS = ("advantage", "all_positive")
+FAILURE_MARGINS = ("hard", "soft")
+HUMAN_LABELS = ("advantage", "positive")
+# RECAP's labeling_kwargs, each key with its default
+LABELING_SETTINGS = {
+    "min_advantage": None,
+    "advantage_n_steps": 3,
+    "failure_cost": "auto",
+    "success_labels": "advantage",
+    "failure_point_smoothing": None,
+    "failure_margin": "hard",
+    "margin_steps": 5,
+    "margin_decay": 0.5,
+    "demonstration_labels": "advantage",
+    "correction_labels": "positive",
+}
+
+
+def check_labeling_settings(settings: dict) -> dict:
+    """
+    RECAP's ``labeling_kwargs`` (all of :data:`LABELING_SETTINGS`), checked, as the model keeps them.
+
+    - ``min_advantage``: a positive step's advantage must also exceed this (finite), so that the positive share is
+      at most ``positive_fraction``; None: the share alone decides (original RECAP).
+    - ``advantage_n_steps``: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None for
+      Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here episodes
+      are 20-100 steps, and a short N credits each action rather than its whole episode.
+    - ``failure_cost``: C_fail of RECAP's step-count reward, >= 0, or ``"auto"``: the time limit
+      (``max_episode_steps``). Returns are divided by the time limit and clipped at -1, so a cost below it lets a
+      failed step late in an episode look better than a success far away; at the limit every failed step is -1.
+    - ``success_labels``: with failure point detection, successful episodes keep their advantage labels
+      (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
+    - ``failure_point_smoothing``: moving-average window over the values before taking K (None: off).
+    - ``failure_margin``: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
+      ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
+    - ``margin_steps``: soft margin length before K.
+    - ``margin_decay``: soft margin decay per step, in (0, 1).
+    - ``demonstration_labels``: how demonstrations are labelled in the RECAP iterations after pre-training:
+      ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
+      ``"positive"`` always, like corrections.
+    - ``correction_labels``: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
+      ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
+    """
+    check_number("min_advantage", settings["min_advantage"], optional=True)
+    if settings["advantage_n_steps"] is not None:
+        check_int("advantage_n_steps", settings["advantage_n_steps"])
+    failure_cost = settings["failure_cost"]
+    if not (isinstance(failure_cost, str) and failure_cost == "auto"):
+        check_number("failure_cost (a number >= 0, or 'auto')", failure_cost, low=0)
+    check_choice("success_labels", settings["success_labels"], SUCCESS_LABELS)
+    if settings["failure_point_smoothing"] is not None:
+        check_int("failure_point_smoothing", settings["failure_point_smoothing"])
+    check_choice("failure_margin", settings["failure_margin"], FAILURE_MARGINS)
+    check_int("margin_steps", settings["margin_steps"], minimum=0)
+    check_fraction("margin_decay", settings["margin_decay"])
+    check_choice("demonstration_labels", settings["demonstration_labels"], HUMAN_LABELS)
+    check_choice("correction_labels", settings["correction_labels"], HUMAN_LABELS)
+    min_advantage = settings["min_advantage"]
+    return {
+        **settings,
+        "min_advantage": None if min_advantage is None else float(min_advantage),
+        "failure_cost": failure_cost if isinstance(failure_cost, str) else float(failure_cost),
+    }
 
 
 def step_count_rewards(length: int, success: bool, failure_cost: float) -> np.ndarray:

@@ -14,28 +14,16 @@ from sb3_recap.common import calibration
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
 from sb3_recap.common.episodic import EpisodicAlgorithm
 from sb3_recap.common.policies import FlowMatchingPolicy, GaussianActorPolicy, IndicatorConditionedPolicy
-from sb3_recap.common.utils import (
-    check_bool,
-    check_choice,
-    check_fraction,
-    check_guidance,
-    check_int,
-    check_net_arch,
-    check_number,
-)
+from sb3_recap.common.utils import check_choice, check_fraction, check_guidance, check_number
+from sb3_recap.recap import critics, metrics, requests
 from sb3_recap.recap import labeling as labeling_module
-from sb3_recap.recap import metrics, requests
-from sb3_recap.recap.critics import DEFAULT_CRITIC_NET_ARCH, ValueEnsemble
+from sb3_recap.recap.critics import ValueEnsemble
 
 SelfRECAP = TypeVar("SelfRECAP", bound="RECAP")
 
-THRESHOLD_CALIBRATIONS = ("request_rate", "false_negative_rate")
 # what makes the robot ask: the ensemble's disagreement (novelty), the value's failure probability (risk), either of
 # the two, or the value's own account of the robot's last steps (progress: it has stopped getting closer)
 REQUEST_SIGNALS = tuple(requests.SIGNALS)  # "novelty", "risk", "either", "progress"
-FAILURE_MARGINS = ("hard", "soft")
-VALUE_TRAINING_DATA = ("all", "success")
-HUMAN_LABELS = ("advantage", "positive")
 
 
 class RECAP(EpisodicAlgorithm):
@@ -93,107 +81,35 @@ class RECAP(EpisodicAlgorithm):
         is, over the model's life); 0: the demonstrations and pre-training alone (behaviour cloning); None: until the
         budget is spent.
     :param max_episode_steps: normaliser of returns; None takes the env's time limit.
-    :param critic_kwargs: the value ensemble (defaults: ``argument_groups``):
+    :param critic_kwargs: the value ensemble: ``critic_learning_rate``, ``critic_gradient_steps``, ``n_critics``,
+        ``n_bins``, ``critic_net_arch``, ``critic_bootstrap``, ``critic_prior_scale``, ``value_training_data``
+        (:func:`~sb3_recap.recap.critics.check_critic_settings` says what each does; defaults: ``argument_groups``).
+    :param labeling_kwargs: how the value's advantages become labels: ``min_advantage``, ``advantage_n_steps``,
+        ``failure_cost``, ``success_labels``, ``failure_point_smoothing``, ``failure_margin``, ``margin_steps``,
+        ``margin_decay``, ``demonstration_labels``, ``correction_labels``
+        (:func:`~sb3_recap.recap.labeling.check_labeling_settings`).
+    :param request_kwargs: when the robot asks, with ``intervention="requests"`` or ``dry_run_requests``:
+        ``request_on``, ``dry_run_requests``, ``threshold``, ``risk_threshold``, ``progress_window``,
+        ``progress_threshold``, ``threshold_calibration``, ``target_request_rate``, ``target_false_negative_rate``,
+        ``failure_horizon`` (:func:`~sb3_recap.recap.requests.check_request_settings`).
+    :param fit_kwargs: the policy fit: :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`'s keys
+        (``policy_gradient_steps``, ``final_policy_epochs``, ``policy_reset``, ``relabel_steps``, ``policy_ema_decay``;
+        ``policy_reset`` refits on all labelled steps, the demonstrations included, and the value ensemble is fitted
+        on every episode whatever ``relabel_steps`` is), and:
 
-        - ``critic_learning_rate``: value-ensemble learning rate.
-        - ``critic_gradient_steps``: value-ensemble minibatch steps per iteration.
-        - ``n_critics``: ensemble size M.
-        - ``n_bins``: value bins on [-1, 0].
-        - ``critic_net_arch``: hidden layers of each critic.
-        - ``critic_bootstrap``: each critic weighs each episode by its own fixed Poisson(1) draw (bootstrapped DQN), so
-          that the members' disagreement, the novelty, comes from the data as well as from their initialisations.
-        - ``critic_prior_scale``: beta >= 0 of randomized prior functions (Osband et al. 2018): each critic's logits add
-          beta times those of its own fixed random network; 0: none (the collection's scores then stay in numpy).
-        - ``value_training_data``: fit the value ensemble on ``"all"`` episodes or on ``"success"``-ful ones only.
-    :param labeling_kwargs: how the value's advantages become labels (defaults: ``argument_groups``):
-
-        - ``min_advantage``: a positive step's advantage must also exceed this (finite), so that the positive share is
-          at most ``positive_fraction``; None: the share alone decides (original RECAP).
-        - ``advantage_n_steps``: N for n-step advantages ``sum_{t..t+N-1} r / T_max + V(s_{t+N}) - V(s_t)``, or None for
-          Monte Carlo advantages ``G_t - V(s_t)``. pi*0.6 uses N = 50 on episodes of thousands of steps; here episodes
-          are 20-100 steps, and a short N credits each action rather than its whole episode.
-        - ``failure_cost``: C_fail of RECAP's step-count reward, >= 0, or ``"auto"``: the time limit
-          (``max_episode_steps``). Returns are divided by the time limit and clipped at -1, so a cost below it lets a
-          failed step late in an episode look better than a success far away; at the limit every failed step is -1.
-        - ``success_labels``: with failure point detection, successful episodes keep their advantage labels
-          (``"advantage"``) or are all positive (``"all_positive"``, the method's pipeline box).
-        - ``failure_point_smoothing``: moving-average window over the values before taking K (None: off).
-        - ``failure_margin``: ``"hard"`` cut at K, or ``"soft"``: negatives weighted by how fast the value fell, and
-          ``margin_steps`` steps before K rejoin as negatives with weight ``margin_decay ** (K - t)``.
-        - ``margin_steps``: soft margin length before K.
-        - ``margin_decay``: soft margin decay per step, in (0, 1).
-        - ``demonstration_labels``: how demonstrations are labelled in the RECAP iterations after pre-training:
-          ``"advantage"`` like the robot's own steps (an imperfect demonstrator's better actions become positive), or
-          ``"positive"`` always, like corrections.
-        - ``correction_labels``: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
-          ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
-    :param request_kwargs: when the robot asks, with ``intervention="requests"`` or ``dry_run_requests`` (defaults:
-        ``argument_groups``):
-
-        - ``request_on``: with ``intervention="requests"``, the signal that makes the robot ask: ``"novelty"``, the
-          value ensemble's disagreement ``u(s) = Var_i V_i(s)``; ``"risk"``, the value's own failure probability (the
-          members' mean probability of the lowest bin, where every failed step's target lies); or ``"either"``
-          (ThriftyDAgger), each signal with its own theta, each calibrated to half the target request rate; or
-          ``"progress"``, the steps the value says the robot has lost over its last ``progress_window`` steps: the
-          predicted steps-to-success should fall by one a step, and the robot asks when it fell short of that by more
-          than ``progress_threshold`` steps (minus the sum of the advantages of its last actions, in steps). A stall or
-          a drift shows there before the distance tells a watching human.
-        - ``dry_run_requests``: with ``intervention="passive"``: compute the signals of ``request_on``, calibrate their
-          thetas and note where the robot would have asked (``InterventionWrapper.note_request``,
-          ``info["dry_run_request"]``), as ``"requests"`` would, but never ask: the watching human acts as without it,
-          so the episodes are the passive run's own and the request timing is measured on them, not changed by the
-          requests themselves (``HumanEffortCallback.dry_run_timing``). A measurement mode: the human still watches
-          every step.
-        - ``threshold``: ``"auto"`` (recalibrated every iteration) or a fixed theta of the novelty: the robot asks where
-          ``u(s)`` exceeds it.
-        - ``risk_threshold``: the same for the risk: ``"auto"`` or a fixed failure probability in [0, 1].
-        - ``progress_window``: ``request_on="progress"``: robot-controlled steps the progress is measured over; the
-          count restarts with each episode, after each human hand-back and after each refit of the value.
-        - ``progress_threshold``: ``request_on="progress"``: ``"auto"`` (recalibrated every iteration to ask on
-          ``target_request_rate`` of the robot's steps, as the other signals are; ``threshold_calibration`` must then be
-          ``"request_rate"``) or a fixed number of steps lost over the window, > 0.
-        - ``threshold_calibration``: ``"request_rate"``: theta is the quantile of u over the last iteration's
-          robot-controlled states that makes ``target_request_rate`` of them ask (ThriftyDAgger's rule);
-          ``"false_negative_rate"``: the largest theta under which at most ``target_false_negative_rate`` of the states
-          that failed within ``failure_horizon`` steps would not have asked, on the last iteration's episodes before the
-          critics are refitted on them (held out).
-        - ``target_request_rate``: share of robot-controlled steps that should ask for help, in (0, 1).
-        - ``target_false_negative_rate``: allowed share of missed soon-failing states, in (0, 1).
-        - ``failure_horizon``: k of "fails within k steps" (calibration and the uncertainty AUROC).
-    :param fit_kwargs: the policy fit (defaults: ``argument_groups``):
-
-        - ``policy_gradient_steps``: policy minibatch steps per iteration (when ``policy_epochs`` is None).
-        - ``final_policy_epochs``: ``policy_epochs`` of the last iteration's fit in ``learn``, the policy ``learn``
-          returns; None: the same as every iteration.
-        - ``policy_reset``: fit each iteration's policy from freshly initialised weights (and optimizer) on all its
-          labelled steps (the demonstrations included) instead of continuing the last iteration's fit; the pre-trained
-          policy collects the first iteration only.
-        - ``relabel_steps``: most stored steps labelled (and fitted on by the policy) per iteration, so an iteration
-          costs the same however large the buffer grows: above it, the newest iteration's episodes and a uniform random
-          sample of the older ones, whole episodes, up to this many steps. The value ensemble is always fitted on every
-          episode. None relabels every stored step every iteration.
-        - ``policy_ema_decay``: decay of the moving average of the policy's weights over each fit, which becomes the
-          fitted policy (0: the last iterate; see :class:`~sb3_recap.common.episodic.EpisodicAlgorithm`).
         - ``indicator_dropout``: probability of training a step unconditionally, in [0, 1).
         - ``human_weight``: policy-loss weight of the human's steps (demonstrations and corrections) relative to the
           robot's own (1: the same).
-    :param acting_kwargs: how the actor acts, deployed and while collecting (defaults: ``argument_groups``):
+    :param acting_kwargs: how the actor acts: the base's action chunks (``action_chunk``, whose label and advantage
+        apply to the whole chunk, ``chunk_execution``, ``temporal_ensemble_decay``), and:
 
         - ``guidance``: classifier-free guidance weight beta >= 1 of ``predict``, the deployed policy (1: plain
           conditioning).
-        - ``collection_guidance``: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance`` (what
-          a model saved before this argument existed loads with).
+        - ``collection_guidance``: beta >= 1 the robot acts with while collecting in ``learn``; None: ``guidance``
+          (what a model saved before this argument existed loads with).
         - ``collection_noise_scale``: the actor's sampling noise while collecting in ``learn``, times this (a
-          temperature, >= 0: 1 samples as fitted, 0 collects with the deployed, deterministic actor). A policy fitted on
-          a noisy human keeps its noise, and its own attempts fail more often than it does once deployed.
-        - ``action_chunk``: H, the future actions the actor predicts per observation (pi0-style action chunks). Each
-          stored step's chunk is its action and the H - 1 executed after it in its episode (padded, and not learned,
-          past the end or a pause); the step's label and advantage apply to the chunk.
-        - ``chunk_execution``: ``"open_loop"``: a chunk's H actions are executed before the actor is asked again;
-          ``"temporal_ensemble"``: the actor is asked every step and the action executed is the weighted mean of the
-          plans for that step (ACT's temporal ensembling). A new episode or a human takeover starts a new plan.
-          ``predict`` carries the plans in SB3's ``state`` (pass it back, as for recurrent policies).
-        - ``temporal_ensemble_decay``: m of ACT's weights ``exp(-m i)``, i = 0 the oldest plan; >= 0.
+          temperature, >= 0: 1 samples as fitted, 0 collects with the deployed, deterministic actor). A policy
+          fitted on a noisy human keeps its noise, and its own attempts fail more often than it does once deployed.
     :param intervention_kwargs: keyword arguments of the ``InterventionWrapper`` RECAP puts around an env it makes.
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: tensorboard log folder.
@@ -222,40 +138,9 @@ class RECAP(EpisodicAlgorithm):
     }
 
     argument_groups: ClassVar[dict[str, dict[str, Any]]] = {
-        "critic_kwargs": {
-            "critic_learning_rate": 3e-4,
-            "critic_gradient_steps": 300,
-            "n_critics": 5,
-            "n_bins": 201,
-            "critic_net_arch": None,
-            "critic_bootstrap": False,
-            "critic_prior_scale": 0.0,
-            "value_training_data": "all",
-        },
-        "labeling_kwargs": {
-            "min_advantage": None,
-            "advantage_n_steps": 3,
-            "failure_cost": "auto",
-            "success_labels": "advantage",
-            "failure_point_smoothing": None,
-            "failure_margin": "hard",
-            "margin_steps": 5,
-            "margin_decay": 0.5,
-            "demonstration_labels": "advantage",
-            "correction_labels": "positive",
-        },
-        "request_kwargs": {
-            "request_on": "novelty",
-            "dry_run_requests": False,
-            "threshold": "auto",
-            "risk_threshold": "auto",
-            "progress_window": 8,
-            "progress_threshold": "auto",
-            "threshold_calibration": "request_rate",
-            "target_request_rate": 0.02,
-            "target_false_negative_rate": 0.2,
-            "failure_horizon": 10,
-        },
+        "critic_kwargs": critics.CRITIC_SETTINGS,
+        "labeling_kwargs": labeling_module.LABELING_SETTINGS,
+        "request_kwargs": requests.REQUEST_SETTINGS,
         "fit_kwargs": {
             **EpisodicAlgorithm.argument_groups["fit_kwargs"],
             "final_policy_epochs": 80.0,
@@ -304,93 +189,39 @@ class RECAP(EpisodicAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        critic = self._argument_group("critic_kwargs", critic_kwargs)
-        critic_learning_rate, critic_gradient_steps = critic["critic_learning_rate"], critic["critic_gradient_steps"]
-        n_critics, n_bins, critic_net_arch = critic["n_critics"], critic["n_bins"], critic["critic_net_arch"]
-        critic_bootstrap, critic_prior_scale = critic["critic_bootstrap"], critic["critic_prior_scale"]
-        value_training_data = critic["value_training_data"]
-        labels = self._argument_group("labeling_kwargs", labeling_kwargs)
-        min_advantage, advantage_n_steps = labels["min_advantage"], labels["advantage_n_steps"]
-        failure_cost = labels["failure_cost"]
-        success_labels, failure_point_smoothing = labels["success_labels"], labels["failure_point_smoothing"]
-        failure_margin, margin_steps, margin_decay = labels["failure_margin"], labels["margin_steps"], labels["margin_decay"]
-        demonstration_labels, correction_labels = labels["demonstration_labels"], labels["correction_labels"]
-        asking = self._argument_group("request_kwargs", request_kwargs)
-        request_on, dry_run_requests = asking["request_on"], asking["dry_run_requests"]
-        threshold, risk_threshold = asking["threshold"], asking["risk_threshold"]
-        progress_window, progress_threshold = asking["progress_window"], asking["progress_threshold"]
-        threshold_calibration, target_request_rate = asking["threshold_calibration"], asking["target_request_rate"]
-        target_false_negative_rate, failure_horizon = asking["target_false_negative_rate"], asking["failure_horizon"]
+        critic = critics.check_critic_settings(self._argument_group("critic_kwargs", critic_kwargs))
+        labels = labeling_module.check_labeling_settings(self._argument_group("labeling_kwargs", labeling_kwargs))
+        asking = requests.check_request_settings(self._argument_group("request_kwargs", request_kwargs))
         fit = self._argument_group("fit_kwargs", fit_kwargs)
-        indicator_dropout, human_weight = fit["indicator_dropout"], fit["human_weight"]
         acting = self._argument_group("acting_kwargs", acting_kwargs)
-        guidance, collection_guidance = acting["guidance"], acting["collection_guidance"]
-        collection_noise_scale = acting["collection_noise_scale"]
-        check_int("critic_gradient_steps", critic_gradient_steps, minimum=0)
-        check_int("n_critics", n_critics)
-        check_int("n_bins", n_bins, minimum=2)
-        check_net_arch("critic_net_arch", critic_net_arch)
-        check_number("critic_learning_rate", critic_learning_rate, low=0, low_open=True)
-        check_bool("critic_bootstrap", critic_bootstrap)
-        check_number("critic_prior_scale", critic_prior_scale, low=0)
         check_fraction("positive_fraction", positive_fraction)
-        check_number("min_advantage", min_advantage, optional=True)
-        if advantage_n_steps is not None:
-            check_int("advantage_n_steps", advantage_n_steps)
-        if not (isinstance(failure_cost, str) and failure_cost == "auto"):
-            check_number("failure_cost (a number >= 0, or 'auto')", failure_cost, low=0)
         check_choice("labeling", labeling, labeling_module.LABELING_MODES)
-        check_choice("success_labels", success_labels, labeling_module.SUCCESS_LABELS)
-        check_choice("failure_margin", failure_margin, FAILURE_MARGINS)
-        check_choice("value_training_data", value_training_data, VALUE_TRAINING_DATA)
-        if failure_point_smoothing is not None:
-            check_int("failure_point_smoothing", failure_point_smoothing)
-        check_int("margin_steps", margin_steps, minimum=0)
-        check_fraction("margin_decay", margin_decay)
         if intervention == "requests" and expert is None:
             raise ValueError("intervention='requests' needs an expert to answer the requests")
-        if threshold != "auto":
-            check_number("threshold (or 'auto')", threshold, low=0)
-        check_choice("request_on", request_on, tuple(requests.SIGNALS))
-        check_bool("dry_run_requests", dry_run_requests)
-        asks_on_disagreement = request_on in ("novelty", "either") and (intervention == "requests" or bool(dry_run_requests))
-        if asks_on_disagreement and n_critics < 2:
+        request_on, dry_run = asking["request_on"], asking["dry_run_requests"]
+        if request_on in ("novelty", "either") and (intervention == "requests" or dry_run) and critic["n_critics"] < 2:
             raise ValueError(
                 f"request_on={request_on!r} asks when the value ensemble's members disagree, which needs n_critics >= 2, "
-                f"got n_critics={n_critics}; use more members, or request_on='risk' or 'progress'"
+                f"got n_critics={critic['n_critics']}; use more members, or request_on='risk' or 'progress'"
             )
-        if dry_run_requests and (intervention != "passive" or expert is None):
+        if dry_run and (intervention != "passive" or expert is None):
             raise ValueError(
                 "dry_run_requests=True needs intervention='passive' and an expert (a watching human to time the requests "
                 f"against), got intervention={intervention!r} and expert={expert!r}"
             )
-        if risk_threshold != "auto":
-            check_number("risk_threshold (or 'auto')", risk_threshold, low=0, high=1)
-        check_int("progress_window", progress_window)
-        if progress_threshold != "auto":
-            check_number("progress_threshold (steps, or 'auto')", progress_threshold, low=0, low_open=True)
-        if request_on == "progress" and progress_threshold == "auto" and threshold_calibration != "request_rate":
-            raise ValueError(
-                "progress_threshold='auto' is calibrated by request rate only: use threshold_calibration='request_rate' "
-                f"or a fixed progress_threshold (got threshold_calibration={threshold_calibration!r})"
-            )
-        check_choice("threshold_calibration", threshold_calibration, THRESHOLD_CALIBRATIONS)
-        check_fraction("target_request_rate", target_request_rate)
-        check_fraction("target_false_negative_rate", target_false_negative_rate)
-        check_int("failure_horizon", failure_horizon)
-        check_choice("demonstration_labels", demonstration_labels, HUMAN_LABELS)
-        check_choice("correction_labels", correction_labels, HUMAN_LABELS)
-        check_number("human_weight", human_weight, low=0, low_open=True)
-        check_fraction("indicator_dropout", indicator_dropout, low_open=False)
-        check_guidance(guidance)
-        if collection_guidance is not None:
-            check_guidance(collection_guidance, "collection_guidance")
-        check_number("collection_noise_scale", collection_noise_scale, low=0)
+        check_number("human_weight", fit["human_weight"], low=0, low_open=True)
+        check_fraction("indicator_dropout", fit["indicator_dropout"], low_open=False)
+        check_guidance(acting["guidance"])
+        if acting["collection_guidance"] is not None:
+            check_guidance(acting["collection_guidance"], "collection_guidance")
+        check_number("collection_noise_scale", acting["collection_noise_scale"], low=0)
         # set before the base class builds anything: its policy is made with guidance
-        self.indicator_dropout = indicator_dropout
-        self.guidance = float(guidance)
+        self.indicator_dropout = fit["indicator_dropout"]
+        self.human_weight = float(fit["human_weight"])
+        self.guidance = float(acting["guidance"])
+        collection_guidance = acting["collection_guidance"]
         self.collection_guidance = None if collection_guidance is None else float(collection_guidance)
-        self.collection_noise_scale = float(collection_noise_scale)
+        self.collection_noise_scale = float(acting["collection_noise_scale"])
         super().__init__(
             policy,
             env,
@@ -417,43 +248,22 @@ class RECAP(EpisodicAlgorithm):
             fit_kwargs=fit,
             acting_kwargs=acting,
         )
-        self.critic_learning_rate = critic_learning_rate
-        self.critic_gradient_steps = critic_gradient_steps
-        self.n_critics = n_critics
-        self.n_bins = n_bins
-        self.critic_net_arch = list(DEFAULT_CRITIC_NET_ARCH if critic_net_arch is None else critic_net_arch)
-        self.critic_bootstrap = bool(critic_bootstrap)
-        self.critic_prior_scale = float(critic_prior_scale)
+        for settings in (critic, labels, asking):  # each key is the attribute of its name, as a zip holds it
+            for key, value in settings.items():
+                setattr(self, key, value)
         self.positive_fraction = positive_fraction
-        self.min_advantage = None if min_advantage is None else float(min_advantage)
-        self.advantage_n_steps = advantage_n_steps
-        self.failure_cost = failure_cost if isinstance(failure_cost, str) else float(failure_cost)
         self.labeling = labeling
-        self.success_labels = success_labels
-        self.failure_point_smoothing = failure_point_smoothing
-        self.failure_margin = failure_margin
-        self.margin_steps = margin_steps
-        self.margin_decay = margin_decay
-        self.value_training_data = value_training_data
-        self.request_on = request_on
-        self.dry_run_requests = bool(dry_run_requests)
-        self.threshold = threshold
-        self.risk_threshold = risk_threshold
-        self.progress_window = progress_window
-        self.progress_threshold = progress_threshold
         # the predicted steps-to-success of each env's last progress_window + 1 robot steps (NaN: none yet)
         self._progress_history: np.ndarray | None = None
-        self.threshold_calibration = threshold_calibration
-        self.target_request_rate = target_request_rate
-        self.target_false_negative_rate = target_false_negative_rate
-        self.failure_horizon = failure_horizon
         # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
+        threshold, risk_threshold, progress_threshold = (
+            asking["threshold"],
+            asking["risk_threshold"],
+            asking["progress_threshold"],
+        )
         self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
         self.failure_risk_threshold = float("inf") if risk_threshold == "auto" else float(risk_threshold)
         self.steps_lost_threshold = float("inf") if progress_threshold == "auto" else float(progress_threshold)
-        self.demonstration_labels = demonstration_labels
-        self.correction_labels = correction_labels
-        self.human_weight = float(human_weight)
         self.critics: ValueEnsemble | None = None
         if _init_setup_model:
             self._setup_model()
@@ -494,57 +304,11 @@ class RECAP(EpisodicAlgorithm):
     def _before_env_step(self, env: VecEnv, observations: np.ndarray) -> None:
         """With requests (or their dry run): the signals of the same observations, all members in one batched forward."""
         if self._scores_requests() and self.corrections_enabled:
-            self._request_help(env, *self.critics.request_scores_numpy(observations))
+            requests.ask_for_help(self, env, *self.critics.request_scores_numpy(observations))
 
     def _scores_requests(self) -> bool:
         """Whether the request signals are computed and their thetas calibrated: requests, or their dry run."""
         return self.intervention == "requests" or self.dry_run_requests
-
-    def _request_help(self, env: VecEnv, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> None:
-        """
-        Ask for the human on every robot-controlled env where a signal of ``request_on`` exceeds its theta. The reason
-        names the signal (the one furthest above its theta when both fire); the priority is that ratio to theta, so a
-        fleet serves the robot most beyond its threshold first. A robot waiting in a fleet's queue sends its ratio
-        every step, and whether a signal is still above its theta (``update_request``): the :class:`Fleet` may re-rank
-        or withdraw its request. In a dry run the request is only noted and the robot goes on acting, so it may be
-        noted again on later steps.
-        """
-        fired = [
-            (signal.reason(self), signal.online_scores(self, novelty, risk, value), signal.theta(self))
-            for signal in self.request_signals
-        ]
-        # Python lists and floats, not numpy: on a cold cache each numpy comparison or reduction costs microseconds,
-        # and most steps ask nobody. A calibrated theta is one of the float32 scores (or the float32 just below one),
-        # so comparing in float64 decides as numpy's float32 comparison did (a theta set by hand may decide otherwise
-        # only for a score equal to its float32 rounding).
-        above_any = [score > fired[0][2] for score in fired[0][1].tolist()]
-        for _, scores, theta in fired[1:]:
-            above_any = [above or score > theta for above, score in zip(above_any, scores.tolist(), strict=True)]
-
-        def ratios(index: int) -> list[tuple[float, str, float, float]]:
-            """Each signal's (ratio to its theta, name, score, theta) at env ``index``."""
-            return [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
-
-        waiting = self._waiting_for_human.tolist()
-        if not self.dry_run_requests and True in waiting:
-            # a fleet's waiting robots tell it how they stand now; the Fleet decides whether to re-rank or withdraw
-            for index in (index for index, robot_waits in enumerate(waiting) if robot_waits):
-                ratio = max(ratios(index))[0]
-                if np.isfinite(ratio):  # progress has no window while the robot waits: it keeps its request as it is
-                    env.env_method("update_request", float(ratio), still_needed=above_any[index], indices=[index])
-        if True not in above_any:
-            return
-        for index in (index for index, robot_asks in enumerate(above_any) if robot_asks):
-            if self._human_busy[index]:
-                continue
-            above = [entry for entry in ratios(index) if entry[2] > entry[3]]
-            ratio, name, score, theta = max(above)
-            reason = f"{name}={score:.4f} > θ={theta:.4f}"
-            if self.dry_run_requests:
-                env.env_method("note_request", reason, indices=[index])
-                continue
-            env.env_method("request_help", reason, priority=float(ratio), indices=[index])
-            self._human_busy[index] = True
 
     def steps_lost(self, value: np.ndarray) -> np.ndarray:
         """
