@@ -26,7 +26,7 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.buffers import EpisodeBuffer
-from sb3_recap.common.episodic import _dead_worker_error
+from sb3_recap.common.collection import dead_worker_error
 from sb3_recap.common.utils import sigterm_as_keyboard_interrupt
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
@@ -231,7 +231,7 @@ def test_a_pipe_error_with_every_worker_alive_says_which_envs_it_could_be():
     for worker in workers:
         worker.start()
     try:
-        error = _dead_worker_error(SimpleNamespace(unwrapped=SimpleNamespace(processes=workers)), EOFError(), None)
+        error = dead_worker_error(SimpleNamespace(unwrapped=SimpleNamespace(processes=workers)), EOFError(), None)
     finally:
         for worker in workers:
             worker.terminate()

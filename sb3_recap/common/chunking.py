@@ -1,11 +1,13 @@
 """
 Action chunks: the training targets of a chunked actor, and executing its chunks open-loop or with temporal
 ensembling. Pure functions; the execution state is a pair of arrays that travels in SB3's ``predict`` ``state``.
+:class:`ChunkedActing` is the algorithms' ``predict`` on them.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import torch as th
 
 from sb3_recap.common.utils import check_choice
 
@@ -90,3 +92,54 @@ def pop_actions(state: ChunkState) -> tuple[np.ndarray, ChunkState]:
     shifted_sums, shifted_weights = np.zeros_like(sums), np.zeros_like(weights)
     shifted_sums[:, :-1], shifted_weights[:, :-1] = sums[:, 1:], weights[:, 1:]
     return actions, (shifted_sums, shifted_weights)
+
+
+class ChunkedActing:
+    """
+    ``predict`` of :class:`~sb3_recap.common.episodic.EpisodicAlgorithm` with action chunks (a mixin): whole chunks
+    executed, or their temporal ensemble, the plans carried in SB3's ``state``.
+    """
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        The policy's action conditioned on "positive" (with ``guidance``), as SB3's ``predict``. With
+        ``action_chunk`` > 1 the returned ``state`` holds the envs' queued plans: pass it back with ``episode_start``
+        (as ``evaluate_policy`` does) to execute whole chunks; without it every call plans afresh.
+        """
+        if self.action_chunk == 1:
+            return self.policy.predict(observation, state, episode_start, deterministic)
+        self.policy.set_training_mode(False)
+        observation_tensor, vectorized = self.policy.obs_to_tensor(observation)
+        n_envs = len(observation_tensor)
+        fresh = empty_chunk_state(n_envs, self.action_chunk, self.policy.action_dim)
+        if state is None:
+            chunk_state = fresh
+        else:
+            chunk_state = (np.asarray(state[0]), np.asarray(state[1]))
+            if len(state) != 2 or chunk_state[0].shape != fresh[0].shape or chunk_state[1].shape != fresh[1].shape:
+                raise ValueError(
+                    f"state must be the (plans, weights) pair an earlier predict returned for {n_envs} observation(s), "
+                    f"shapes {fresh[0].shape} and {fresh[1].shape}"
+                )
+        if episode_start is not None:
+            chunk_state = reset_chunk_state(chunk_state, np.asarray(episode_start, dtype=bool).reshape(n_envs))
+        actions, chunk_state = self._chunked_actions(observation_tensor, chunk_state, deterministic)
+        actions = np.clip(actions, self.action_space.low, self.action_space.high).astype(self.action_space.dtype)
+        return (actions if vectorized else actions[0]), chunk_state
+
+    def _chunked_actions(
+        self, observations: th.Tensor, state: ChunkState, deterministic: bool
+    ) -> tuple[np.ndarray, ChunkState]:
+        """Ask the actor for new chunks where the plans need one, then take this step's actions from the plans."""
+        needed = needs_new_chunk(state, self.chunk_execution)
+        if needed.any():
+            with th.no_grad():
+                chunks = self.policy.predict_chunk(observations[th.as_tensor(needed)], deterministic).cpu().numpy()
+            state = add_chunks(state, chunks, needed, self.chunk_execution, self.temporal_ensemble_decay)
+        return pop_actions(state)

@@ -1,6 +1,7 @@
 """
-What a saved model's zip must hold before SB3 unpickles it, read from its JSON part alone, and the episode file's
-name beside it: pure functions of the files, used by :meth:`EpisodicAlgorithm.load` and its replay-buffer names.
+Saving and loading: what a saved model's zip must hold before SB3 unpickles it, read from its JSON part alone, and
+the episode file's name beside it (pure functions of the files), and :class:`EpisodeFiles`, the save and load of
+:class:`~sb3_recap.common.episodic.EpisodicAlgorithm` built on them.
 """
 
 from __future__ import annotations
@@ -11,7 +12,17 @@ import pathlib
 import warnings
 import zipfile
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, EpisodeBuffer
+from sb3_recap.common.files import save_atomically
+
+SelfEpisodeFiles = TypeVar("SelfEpisodeFiles", bound="EpisodeFiles")
 
 # constructor arguments a zip does not hold under their own name: objects passed again at load, and SB3's renamed one
 UNSAVED_ARGUMENTS = ("self", "policy", "env", "expert", "demonstrations", "device", "_init_setup_model", "stats_window_size")
@@ -71,3 +82,118 @@ def npz_path(path: str | pathlib.Path) -> pathlib.Path:
     """SB3's replay-buffer name for the episode file: a ``.pkl`` path is written and read as ``.npz`` (no pickle)."""
     path = pathlib.Path(path)
     return path.with_suffix(".npz") if path.suffix == ".pkl" else path
+
+
+class EpisodeFiles:
+    """
+    Saving and loading of :class:`~sb3_recap.common.episodic.EpisodicAlgorithm` (a mixin, before SB3's
+    ``BaseAlgorithm``): SB3's save, written atomically, and its load after the checks above; the episodes in their own
+    ``.npz`` file beside the zip, under SB3's replay-buffer names too.
+    """
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "episode_buffer",
+            "expert",
+            "demonstrations",  # a dataset object need not pickle; once imported its episodes are in the episode file
+            "_in_progress",
+            "_rng",
+            "last_labels",
+            "last_values",
+            "last_relabelled",
+            "_human_busy",
+            "_waiting_for_human",
+            "_chunk_state",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], []
+
+    def save_episode_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
+        """Save every collected episode as ``.npz`` (no pickle, atomic write)."""
+        assert self.episode_buffer is not None
+        return self.episode_buffer.save(path)
+
+    def load_episode_buffer(self, path: str | pathlib.Path) -> None:
+        """Replace the episode buffer with one saved by :meth:`save_episode_buffer`."""
+        buffer = EpisodeBuffer.load(path)
+        expected = (int(np.prod(self.observation_space.shape)), int(np.prod(self.action_space.shape)))
+        if (buffer.observation_dim, buffer.action_dim) != expected:
+            raise ValueError(
+                f"{path} holds episodes with observation/action sizes {(buffer.observation_dim, buffer.action_dim)}, "
+                f"this model uses {expected}"
+            )
+        self.episode_buffer = buffer
+        self.demonstrations_collected = self.demonstrations_collected or bool(np.any(buffer.sources == SOURCE_DEMONSTRATION))
+        self.demonstrations_imported = True  # the file holds every episode the run had, imported ones included
+
+    # SB3's replay-buffer names, so that CheckpointCallback(save_replay_buffer=True) and the zoo's --save-replay-buffer
+    # keep the episodes too. Nothing is pickled: a ".pkl" path is written as ".npz".
+    @property
+    def replay_buffer(self) -> EpisodeBuffer | None:
+        """The episode buffer, under SB3's name."""
+        return self.episode_buffer
+
+    def save_replay_buffer(self, path: str | pathlib.Path) -> pathlib.Path:
+        """The episode buffer as ``.npz`` (SB3's name; a ``.pkl`` suffix becomes ``.npz``)."""
+        return self.save_episode_buffer(npz_path(path))
+
+    def load_replay_buffer(self, path: str | pathlib.Path, truncate_last_traj: bool = True) -> None:
+        """Load an episode buffer saved by :meth:`save_replay_buffer` (a ``.pkl`` name is read as ``.npz``)."""
+        self.load_episode_buffer(npz_path(path))
+
+    def save(
+        self,
+        path: str | pathlib.Path | Any,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        SB3's save, written atomically: to a temporary file in the same folder, flushed to disk, then renamed, so a
+        crash while saving never leaves a truncated zip in place of a good one. File objects are written directly.
+        """
+        if not isinstance(path, (str, pathlib.Path)):
+            super().save(path, exclude, include)
+            return
+        save_atomically(lambda temporary: super(EpisodeFiles, self).save(temporary, exclude, include), path)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfEpisodeFiles],
+        path: str | pathlib.Path | Any,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfEpisodeFiles:
+        """
+        SB3's load, after checking that the file is there, is a whole zip and holds a model of this algorithm (a clear error
+        naming the file otherwise). As with SB3, the zip's data is unpickled: load only files from a trusted source.
+        """
+        if isinstance(path, (str, pathlib.Path)):
+            candidates = [pathlib.Path(path), pathlib.Path(f"{path}.zip")]
+            found = next((candidate for candidate in candidates if candidate.is_file()), None)
+            if found is None:
+                raise FileNotFoundError(f"no saved {cls.__name__} model at {path} (nor {path}.zip)")
+            saved = check_saved_model(found, cls, kwargs)
+            path = found
+        else:
+            saved = None
+        # The env is set after the model is whole, as set_env does it, so that it gets the human around it as it would
+        # from the constructor: SB3's load would only wrap it in a DummyVecEnv.
+        model = super().load(path, None, device, custom_objects, print_system_info, force_reset, **kwargs)
+        for name, value in cls.added_since_first_save.items():
+            if saved is not None and name not in saved and name not in kwargs:
+                setattr(model, name, value)  # saved before the argument existed: not the new default
+        if env is not None:
+            env = model._wrap_env(model._prepare_env(maybe_make_env(env, model.verbose)), model.verbose)
+            model.n_envs = env.num_envs  # as SB3's load: a saved model may go on with another number of envs
+            model.set_env(env, force_reset=force_reset)
+            if model.seed is not None:
+                # SB3 would seed the env (and the random streams) with the run's own seed again, so that a continued
+                # run replays the layouts it started with; seed + steps so far continues it on fresh ones, still seeded
+                model.set_random_seed((model.seed + model.num_timesteps) % 2**32)  # numpy seeds stay below 2**32
+        return model
