@@ -54,7 +54,7 @@ format: install
 	$(BIN)/ruff format .
 
 bench: install
-	$(BIN)/python benchmarks/bench_env.py
+	$(BIN)/python -m benchmarks.bench_env
 
 # The study (docs/results.md and its plots): about an hour on 2 cores; resumable, finished runs are kept in logs/study.
 study: install

@@ -4,10 +4,10 @@ For each seed and each ``--interventions`` mode, RECAP trains on RecapReach-v0 (
 policy is evaluated (100 seeded episodes, deterministic, no human). Human effort counts the robot's episodes
 (demonstrations excluded). ``--fleet ROBOTS HUMANS`` runs the requests mode on ROBOTS envs that share HUMANS.
 
-    python benchmarks/active_requests.py --seeds 0 1 2 --timesteps 20000 --interventions passive requests
-    python benchmarks/active_requests.py --seeds 0 --timesteps 20000 --interventions requests --fleet 10 1
-    python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -w act_while_waiting=true
-    python benchmarks/active_requests.py --seeds 0 --interventions requests --fleet 10 1 -f allow_withdrawal=true
+    python -m benchmarks.active_requests --seeds 0 1 2 --timesteps 20000 --interventions passive requests
+    python -m benchmarks.active_requests --seeds 0 --timesteps 20000 --interventions requests --fleet 10 1
+    python -m benchmarks.active_requests --seeds 0 --interventions requests --fleet 10 1 -w act_while_waiting=true
+    python -m benchmarks.active_requests --seeds 0 --interventions requests --fleet 10 1 -f allow_withdrawal=true
 
 ``--save DIR`` keeps each run's model and episodes as ``DIR/seed_<seed>_<intervention>/{model.zip,episodes.npz}``,
 the layout ``offline_refit.py`` reads: e.g. whether one human's fleet is short of data or of labels.
@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 import torch as th
-from reporting import key_values, report  # benchmarks/reporting.py, next to this script
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
+from benchmarks.reporting import key_values, report
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_success_rate

@@ -4,17 +4,17 @@ the attended steps, and the paired difference from the passive twin (same seeds,
 95% bootstrap interval, how many times less attention the requests took, and how early they came (per seed: the
 share of episodes where the request came before the watching human, and the median lead; then the mean over seeds).
 
-    python benchmarks/tuning_runs.py --name RECAP+both --key target_request_rate \
+    python -m benchmarks.tuning_runs --name RECAP+both --key target_request_rate \
         --values 0.005 0.01 0.02 0.04 0.08 --seeds 0 1 2 3 4 -f logs/attention_curve
-    python benchmarks/tuning_runs.py --config recap_fpd.yml --name RECAP+FPD --key target_request_rate \
+    python -m benchmarks.tuning_runs --config recap_fpd.yml --name RECAP+FPD --key target_request_rate \
         --values 0.02 --seeds 0 1 2 3 4 -f logs/attention_curve        # the passive twin (the rate is unused)
-    python benchmarks/attention_curve.py logs/attention_curve --passive RECAP_FPD_target_request_rate-0.02
+    python -m benchmarks.attention_curve logs/attention_curve --passive RECAP_FPD_target_request_rate-0.02
 
 Rows can also be named one by one (``--row NAME=FOLDER``, a folder of ``seed_*/record.json``), restricted to some
 seeds (``--seeds``), and compared with one of them (``--against NAME``: paired differences of the success, the
 attended steps, the request-first share and the median lead, with 95% bootstrap intervals):
 
-    python benchmarks/attention_curve.py --row passive=docs/study_records/main/RECAP_FPD \
+    python -m benchmarks.attention_curve --row passive=docs/study_records/main/RECAP_FPD \
         --row novelty=docs/study_records/main/RECAP_both --row progress=docs/study_records_progress/fifth_edition_defaults \
         --passive passive --against novelty --seeds 0 1 2 3 4
 """
@@ -24,12 +24,10 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 import numpy as np
-from reporting import key_values  # benchmarks/reporting.py, next to this script
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from benchmarks.reporting import key_values
 from study.report import paired_difference, request_first_and_lead  # noqa: E402
 
 

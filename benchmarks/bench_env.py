@@ -1,6 +1,6 @@
 """Speed of RecapReach-v0 against its physics limit, and of ReachExpert on a batch, measured in one run.
 
-python benchmarks/bench_env.py [--steps 20000]
+python -m benchmarks.bench_env [--steps 20000]
 """
 
 import argparse

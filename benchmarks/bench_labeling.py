@@ -1,6 +1,6 @@
 """Relabelling speed: 1M stored steps in 10k episodes, given their values (target: under 2 s).
 
-python benchmarks/bench_labeling.py [--episodes 10000] [--steps-per-episode 100]
+python -m benchmarks.bench_labeling [--episodes 10000] [--steps-per-episode 100]
 """
 
 import argparse

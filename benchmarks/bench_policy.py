@@ -9,7 +9,7 @@
 
 Untrained networks: the cost of a forward does not depend on the weights.
 
-    python benchmarks/bench_policy.py [--calls 2000] [--collection-steps 4000] [--output rows.jsonl]
+    python -m benchmarks.bench_policy [--calls 2000] [--collection-steps 4000] [--output rows.jsonl]
 """
 
 import argparse
@@ -19,10 +19,10 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch as th
-from bench_recap import collection_fps
-from reporting import report
 
 import sb3_recap  # noqa: F401
+from benchmarks.bench_recap import collection_fps
+from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 

@@ -2,7 +2,7 @@
 second with random actions and with RECAP collecting (its requests included), and the Ray call's overhead per step
 as ``envs_per_actor`` grows.
 
-    python benchmarks/bench_ray.py --envs 16 --envs-per-actor 1 2 4 8 16 --output benchmarks/results/bench_ray.jsonl
+    python -m benchmarks.bench_ray --envs 16 --envs-per-actor 1 2 4 8 16 --output benchmarks/results/bench_ray.jsonl
 
 The host's speed drifts between measurements a minute apart (a shared 2-core machine): ``--rounds R`` measures every
 VecEnv R times, interleaved, and reports each round's ratios with their median.
@@ -29,12 +29,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from reporting import report  # benchmarks/reporting.py, next to this script
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from benchmarks.reporting import report
 from sb3_recap.common.ray_vec_env import LOCAL_RAY_SYSTEM_CONFIG, RayVecEnv
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert

@@ -11,7 +11,7 @@
 4. ``RECAP.learn`` for RECAP+both (failure points + requests) with the searched defaults against the same run with
    the first study's fitting and labelling settings (``FIRST_STUDY_SETTINGS``): what the longer policy fit costs.
 
-    python benchmarks/bench_recap.py [--timesteps 20000] [--learn-only | --micro-only]
+    python -m benchmarks.bench_recap [--timesteps 20000] [--learn-only | --micro-only]
 """
 
 import argparse

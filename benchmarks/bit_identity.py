@@ -3,8 +3,8 @@ A short seeded run's fingerprint: every parameter of the policy and the critics,
 for RECAP (both actors; with requests and passive) and HG-DAgger. Written to ``--output`` (.npz); ``--compare OTHER`` checks
 two fingerprints are bit-identical (the check that a refactoring changed no number).
 
-    python benchmarks/bit_identity.py --output before.npz     # on the old code
-    python benchmarks/bit_identity.py --output after.npz --compare before.npz
+    python -m benchmarks.bit_identity --output before.npz     # on the old code
+    python -m benchmarks.bit_identity --output after.npz --compare before.npz
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ on those episodes. A trigger scores states its critic has not been fitted on yet
 held-out half is the trigger's case. Paired over the runs: the clock minus without it (held out), held out minus
 in-sample (without the clock), and the fresh fit held out minus the run's critic in-sample.
 
-    python benchmarks/clock_critic.py logs/study5/main/RECAP_both/seed_* [--gradient-steps 6000]
+    python -m benchmarks.clock_critic logs/study5/main/RECAP_both/seed_* [--gradient-steps 6000]
 """
 
 from __future__ import annotations
@@ -27,22 +27,17 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 import numpy as np
 import torch as th
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from benchmarks.request_signals import events
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble
 from sb3_recap.recap.labeling import episode_layout
 from sb3_recap.recap.metrics import auroc
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from request_signals import events  # noqa: E402  (its robot steps and events)
-
 from study.report import paired_difference  # noqa: E402
 
 EVENTS = ("fails within 10 steps", "episode fails from here", "episode fails, first 30 steps")

@@ -17,7 +17,7 @@ Per group (a folder of ``seed_*/record.json`` runs with a ``dry_run_timing``), a
 ``--online FOLDER`` adds, for the same seeds, the requests-mode runs' online figures (their ``takeover_timing``), and
 the difference dry run − online paired by seed, with its interval.
 
-    python benchmarks/dry_run_timing.py logs/dry_run/tune/RECAP_FPD_dry_run_request_on-novelty \
+    python -m benchmarks.dry_run_timing logs/dry_run/tune/RECAP_FPD_dry_run_request_on-novelty \
         --online docs/study_records/main/RECAP_both
 """
 
@@ -26,11 +26,9 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import paired_difference, timing_summary  # noqa: E402
 
 COLUMNS = (

@@ -18,7 +18,7 @@ The estimate uses a finite number of copies, and its noise lowers its AUROC: 16 
 gave 0.91 and 0.95 (seed 0). The policy is the run's final one, on fresh episodes, not the changing policies of
 training; its failures are rare (1–2% of the episodes), so ``--episodes`` must be large.
 
-    python benchmarks/failure_ceiling.py logs/study5/main/RECAP_both/seed_0 --episodes 1000 --rollouts 64
+    python -m benchmarks.failure_ceiling logs/study5/main/RECAP_both/seed_0 --episodes 1000 --rollouts 64
 """
 
 from __future__ import annotations

@@ -6,10 +6,10 @@ the success, its paired difference from the reference group (the same seeds and 
 bootstrap interval over the seeds, the waiting steps per request, the human utilisation, the successes per 1k env
 steps and the attended steps.
 
-    python benchmarks/active_requests.py --seeds 0 1 2 3 4 --interventions requests --fleet 10 1 \
+    python -m benchmarks.active_requests --seeds 0 1 2 3 4 --interventions requests --fleet 10 1 \
         -p labeling=failure_point -p target_request_rate=0.02 --output logs/fleet.jsonl     # and 10 humans, ...
-    python benchmarks/fleet_table.py logs/fleet.jsonl logs/fleet_act.jsonl --reference-humans 10 --reference-rate 0.02
-    python benchmarks/fleet_table.py logs/fleet_act.jsonl --reference-humans 1 --reference-acts   # against 1 human acting
+    python -m benchmarks.fleet_table logs/fleet.jsonl logs/fleet_act.jsonl --reference-humans 10 --reference-rate 0.02
+    python -m benchmarks.fleet_table logs/fleet_act.jsonl --reference-humans 1 --reference-acts   # against 1 human acting
 """
 
 from __future__ import annotations
@@ -18,12 +18,10 @@ import argparse
 import inspect
 import json
 import pathlib
-import sys
 from typing import NamedTuple
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from study.report import paired_difference  # noqa: E402
 

@@ -3,7 +3,7 @@ Saved RECAP runs evaluated again at several deployed guidance weights (``RECAP.p
 classifier-free guidance), with no training: one JSON line per run and weight. A run folder is metaworld_probe.py's
 ``--save`` layout (``model.zip``); its evaluation seeds are those of its row, 10**6 + the run's seed.
 
-    OMP_NUM_THREADS=1 python benchmarks/guidance_sweep.py RUN [RUN ...] --env RecapMW-pick-place-v3 --guidances 1 1.5 2.5
+    OMP_NUM_THREADS=1 python -m benchmarks.guidance_sweep RUN [RUN ...] --env RecapMW-pick-place-v3 --guidances 1 1.5 2.5
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import argparse
 import pathlib
 
 import torch as th
-from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401  (registers the envs)
+from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.common.utils import check_guidance

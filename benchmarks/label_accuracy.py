@@ -5,7 +5,7 @@ RecapReach-v0 with its default disturbances and passive corrections. At the end,
 every stored step once, and both labellings are computed from those values and scored against the oracle
 (``sb3_recap.recap.metrics.label_accuracy``, tolerance 0 and 1 mm).
 
-    python benchmarks/label_accuracy.py --seeds 0 1 2 --timesteps 20000 [-p value_training_data=success] \
+    python -m benchmarks.label_accuracy --seeds 0 1 2 --timesteps 20000 [-p value_training_data=success] \
         [--save-dir logs/label_accuracy] [--output results.jsonl]
 """
 
@@ -13,9 +13,8 @@ import argparse
 import pathlib
 import time
 
-from reporting import key_values, report  # benchmarks/reporting.py, next to this script
-
 import sb3_recap  # noqa: F401
+from benchmarks.reporting import key_values, report
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert

@@ -3,7 +3,7 @@ Failure point detection against the lapse oracle: label one saved run's episodes
 ways (``labeling="trajectory"``, original RECAP, and ``"failure_point"``) and score each with
 ``metrics.lapse_label_accuracy``. No fitting: the same values, two labellings. One JSON line per run and labelling.
 
-    python benchmarks/lapse_labels.py RUN [RUN ...] --output F.jsonl
+    python -m benchmarks.lapse_labels RUN [RUN ...] --output F.jsonl
 """
 
 from __future__ import annotations
@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-from reporting import report  # benchmarks/reporting.py, next to this script
-
+from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.metrics import lapse_label_accuracy

@@ -5,8 +5,8 @@ Meta-World task (``--env RecapMW-pick-place-v3``), for the README.
 Episode ``i`` is seeded ``--seed + i``; each episode's last frame is held a moment so that its outcome shows. Frames
 are rendered off-screen (``MUJOCO_GL=egl`` unless set) at ``--width`` x ``--height``.
 
-    python benchmarks/make_gif.py logs/study3/main/RECAP_both/seed_0/model.zip -o docs/images/recap_reach.gif
-    python benchmarks/make_gif.py logs/metaworld/pick-place-v3_both_seed5/model.zip --env RecapMW-pick-place-v3 \
+    python -m benchmarks.make_gif logs/study3/main/RECAP_both/seed_0/model.zip -o docs/images/recap_reach.gif
+    python -m benchmarks.make_gif logs/metaworld/pick-place-v3_both_seed5/model.zip --env RecapMW-pick-place-v3 \
         -o docs/images/recap_pick_place.gif --frame-skip 2
 """
 

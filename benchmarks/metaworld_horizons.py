@@ -3,9 +3,9 @@ The episode limit of each Meta-World task: how often the default human (MetaWorl
 within T steps, for T = 100, 150, ..., 500, on seeded layouts. ``HORIZONS`` in sb3_recap/envs/metaworld.py is the
 shortest T with success >= 0.8 (where none is, the shortest within 0.05 of the success at 500: :func:`shortest_limit`).
 
-    python benchmarks/metaworld_horizons.py --rewrite benchmarks/results/metaworld_horizons.jsonl  # the table again
+    python -m benchmarks.metaworld_horizons --rewrite benchmarks/results/metaworld_horizons.jsonl  # the table again
 
-    OMP_NUM_THREADS=1 python benchmarks/metaworld_horizons.py --tasks pick-place-v3 push-v3 --episodes 100 --output F.jsonl
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_horizons --tasks pick-place-v3 push-v3 --episodes 100 --output F.jsonl
 """
 
 from __future__ import annotations

@@ -3,9 +3,9 @@ One seeded RECAP (or HG-DAgger) run on a Meta-World task with the default lapsin
 episodes with no human; ``--bc`` stops after the demonstrations and the pre-training (behaviour cloning on them).
 The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout). One JSON line per run on stdout.
 
-    OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --steps 30000 --intervention none --save D
-    OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --bc --save D
-    OMP_NUM_THREADS=1 python benchmarks/metaworld_probe.py pick-place-v3 --seed 0 --human
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --steps 30000 --intervention none --save D
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --bc --save D
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --human
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ import argparse
 import pathlib
 import time
 
-from reporting import key_values, report  # benchmarks/reporting.py, next to this script
-
+from benchmarks.reporting import key_values, report
 from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput

@@ -3,7 +3,7 @@ The rows of metaworld_probe.py as one markdown table: a group per algorithm, mod
 length, successes per 1,000 env steps, human steps and wall-clock, and each group's paired difference in success
 from a reference group on the seeds both have (mean and 95% bootstrap interval, study.report.paired_difference).
 
-    python benchmarks/metaworld_table.py benchmarks/results/metaworld_demonstrations_only.jsonl \
+    python -m benchmarks.metaworld_table benchmarks/results/metaworld_demonstrations_only.jsonl \
         --reference "recap bc pretrain_gradient_steps=5000"
 """
 
@@ -12,12 +12,10 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 from collections import defaultdict
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import paired_difference  # noqa: E402
 
 HIDDEN_PARAMS = ("n_iterations",)  # what --bc sets: the mode says it

@@ -9,7 +9,7 @@ fixed Poisson(1) weight per episode, RECAP's ``critic_kwargs=dict(critic_bootstr
 prior functions, and the bootstrap with priors. For each: the AUROC of the novelty ``u = Var_i V_i(s)`` and of the
 risk (failure-bin probability) for the three failure events of ``benchmarks/request_signals.py``.
 
-    python benchmarks/novelty_ensembles.py logs/study5/main/RECAP_both/seed_0 logs/study5/main/RECAP_both/seed_5
+    python -m benchmarks.novelty_ensembles logs/study5/main/RECAP_both/seed_0 logs/study5/main/RECAP_both/seed_5
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import json
 
 import numpy as np
 import torch as th
-from request_signals import events  # benchmarks/request_signals.py, next to this script
 
 import sb3_recap  # noqa: F401
+from benchmarks.request_signals import events
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble

@@ -19,10 +19,10 @@ same fresh fit on every episode, its in-sample twin.
 ``--weight-within RADIUS WEIGHT`` also fits each labelling with the steps taken within RADIUS metres of the target
 (an oracle distance RECAP never sees) weighted WEIGHT in the loss: whether the final approach is short of data.
 
-    python benchmarks/offline_refit.py logs/study/main/RECAP_both/seed_0 --seed 0 --gradient-steps 6500
-    python benchmarks/offline_refit.py logs/study/main/RECAP/seed_0 --seed 0 --only hg_dagger --weight-within 0.12 4
-    python benchmarks/offline_refit.py logs/study5/main/RECAP_both/seed_5 --only recap --cross-fit 2
-    python benchmarks/offline_refit.py RUN --env RecapMW-pick-place-v3 --only hg_dagger recap bc oracle
+    python -m benchmarks.offline_refit logs/study/main/RECAP_both/seed_0 --seed 0 --gradient-steps 6500
+    python -m benchmarks.offline_refit logs/study/main/RECAP/seed_0 --seed 0 --only hg_dagger --weight-within 0.12 4
+    python -m benchmarks.offline_refit logs/study5/main/RECAP_both/seed_5 --only recap --cross-fit 2
+    python -m benchmarks.offline_refit RUN --env RecapMW-pick-place-v3 --only hg_dagger recap bc oracle
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ and final labels, once per policy seed, and evaluate every fit on the same 100 s
 Labellings: ``recap`` (the run's own labels and loss weights from its final value ensemble) and ``hg_dagger`` (the
 human's steps only). Each ``--decays`` entry is a ``policy_ema_decay`` (0: the last iterate, as before the average).
 
-    python benchmarks/policy_fit_variance.py logs/s5/main/RECAP_both/seed_1000 --decays 0 0.995 --policy-seeds 5
+    python -m benchmarks.policy_fit_variance logs/s5/main/RECAP_both/seed_1000 --decays 0 0.995 --policy-seeds 5
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import pathlib
 
 import numpy as np
 import torch as th
-from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
+from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput

@@ -15,7 +15,7 @@ abandoned (the episode ended in the queue), the human utilisation (Fleet: a huma
 hand-back), successes per 1,000 env steps, successes per human step (human step: a step the expert controlled, the
 buffer's ``interventions`` over the finished episodes; also per Fleet busy-human step), success rate and wall-clock.
 
-    python benchmarks/ray_fleet.py --model logs/study4/main/RECAP_both/seed_0/model.zip \\
+    python -m benchmarks.ray_fleet --model logs/study4/main/RECAP_both/seed_0/model.zip \\
         --robots 100 --humans 1 2 5 10 --sweep 5 10 20 50 --output benchmarks/results/ray_fleet.jsonl
 """
 
@@ -38,12 +38,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch as th  # noqa: E402
-from reporting import report  # noqa: E402  (benchmarks/reporting.py, next to this script)
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv  # noqa: E402
 
 import sb3_recap  # noqa: E402, F401
+from benchmarks.reporting import report
 from sb3_recap import RECAP  # noqa: E402
 from sb3_recap.common.fleet import Fleet  # noqa: E402
 from sb3_recap.common.ray_vec_env import RayVecEnv, import_ray  # noqa: E402

@@ -16,9 +16,9 @@ deterministically. With it, the timing over every episode where both a signal an
 counterfactual twin of the study's "request first": in training a request pauses the robot, and so stops the unseen
 judgement of the stall it asked about; here nothing is honoured, so both are judged on the same trajectory.
 
-    python benchmarks/request_timeline.py logs/study3/main/RECAP_both/seed_0 -o docs/images/request_timeline.png
-    python benchmarks/request_timeline.py logs/s5/main/RECAP_both/seed_1000 logs/s5/main/RECAP_both/seed_1001 --sweep
-    python benchmarks/request_timeline.py logs/study5/main/RECAP_both/seed_* --sample --progress-threshold 4 --output-json F
+    python -m benchmarks.request_timeline logs/study3/main/RECAP_both/seed_0 -o docs/images/request_timeline.png
+    python -m benchmarks.request_timeline logs/s5/main/RECAP_both/seed_1000 logs/s5/main/RECAP_both/seed_1001 --sweep
+    python -m benchmarks.request_timeline logs/study5/main/RECAP_both/seed_* --sample --progress-threshold 4 --output-json F
 """
 
 from __future__ import annotations
@@ -26,14 +26,13 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from reporting import report  # benchmarks/reporting.py, next to this script
 
 import sb3_recap  # noqa: F401
+from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.calibration import threshold_for_request_rate
@@ -41,8 +40,6 @@ from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.plots import first_crossing, plot_request_timeline
 from sb3_recap.recap.metrics import auroc
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import request_first_and_lead, timing_summary  # noqa: E402
 
 SWEEP_WINDOWS = (3, 5, 8, 12)

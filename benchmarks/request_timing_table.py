@@ -15,7 +15,7 @@ came first and the median lead, next to the same runs' online figures, with the 
 (counterfactual − online) and its 95% bootstrap interval over the runs. A second table compares the signals at
 every theta at once: each one's anticipation AUROC (``request_timeline.anticipation_auroc``).
 
-    python benchmarks/request_timing_table.py logs/counterfactual/progress_0.04_sampled.jsonl ...
+    python -m benchmarks.request_timing_table logs/counterfactual/progress_0.04_sampled.jsonl ...
 """
 
 from __future__ import annotations
@@ -23,11 +23,9 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
 from study.report import paired_difference  # noqa: E402
 
 

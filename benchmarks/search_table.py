@@ -2,7 +2,7 @@
 The trial table of an rl_zoo3 ``-optimize`` study (``train.py --algo recap ... -optimize --storage sqlite:///...``):
 every trial's parameters, per-seed success and score, best first, as CSV and markdown.
 
-    python benchmarks/search_table.py --storage sqlite:///logs/search/recap.db --study-name recap_both \
+    python -m benchmarks.search_table --storage sqlite:///logs/search/recap.db --study-name recap_both \
         -o benchmarks/results/search_recap
 """
 

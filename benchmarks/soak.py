@@ -6,8 +6,8 @@ stored steps an iteration, so the training time should stop growing once the buf
 JSON line per iteration and a summary: bytes per stored step, the time per iteration at the start and the end,
 and the slope of the training time over the stored steps beyond the cap.
 
-    python benchmarks/soak.py --timesteps 200000 [--relabel-steps 50000] [--output soak.jsonl]
-    python benchmarks/soak.py --summarize soak.jsonl [--relabel-steps 50000]   # the summary of written rows
+    python -m benchmarks.soak --timesteps 200000 [--relabel-steps 50000] [--output soak.jsonl]
+    python -m benchmarks.soak --summarize soak.jsonl [--relabel-steps 50000]   # the summary of written rows
 """
 
 import argparse

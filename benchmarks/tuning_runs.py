@@ -4,9 +4,9 @@ One-knob comparisons on the tuning seeds: each ``--values`` entry of ``--key`` i
 seeded 10,000 + seed. Prints success, speed, human effort and the request timing per run (a dry run's noted requests, with
 ``--set dry_run_requests=true``).
 
-    python benchmarks/tuning_runs.py --key human_weight --values 3.0 -f logs/tune_human_weight
-    python benchmarks/tuning_runs.py --key request_on --values risk either -f logs/tune_request_on
-    python benchmarks/tuning_runs.py --name "RECAP+both progress" --set request_on=progress \
+    python -m benchmarks.tuning_runs --key human_weight --values 3.0 -f logs/tune_human_weight
+    python -m benchmarks.tuning_runs --key request_on --values risk either -f logs/tune_request_on
+    python -m benchmarks.tuning_runs --name "RECAP+both progress" --set request_on=progress \
         --key target_request_rate --values 0.04 -f logs/tune_rate
 
 ``--set KEY=VALUE`` (repeatable) changes a hyperparameter in every run, the compared ones included.
@@ -18,12 +18,10 @@ import argparse
 import concurrent.futures
 import json
 import pathlib
-import sys
 
 import yaml
-from reporting import key_values  # benchmarks/reporting.py, next to this script
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the study is in the checkout, not installed
+from benchmarks.reporting import key_values
 from study import report, spec  # noqa: E402
 from study import run as runner  # noqa: E402
 

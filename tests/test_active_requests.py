@@ -1,18 +1,14 @@
 """benchmarks/active_requests.py --save: the model and episodes kept are those of the run its row reports."""
 
 import json
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 
+from benchmarks.active_requests import main
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.metrics import human_effort
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from active_requests import main  # noqa: E402
 
 FAST = [  # tests/test_recap.py's FAST, as -p keywords
     f"{key}={value}"

@@ -1,15 +1,11 @@
 """benchmarks/bench_ray.py's peer for RayVecEnv, SubprocVecEnv with several envs per process: the same envs as a
 DummyVecEnv, step for step, with every call reaching the env asked."""
 
-import pathlib
-import sys
-
 import cloudpickle
 import numpy as np
 from helpers import assert_steps_as
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-import bench_ray  # noqa: E402
+from benchmarks import bench_ray
 
 # the worker processes unpickle GroupedEnvs: by value, since they cannot import benchmarks/
 cloudpickle.register_pickle_by_value(bench_ray)

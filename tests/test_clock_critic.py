@@ -1,18 +1,14 @@
 """benchmarks/clock_critic.py: a value fitted with the remaining time beside the observation, against one without."""
 
 import json
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 from helpers import robot_episode
 
+from benchmarks.clock_critic import EVENTS, fitted_scores, main, time_feature
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from clock_critic import EVENTS, fitted_scores, main, time_feature  # noqa: E402
 
 
 def episode(length, success):

@@ -1,14 +1,11 @@
 """benchmarks/dry_run_timing.py: the dry-run requests' timing against the watching human, per run and per group."""
 
 import json
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from dry_run_timing import main, run_figures  # noqa: E402
+from benchmarks.dry_run_timing import main, run_figures
 
 # (length, first note, first step the human acts, success)
 TIMING = [

@@ -1,7 +1,5 @@
 """benchmarks/failure_ceiling.py: the env copies start in the source's state, and the failure share counts outcomes."""
 
-import pathlib
-import sys
 from types import SimpleNamespace
 
 import gymnasium as gym
@@ -10,10 +8,8 @@ import pytest
 import torch as th
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
+from benchmarks.failure_ceiling import aurocs, copy_state, failure_share, scores
 from sb3_recap.recap.critics import ValueEnsemble
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from failure_ceiling import aurocs, copy_state, failure_share, scores  # noqa: E402
 
 
 def reach(seed, **kwargs):

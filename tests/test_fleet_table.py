@@ -1,13 +1,10 @@
 """benchmarks/fleet_table.py: the fleet rows grouped by their settings, each against a reference on the same seeds."""
 
 import json
-import pathlib
-import sys
 
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from fleet_table import DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, groups, main  # noqa: E402
+from benchmarks.fleet_table import DEFAULT_MAX_TAKEOVER, FIXED_QUEUE, groups, main
 
 
 def row(seed, humans, success, fleet_params=None, **wrapper):

@@ -1,20 +1,16 @@
 """benchmarks/guidance_sweep.py: a saved run evaluated again at other guidance weights, with no training."""
 
 import json
-import pathlib
-import sys
 
 import pytest
 from helpers import TINY_RECAP
 
 import sb3_recap  # noqa: F401
+from benchmarks import guidance_sweep
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.envs import ReachExpert
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-import guidance_sweep  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -1,15 +1,11 @@
 """benchmarks/metaworld_probe.py and lapse_labels.py end to end on a tiny Meta-World run (slow set; needs Meta-World)."""
 
 import json
-import pathlib
-import sys
 
 import pytest
 
 pytest.importorskip("metaworld")
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-import lapse_labels  # noqa: E402
-import metaworld_probe  # noqa: E402
+from benchmarks import lapse_labels, metaworld_probe
 
 TINY = ["n_demo_episodes=2", "pretrain_gradient_steps=5", "policy_epochs=null", "policy_gradient_steps=5"]
 TINY += ["critic_gradient_steps=5", "n_steps=150", "final_policy_epochs=null"]

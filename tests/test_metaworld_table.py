@@ -1,12 +1,8 @@
 """benchmarks/metaworld_table.py: the groups of metaworld_probe.py's rows and their paired differences."""
 
-import pathlib
-import sys
-
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from metaworld_table import group_label, table  # noqa: E402
+from benchmarks.metaworld_table import group_label, table
 
 
 def row(seed, success, mode="none", algo="recap", **params):

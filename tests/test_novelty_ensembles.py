@@ -1,19 +1,15 @@
 """benchmarks/novelty_ensembles.py: fresh ensembles of several kinds fitted without some episodes, scored on them."""
 
 import json
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 from helpers import robot_episode
 
+from benchmarks.novelty_ensembles import VARIANTS, main
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from novelty_ensembles import VARIANTS, main  # noqa: E402
 
 
 def episode(length, success, offset):

@@ -1,17 +1,12 @@
 """benchmarks/offline_refit.py's out-of-fold values: no step is valued by a critic that was fitted on its episode."""
 
-import pathlib
-import sys
-
 import numpy as np
 import pytest
 from helpers import robot_episode
 
+from benchmarks.offline_refit import cross_fitted_values, main
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from offline_refit import cross_fitted_values, main  # noqa: E402
 
 
 def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:

@@ -1,13 +1,10 @@
 """benchmarks/reporting.py: the benchmark scripts' JSON rows and KEY=VALUE options."""
 
 import json
-import pathlib
-import sys
 
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from reporting import key_values, report  # noqa: E402
+from benchmarks.reporting import key_values, report
 
 
 def test_key_values_parse_yaml_values_by_default():

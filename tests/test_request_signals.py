@@ -1,16 +1,11 @@
 """benchmarks/request_signals.py's split by iteration: which policy's failures a signal foresees."""
 
-import pathlib
-import sys
-
 import numpy as np
 import pytest
 from helpers import robot_episode
 
+from benchmarks.request_signals import by_iteration
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, EpisodeBuffer
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from request_signals import by_iteration  # noqa: E402
 
 
 def episode(length, success, iteration, source=SOURCE_ROLLOUT):

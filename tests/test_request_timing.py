@@ -1,15 +1,12 @@
 """benchmarks/request_timeline.py's counterfactual timing and benchmarks/request_timing_table.py's table."""
 
 import json
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from request_timeline import anticipation_auroc, first_and_lead, steps_without_new_best  # noqa: E402
-from request_timing_table import group_line, rows_of  # noqa: E402
+from benchmarks.request_timeline import anticipation_auroc, first_and_lead, steps_without_new_best
+from benchmarks.request_timing_table import group_line, rows_of
 
 
 def episode(scores, passive_step=None):

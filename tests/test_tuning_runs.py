@@ -1,12 +1,8 @@
 """benchmarks/tuning_runs.py: the one-line summary of a run, a dry run's noted requests included."""
 
-import pathlib
-import sys
-
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from tuning_runs import summary  # noqa: E402
+from benchmarks.tuning_runs import summary
 
 RECORD = {
     "name": "RECAP+FPD",
