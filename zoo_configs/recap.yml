@@ -19,13 +19,19 @@ RecapReach-v0: &recap
 # human (sb3_recap.envs.MetaWorldExpert), asked on request; "<task>" is filled in from the env id. The four labelling
 # and fit settings come from a search on pick-place-v3's tuning seeds 100-101 (docs/metaworld.md): Monte Carlo
 # advantages, positives only above A = 0, and the policy fitted as long as RecapReach's final fit in every iteration.
-# The human's settings and the env-step budget are not yet searched.
+# The human's budget is the study's, 5,000 steps, most of it as 70 demonstrations (pick-place: about 4,000 steps;
+# push's longer ones spend it all), the rest on requests, and the last fit passes 240 times over the steps: chosen on
+# the tuning seeds, confirmed on pick-place's study seeds 0-3 (0.97; docs/metaworld.md, "RECAP+both on the human's
+# budget"). Assembly's study budget was 10,000 (-params max_human_steps:10000). The env-step budget is not searched.
 RecapMW-<task>:
   n_timesteps: 30000
   policy: MlpPolicy
   labeling_kwargs: {advantage_n_steps: null, min_advantage: 0.0}
   pretrain_gradient_steps: 5000
   policy_epochs: 80.0
+  fit_kwargs: {final_policy_epochs: 240.0}
+  n_demo_episodes: 70
+  max_human_steps: 5000
   expert: sb3_recap.envs:MetaWorldExpert
   expert_kwargs: {task: <task>}
   labeling: failure_point
