@@ -4,7 +4,6 @@ import ast
 import pathlib
 
 import gymnasium as gym
-import numpy as np
 import pytest
 
 import sb3_recap  # noqa: F401
