@@ -256,14 +256,9 @@ class RECAP(EpisodicAlgorithm):
         # the predicted steps-to-success of each env's last progress_window + 1 robot steps (NaN: none yet)
         self._progress_history: np.ndarray | None = None
         # the theta in force: fixed, or recalibrated every iteration with threshold="auto"
-        threshold, risk_threshold, progress_threshold = (
-            asking["threshold"],
-            asking["risk_threshold"],
-            asking["progress_threshold"],
-        )
-        self.uncertainty_threshold = float("inf") if threshold == "auto" else float(threshold)
-        self.failure_risk_threshold = float("inf") if risk_threshold == "auto" else float(risk_threshold)
-        self.steps_lost_threshold = float("inf") if progress_threshold == "auto" else float(progress_threshold)
+        for signal in requests.SIGNALS["either"] + requests.SIGNALS["progress"]:
+            fixed = asking[signal.threshold_argument]
+            signal.set_theta(self, float("inf") if fixed == "auto" else float(fixed))
         self.critics: ValueEnsemble | None = None
         if _init_setup_model:
             self._setup_model()
