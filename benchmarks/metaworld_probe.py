@@ -6,6 +6,9 @@ The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout
     OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --steps 30000 --intervention none --save D
     OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --bc --save D
     OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --human
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe push-v3 --seed 0 --bc --human-param noise=0 lapse_rate=0
+
+``--human-param`` changes the human (``MetaWorldExpert``'s keywords) for a diagnosis, such as a clean one.
 """
 
 from __future__ import annotations
@@ -44,14 +47,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--human", action="store_true", help="evaluate the human itself (no learning)")
     parser.add_argument("--save", help="keep model.zip and episodes.npz in this folder")
     parser.add_argument("-p", "--param", nargs="*", default=[], help="RECAP keywords, KEY=VALUE")
+    parser.add_argument("--human-param", nargs="*", default=[], help="MetaWorldExpert keywords, KEY=VALUE")
     parser.add_argument("--output", help="append the row to this .jsonl file")
     args = parser.parse_args(argv)
     kwargs = key_values(args.param, "-p")
+    human_kwargs = key_values(args.human_param, "--human-param")
+    # rows with the default human carry no "human_params" key, as before this option existed
+    human_row = {"human_params": human_kwargs} if human_kwargs else {}
     env_id = f"RecapMW-{args.task}"
     if args.human:
-        human = MetaWorldExpert(args.task, seed=args.seed)
+        human = MetaWorldExpert(args.task, seed=args.seed, **human_kwargs)
         figures = throughput(*evaluate_outcomes(human, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
-        report({"task": args.task, "seed": args.seed, "algo": "human", "mode": "human", **_renamed(figures)}, args.output)
+        row = {"task": args.task, "seed": args.seed, "algo": "human", "mode": "human", **human_row, **_renamed(figures)}
+        report(row, args.output)
         return
     if args.algo == "sac":
         sac_row(args, kwargs)
@@ -63,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     model = algorithm(
         "MlpPolicy",
         env_id,
-        expert=MetaWorldExpert(args.task, seed=args.seed),
+        expert=MetaWorldExpert(args.task, seed=args.seed, **human_kwargs),
         intervention=args.intervention,
         seed=args.seed,
         **group_arguments(algorithm, kwargs),
@@ -84,6 +92,7 @@ def main(argv: list[str] | None = None) -> None:
         "algo": args.algo,
         "mode": "bc" if args.bc else args.intervention,
         "params": kwargs,
+        **human_row,
         "steps": int(model.num_timesteps),
         **_renamed(figures),
         "wall": wall,

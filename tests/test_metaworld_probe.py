@@ -25,3 +25,14 @@ def test_a_probe_run_reports_what_it_saved_and_its_lapses_are_scored(tmp_path):
     lapse_labels.main([str(run), "--output", str(scored)])
     labelled = [json.loads(line) for line in scored.read_text().splitlines()]
     assert [row["labeling"] for row in labelled] == ["trajectory", "failure_point"]
+
+
+@pytest.mark.slow
+def test_a_changed_human_is_recorded_in_its_row_and_the_clean_human_is_not_worse(tmp_path):
+    rows = tmp_path / "rows.jsonl"
+    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", "--output", str(rows)])
+    clean = ["--human-param", "noise=0", "lapse_rate=0"]
+    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", *clean, "--output", str(rows)])
+    noisy, clean_human = (json.loads(line) for line in rows.read_text().splitlines())
+    assert "human_params" not in noisy and clean_human["human_params"] == {"noise": 0, "lapse_rate": 0}
+    assert clean_human["success"] >= noisy["success"]
