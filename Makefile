@@ -31,15 +31,15 @@ train: install
 	$(BIN)/python train.py --algo recap --env $(ENV_ID) -f logs -P --seed 0
 	$(BIN)/python evaluate.py -f logs --algo recap --env $(ENV_ID)
 
-# the suite without its end-to-end set (a few minutes); test-slow runs that set (the study pipeline, an Optuna search,
-# SACfD through train.py). CI runs both. The suite runs in TEST_WORKERS pytest-xdist processes (one per core here); the
-# Ray tests share one of them (--dist loadgroup), since a second local cluster may join the first.
+# the suite without its end-to-end set (a few minutes); test-slow runs that set (learning checks, train.py runs, the
+# study pipeline, an Optuna search, Ray's fault tests). CI runs both. Each runs in TEST_WORKERS pytest-xdist processes
+# (one per core here); the Ray tests share one of them (--dist loadgroup), since a second local cluster may join the first.
 TEST_WORKERS ?= 2
 test: install
 	$(BIN)/python -m pytest tests -q -m "not slow" -n $(TEST_WORKERS) --dist loadgroup
 
 test-slow: install
-	$(BIN)/python -m pytest tests -q -m slow
+	$(BIN)/python -m pytest tests -q -m slow -n $(TEST_WORKERS) --dist loadgroup
 
 # the documentation site (mkdocs.yml) into site/: every warning is an error
 docs: install

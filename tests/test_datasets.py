@@ -69,6 +69,7 @@ def test_an_exported_buffer_imports_identical(trained):
     assert dataset.spec.env_spec.id == "RecapReach-v0"
 
 
+@pytest.mark.slow
 def test_the_steps_carry_the_labels_values_and_failure_points_of_the_run():
     model = RECAP(
         "MlpPolicy",
@@ -111,6 +112,7 @@ def test_behaviour_cloning_from_the_dataset_equals_it_from_the_live_demonstratio
         th.testing.assert_close(one, other, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["dataset", "episode_file"])
 def test_recap_learns_from_demonstrations_and_its_own_steps_with_no_human(tmp_path, source):
     live = RECAP(
@@ -137,6 +139,7 @@ def test_recap_learns_from_demonstrations_and_its_own_steps_with_no_human(tmp_pa
     assert model.human_steps == 0 and not buffer.interventions[live.episode_buffer.n_steps :].any()
 
 
+@pytest.mark.slow
 def test_a_saved_run_exports_from_the_command_line(tmp_path, capsys):
     model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), seed=0, **group_arguments(RECAP, TINY_RECAP)).learn(600)
     model.save(tmp_path / "run" / "model")
@@ -246,6 +249,7 @@ def test_sacfd_puts_the_dataset_into_its_human_buffer():
     np.testing.assert_allclose(human.next_observations[last, 0], live.episode_buffer.final_observations[0], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_zoo_takes_demonstrations_from_the_yaml(tmp_path, minari_folder):
     import subprocess
     import sys
@@ -272,6 +276,7 @@ def test_the_zoo_takes_demonstrations_from_the_yaml(tmp_path, minari_folder):
     np.testing.assert_array_equal(saved.observations[: live.episode_buffer.n_steps], live.episode_buffer.observations)
 
 
+@pytest.mark.slow
 def test_from_the_same_state_the_dataset_run_and_the_live_run_are_the_same_run():
     settings = {**TINY_RECAP, "seed": 5, "n_iterations": 0, "intervention": "none"}
     live = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(10_000)

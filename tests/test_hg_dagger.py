@@ -98,6 +98,7 @@ def test_policy_epochs_and_reset_reach_the_fit():
     assert model.policy_fit_steps(human) == int(np.ceil(human / 64))
 
 
+@pytest.mark.slow
 def test_imitation_of_a_clean_expert_learns():
     """
     Fitted on a clean expert's steps, the peer must succeed more often than its short pre-training. Without the fit

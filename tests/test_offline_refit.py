@@ -18,6 +18,7 @@ def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:
     return buffer
 
 
+@pytest.mark.slow
 def test_out_of_fold_values_cannot_recall_the_outcome_that_in_sample_values_do():
     model = RECAP(
         "MlpPolicy", "RecapReach-v0", seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[32], critic_learning_rate=3e-3)

@@ -161,6 +161,7 @@ def test_the_fleet_human_pool_wraps_it_unchanged():
     assert seen[0][1]["requests"] == 3 and seen[0][1]["waiting_steps"] > 0  # a queue formed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiled_graph", [True, False])
 @pytest.mark.parametrize("how", ["raise", "exit", "hang"])
 def test_a_failed_actor_is_replaced_and_its_episodes_counted_lost(how, compiled_graph, tmp_path, caplog):
@@ -238,6 +239,7 @@ class KillAnActor(BaseCallback):
         return True
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiled_graph", [True, False])
 def test_recap_survives_a_killed_actor_keeps_every_finished_episode_once_and_saves(compiled_graph, tmp_path):
     expert = ReachExpert(noise=1.0)
@@ -290,6 +292,7 @@ def test_recap_survives_a_killed_actor_keeps_every_finished_episode_once_and_sav
         venv.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["PPO", "SAC", "SACfD", "HG-DAgger"])
 def test_the_other_algorithms_run_on_it_unchanged(algorithm):
     expert = ReachExpert(noise=0.0)
@@ -348,6 +351,7 @@ def test_without_ray_the_error_says_how_to_install(monkeypatch):
         RayVecEnv([reach()])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("who_starts_ray", ["RayVecEnv", "ray.init"])
 def test_compiled_graphs_get_actors_at_the_learners_niceness_or_a_warning(who_starts_ray):
     # RayVecEnv starts a local Ray with its workers at niceness 0; Ray's own default (15) starves them, and says so

@@ -299,6 +299,7 @@ def test_policy_reset_refits_from_fresh_weights(monkeypatch):
     assert kept.policy is first
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fit", [True, False])
 def test_recap_with_corrections_learns_where_pretraining_fails(fit):
     """
@@ -1193,9 +1194,13 @@ def test_the_human_budget_holds_and_the_robot_goes_on_alone(intervention, budget
     assert model.num_timesteps >= 1000 and buffer.n_steps > model.human_steps
     if budget == 0:
         assert not buffer.interventions.any() and model.demonstrations_collected is False
+
+
+@pytest.mark.parametrize("intervention", ["passive", "requests"])
+def test_the_budgets_tested_are_binding(intervention):
     unlimited = fast_model(intervention=intervention, target_request_rate=0.2)
     unlimited.learn(1000)
-    assert unlimited.human_steps > 250, "the budgets tested are binding"
+    assert unlimited.human_steps > 250  # the largest budget of test_the_human_budget_holds_and_the_robot_goes_on_alone
 
 
 def test_the_human_budget_is_checked():
@@ -1268,6 +1273,7 @@ def test_a_run_continued_in_memory_at_an_iteration_end_is_the_uninterrupted_run(
         th.testing.assert_close(one, other, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_a_loaded_run_continues_on_the_episodes_it_saved(tmp_path):
     settings = {**TINY_RECAP, "seed": 0}
     whole = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(800)

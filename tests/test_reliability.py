@@ -63,14 +63,15 @@ def monitor_episodes(folder: pathlib.Path) -> int:
     return sum(max(len(path.read_text().splitlines()) - 2, 0) for path in files)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "stop_signal, vec_env",
     [
         (signal.SIGTERM, "dummy"),
         (signal.SIGINT, "dummy"),
         # the robots in Ray actors (the run starts its own local Ray): the actors end, the files are the same
-        pytest.param(signal.SIGTERM, "ray", marks=[pytest.mark.slow, NEEDS_RAY]),
-        pytest.param(signal.SIGINT, "ray", marks=[pytest.mark.slow, NEEDS_RAY]),
+        pytest.param(signal.SIGTERM, "ray", marks=[NEEDS_RAY, pytest.mark.xdist_group("ray")]),
+        pytest.param(signal.SIGINT, "ray", marks=[NEEDS_RAY, pytest.mark.xdist_group("ray")]),
     ],
 )
 def test_a_killed_zoo_run_leaves_model_and_every_finished_episode(tmp_path, stop_signal, vec_env):
@@ -418,6 +419,7 @@ def test_seeded_zoo_style_expert_repeats_its_noise():
     np.testing.assert_array_equal(*runs)
 
 
+@pytest.mark.slow
 def test_zoo_save_freq_checkpoints_include_the_episodes(tmp_path):
     params = [f"{key}:{value}" for key, value in SMALL.items()]
     command = [sys.executable, str(ROOT / "train.py"), "--algo", "recap", "--env", "RecapReach-v0", "-n", "700"]
@@ -503,6 +505,7 @@ def saved_run(tmp_path: pathlib.Path, seed: int = 3) -> tuple[pathlib.Path, path
     return model.save(tmp_path / "model.zip") or tmp_path / "model.zip", model.save_episode_buffer(tmp_path / "ep.npz"), model
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_kind", ["gymnasium", "id"])
 def test_a_loaded_run_continues_with_a_plain_env_and_its_expert(tmp_path, env_kind):
     model_path, episodes_path, saved = saved_run(tmp_path)

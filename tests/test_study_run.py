@@ -167,6 +167,7 @@ def test_bad_arguments(argv):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray at a time (make test-slow runs in several workers)
 def test_the_quick_study_as_ray_tasks_on_a_local_ray_and_resumed(tmp_path, capsys):
     """--ray local: every run a Ray task (still train.py, the same record); a second invocation redoes only what
     lacks a record."""

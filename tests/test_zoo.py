@@ -35,6 +35,7 @@ def run_train(tmp_path, *arguments, check=True):
     return result
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", ["recap.yml", "recap_original.yml", "recap_fpd.yml", "recap_air.yml", "recap_flow.yml"])
 def test_recap_variants_train_and_reload(tmp_path, config):
     run_train(
@@ -68,6 +69,7 @@ def test_recap_variants_train_and_reload(tmp_path, config):
         assert result.returncode == 0 and "evaluation: success rate" in result.stdout, result.stderr[-2000:]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_sb3_baselines_from_zoo_configs(tmp_path, algo):
     result = run_train(
@@ -229,6 +231,7 @@ def test_vec_env_ray_without_ray_says_how_to_install(monkeypatch):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray at a time (make test-slow runs in several workers)
 @pytest.mark.parametrize("vec_env", ["ray", "ray-compiled"])
 def test_recap_trains_from_the_zoo_on_ray_and_reloads(vec_env, tmp_path):
     pytest.importorskip("ray", reason="needs the [fleet] extra")
@@ -252,6 +255,7 @@ def test_recap_trains_from_the_zoo_on_ray_and_reloads(vec_env, tmp_path):
     assert len(list(run.glob("*.monitor.csv"))) == 4  # the remote robots' Monitors wrote here (one machine)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["recap", "hg_dagger"])
 def test_a_metaworld_task_trains_from_the_template_section(tmp_path, algo):
     pytest.importorskip("metaworld")
