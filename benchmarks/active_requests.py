@@ -22,7 +22,6 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_recap  # noqa: F401
-from benchmarks.reporting import key_values, report
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_success_rate
@@ -30,6 +29,7 @@ from sb3_recap.common.fleet import Fleet
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import human_effort, uncertainty_auroc
+from study.reporting import key_values, report
 
 
 def main(argv: list[str] | None = None) -> None:

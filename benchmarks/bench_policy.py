@@ -22,9 +22,9 @@ import torch as th
 
 import sb3_recap  # noqa: F401
 from benchmarks.bench_recap import collection_fps
-from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
+from study.reporting import report
 
 VARIANTS = {
     "MlpPolicy": dict(policy="MlpPolicy"),

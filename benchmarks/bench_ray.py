@@ -34,11 +34,11 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
-from benchmarks.reporting import report
 from sb3_recap.common.ray_vec_env import LOCAL_RAY_SYSTEM_CONFIG, RayVecEnv
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap import RECAP
+from study.reporting import report
 
 
 def make(kind: str, n_envs: int, envs_per_actor: int, seed: int = 0) -> VecEnv:

@@ -14,10 +14,10 @@ import pathlib
 import torch as th
 
 import sb3_recap  # noqa: F401  (registers the envs)
-from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.common.utils import check_guidance
+from study.reporting import report
 
 EVALUATION_SEED_OFFSET = 1_000_000  # metaworld_probe.py's
 

@@ -14,11 +14,11 @@ import pathlib
 import time
 
 import sb3_recap  # noqa: F401
-from benchmarks.reporting import key_values, report
 from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import label_accuracy
+from study.reporting import key_values, report
 
 
 def score_labelings(model: RECAP) -> dict[str, dict[str, float]]:

@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.metrics import lapse_label_accuracy
+from study.reporting import report
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -17,11 +17,11 @@ import argparse
 import pathlib
 import time
 
-from benchmarks.reporting import key_values, report
 from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.envs.metaworld import MetaWorldExpert
+from study.reporting import key_values, report
 
 EVALUATION_SEED_OFFSET = 1_000_000
 

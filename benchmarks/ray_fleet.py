@@ -43,13 +43,13 @@ from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv  # noqa: E402
 
 import sb3_recap  # noqa: E402, F401
-from benchmarks.reporting import report
 from sb3_recap import RECAP  # noqa: E402
 from sb3_recap.common.fleet import Fleet  # noqa: E402
 from sb3_recap.common.ray_vec_env import RayVecEnv, import_ray  # noqa: E402
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from sb3_recap.envs import ReachExpert  # noqa: E402
 from sb3_recap.plots import save_figure  # noqa: E402
+from study.reporting import report
 
 ENV_ID = "RecapReach-v0"
 BACKENDS = {"ray": "RayVecEnv", "dummy": "DummyVecEnv"}

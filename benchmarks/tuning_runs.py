@@ -21,9 +21,9 @@ import pathlib
 
 import yaml
 
-from benchmarks.reporting import key_values
 from study import report, spec  # noqa: E402
 from study import run as runner  # noqa: E402
+from study.reporting import key_values
 
 
 def summary(record: dict) -> str:

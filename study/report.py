@@ -756,7 +756,7 @@ def write_report(
             "the share of episodes that failed with no request although a watching human would have stepped in.",
             "The judgement runs only while the robot acts: a request during a stall stops the judgement of that stall, so",
             'such an episode counts in "both" only if the human judges a later stall. "Request first" is therefore',
-            "biased low; `benchmarks/request_timeline.py --output-json` replays a run with nothing honoured for the",
+            "biased low; `study/diagnoses/request_timeline.py --output-json` replays a run with nothing honoured for the",
             "counterfactual figure. The dry-run rows are free of that bias: the run is the passive one, its human acting,",
             "and the requests the trigger would make are only noted (`dry_run_requests=True`), on episodes they do not",
             "change.",

@@ -1,4 +1,4 @@
-"""benchmarks/clock_critic.py: a value fitted with the remaining time beside the observation, against one without."""
+"""study/diagnoses/clock_critic.py: a value fitted with the remaining time beside the observation, against one without."""
 
 import json
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from helpers import robot_episode
 
-from benchmarks.clock_critic import EVENTS, fitted_scores, main, time_feature
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
+from study.diagnoses.clock_critic import EVENTS, fitted_scores, main, time_feature
 
 
 def episode(length, success):

@@ -1,11 +1,11 @@
-"""benchmarks/dry_run_timing.py: the dry-run requests' timing against the watching human, per run and per group."""
+"""study/diagnoses/dry_run_timing.py: the dry-run requests' timing against the watching human, per run and per group."""
 
 import json
 
 import numpy as np
 import pytest
 
-from benchmarks.dry_run_timing import main, run_figures
+from study.diagnoses.dry_run_timing import main, run_figures
 
 # (length, first note, first step the human acts, success)
 TIMING = [

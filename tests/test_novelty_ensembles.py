@@ -1,4 +1,4 @@
-"""benchmarks/novelty_ensembles.py: fresh ensembles of several kinds fitted without some episodes, scored on them."""
+"""study/diagnoses/novelty_ensembles.py: fresh ensembles of several kinds fitted without some episodes, scored on them."""
 
 import json
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from helpers import robot_episode
 
-from benchmarks.novelty_ensembles import VARIANTS, main
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble
+from study.diagnoses.novelty_ensembles import VARIANTS, main
 
 
 def episode(length, success, offset):

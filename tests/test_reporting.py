@@ -1,10 +1,10 @@
-"""benchmarks/reporting.py: the benchmark scripts' JSON rows and KEY=VALUE options."""
+"""study/reporting.py: the benchmark scripts' JSON rows and KEY=VALUE options."""
 
 import json
 
 import pytest
 
-from benchmarks.reporting import key_values, report
+from study.reporting import key_values, report
 
 
 def test_key_values_parse_yaml_values_by_default():

@@ -1,11 +1,11 @@
-"""benchmarks/request_signals.py's split by iteration: which policy's failures a signal foresees."""
+"""study/diagnoses/request_signals.py's split by iteration: which policy's failures a signal foresees."""
 
 import numpy as np
 import pytest
 from helpers import robot_episode
 
-from benchmarks.request_signals import by_iteration
 from sb3_recap.common.buffers import SOURCE_DEMONSTRATION, SOURCE_ROLLOUT, EpisodeBuffer
+from study.diagnoses.request_signals import by_iteration
 
 
 def episode(length, success, iteration, source=SOURCE_ROLLOUT):

@@ -1,12 +1,12 @@
-"""benchmarks/request_timeline.py's counterfactual timing and benchmarks/request_timing_table.py's table."""
+"""study/diagnoses/request_timeline.py's counterfactual timing and study/diagnoses/request_timing_table.py's table."""
 
 import json
 
 import numpy as np
 import pytest
 
-from benchmarks.request_timeline import anticipation_auroc, first_and_lead, steps_without_new_best
-from benchmarks.request_timing_table import group_line, rows_of
+from study.diagnoses.request_timeline import anticipation_auroc, first_and_lead, steps_without_new_best
+from study.diagnoses.request_timing_table import group_line, rows_of
 
 
 def episode(scores, passive_step=None):

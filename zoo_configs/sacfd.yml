@@ -1,7 +1,7 @@
 # SAC with demonstrations and corrections in its replay (HIL-SERL / RLPD style, sb3_recap.sacfd.SACfD) on
 # RecapReach-v0: the same 20 noisy-expert demonstrations and the same passive human as recap_fpd.yml, the human's
 # transitions in a separate buffer sampled 50/50 with the online ones. SAC settings of sac.yml. Reward: the dense one,
-# from a two-setting sweep (benchmarks/baseline_sweep.py --algos sacfd, seed 0, 20k steps): dense 0.97 success vs
+# from a two-setting sweep (study/diagnoses/baseline_sweep.py --algos sacfd, seed 0, 20k steps): dense 0.97 success vs
 # RECAP's step-count reward (-1 a step, -C_fail at failure) 0.40.
 RecapReach-v0:
   n_timesteps: 20000

@@ -16,9 +16,10 @@ deterministically. With it, the timing over every episode where both a signal an
 counterfactual twin of the study's "request first": in training a request pauses the robot, and so stops the unseen
 judgement of the stall it asked about; here nothing is honoured, so both are judged on the same trajectory.
 
-    python -m benchmarks.request_timeline logs/study3/main/RECAP_both/seed_0 -o docs/images/request_timeline.png
-    python -m benchmarks.request_timeline logs/s5/main/RECAP_both/seed_1000 logs/s5/main/RECAP_both/seed_1001 --sweep
-    python -m benchmarks.request_timeline logs/study5/main/RECAP_both/seed_* --sample --progress-threshold 4 --output-json F
+    python -m study.diagnoses.request_timeline logs/study3/main/RECAP_both/seed_0 -o docs/images/request_timeline.png
+    python -m study.diagnoses.request_timeline logs/s5/main/RECAP_both/seed_1000 logs/s5/main/RECAP_both/seed_1001 --sweep
+    python -m study.diagnoses.request_timeline logs/study5/main/RECAP_both/seed_* --sample --progress-threshold 4 \
+        --output-json F
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ import numpy as np
 import torch as th
 
 import sb3_recap  # noqa: F401
-from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.calibration import threshold_for_request_rate
@@ -40,7 +40,8 @@ from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.plots import first_crossing, plot_request_timeline
 from sb3_recap.recap.metrics import auroc
-from study.report import request_first_and_lead, timing_summary  # noqa: E402
+from study.report import request_first_and_lead, timing_summary
+from study.reporting import report
 
 SWEEP_WINDOWS = (3, 5, 8, 12)
 SWEEP_THRESHOLDS = (1.0, 2.0, 3.0, 4.0, 6.0)

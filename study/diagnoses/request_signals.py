@@ -30,7 +30,7 @@ are the failures near-misses?).
 episodes of the first N and of the last N iterations, and the share of those episodes that failed: whether the
 signal foresees the failures of the policy that is asking, or those of the early policies in the same buffer.
 
-    python -m benchmarks.request_signals logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
+    python -m study.diagnoses.request_signals logs/study3/main/RECAP_both/seed_* logs/study3/main/RECAP_AIR/seed_*
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@ distance of each failed episode and its mean |action|. Episode i is seeded ``--e
 ``ReachExpert`` acts for the rest of the episode. Against the same episodes without it, it sizes how much success
 is lost in the final approach alone.
 
-    python -m benchmarks.failure_kinds logs/diag/recap/recap/RecapReach-v0_1/RecapReach-v0.zip --algo recap
-    python -m benchmarks.failure_kinds MODEL.zip --algo hg_dagger --expert-finish 0.12
+    python -m study.diagnoses.failure_kinds logs/diag/recap/recap/RecapReach-v0_1/RecapReach-v0.zip --algo recap
+    python -m study.diagnoses.failure_kinds MODEL.zip --algo hg_dagger --expert-finish 0.12
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ on those episodes. A trigger scores states its critic has not been fitted on yet
 held-out half is the trigger's case. Paired over the runs: the clock minus without it (held out), held out minus
 in-sample (without the clock), and the fresh fit held out minus the run's critic in-sample.
 
-    python -m benchmarks.clock_critic logs/study5/main/RECAP_both/seed_* [--gradient-steps 6000]
+    python -m study.diagnoses.clock_critic logs/study5/main/RECAP_both/seed_* [--gradient-steps 6000]
 """
 
 from __future__ import annotations
@@ -32,13 +32,13 @@ import numpy as np
 import torch as th
 
 import sb3_recap  # noqa: F401  (registers RecapReach-v0)
-from benchmarks.request_signals import events
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble
 from sb3_recap.recap.labeling import episode_layout
 from sb3_recap.recap.metrics import auroc
-from study.report import paired_difference  # noqa: E402
+from study.diagnoses.request_signals import events
+from study.report import paired_difference
 
 EVENTS = ("fails within 10 steps", "episode fails from here", "episode fails, first 30 steps")
 

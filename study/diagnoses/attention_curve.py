@@ -8,13 +8,13 @@ share of episodes where the request came before the watching human, and the medi
         --values 0.005 0.01 0.02 0.04 0.08 --seeds 0 1 2 3 4 -f logs/attention_curve
     python -m benchmarks.tuning_runs --config recap_fpd.yml --name RECAP+FPD --key target_request_rate \
         --values 0.02 --seeds 0 1 2 3 4 -f logs/attention_curve        # the passive twin (the rate is unused)
-    python -m benchmarks.attention_curve logs/attention_curve --passive RECAP_FPD_target_request_rate-0.02
+    python -m study.diagnoses.attention_curve logs/attention_curve --passive RECAP_FPD_target_request_rate-0.02
 
 Rows can also be named one by one (``--row NAME=FOLDER``, a folder of ``seed_*/record.json``), restricted to some
 seeds (``--seeds``), and compared with one of them (``--against NAME``: paired differences of the success, the
 attended steps, the request-first share and the median lead, with 95% bootstrap intervals):
 
-    python -m benchmarks.attention_curve --row passive=docs/study_records/main/RECAP_FPD \
+    python -m study.diagnoses.attention_curve --row passive=docs/study_records/main/RECAP_FPD \
         --row novelty=docs/study_records/main/RECAP_both --row progress=docs/study_records_progress/fifth_edition_defaults \
         --passive passive --against novelty --seeds 0 1 2 3 4
 """
@@ -27,8 +27,8 @@ import pathlib
 
 import numpy as np
 
-from benchmarks.reporting import key_values
 from study.report import paired_difference, request_first_and_lead  # noqa: E402
+from study.reporting import key_values
 
 
 def records(folder: pathlib.Path) -> dict[int, dict]:

@@ -17,7 +17,7 @@ Per group (a folder of ``seed_*/record.json`` runs with a ``dry_run_timing``), a
 ``--online FOLDER`` adds, for the same seeds, the requests-mode runs' online figures (their ``takeover_timing``), and
 the difference dry run − online paired by seed, with its interval.
 
-    python -m benchmarks.dry_run_timing logs/dry_run/tune/RECAP_FPD_dry_run_request_on-novelty \
+    python -m study.diagnoses.dry_run_timing logs/dry_run/tune/RECAP_FPD_dry_run_request_on-novelty \
         --online docs/study_records/main/RECAP_both
 """
 

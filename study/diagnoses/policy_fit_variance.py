@@ -5,7 +5,7 @@ and final labels, once per policy seed, and evaluate every fit on the same 100 s
 Labellings: ``recap`` (the run's own labels and loss weights from its final value ensemble) and ``hg_dagger`` (the
 human's steps only). Each ``--decays`` entry is a ``policy_ema_decay`` (0: the last iterate, as before the average).
 
-    python -m benchmarks.policy_fit_variance logs/s5/main/RECAP_both/seed_1000 --decays 0 0.995 --policy-seeds 5
+    python -m study.diagnoses.policy_fit_variance logs/s5/main/RECAP_both/seed_1000 --decays 0 0.995 --policy-seeds 5
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ import numpy as np
 import torch as th
 
 import sb3_recap  # noqa: F401
-from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.recap import labeling as labeling_module
+from study.reporting import report
 
 
 def run_labellings(model: RECAP, buffer: EpisodeBuffer) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:

@@ -3,7 +3,7 @@
 Each setting trains once from ``zoo_configs/<algo>.yml`` with ``-params`` overrides, and the saved model is
 evaluated on 100 seeded episodes (deterministic). The best setting per algorithm goes into its config.
 
-    python -m benchmarks.baseline_sweep --timesteps 20000 --seed 0 --folder logs/baseline_sweep
+    python -m study.diagnoses.baseline_sweep --timesteps 20000 --seed 0 --folder logs/baseline_sweep
 """
 
 import argparse
@@ -12,9 +12,9 @@ import subprocess
 import sys
 import time
 
-from benchmarks.reporting import report
 from sb3_recap.common.evaluation import evaluate_success_rate
 from sb3_recap.zoo import register
+from study.reporting import report
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SETTINGS = {

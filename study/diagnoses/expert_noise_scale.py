@@ -3,7 +3,7 @@ How large ReachExpert's noise is next to its own actions: the per-dimension spre
 clean expert's actions over its own episodes, against the noise levels the study uses. ``--within RADIUS`` also
 reports the steps taken with the hand within RADIUS metres of the target (the final approach) on their own.
 
-    python -m benchmarks.expert_noise_scale --episodes 50 [--within 0.12]
+    python -m study.diagnoses.expert_noise_scale --episodes 50 [--within 0.12]
 """
 
 from __future__ import annotations

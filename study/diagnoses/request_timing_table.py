@@ -15,7 +15,7 @@ came first and the median lead, next to the same runs' online figures, with the 
 (counterfactual − online) and its 95% bootstrap interval over the runs. A second table compares the signals at
 every theta at once: each one's anticipation AUROC (``request_timeline.anticipation_auroc``).
 
-    python -m benchmarks.request_timing_table logs/counterfactual/progress_0.04_sampled.jsonl ...
+    python -m study.diagnoses.request_timing_table logs/counterfactual/progress_0.04_sampled.jsonl ...
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import pathlib
 
 import numpy as np
 
-from study.report import paired_difference  # noqa: E402
+from study.report import paired_difference
 
 
 def rows_of(path: pathlib.Path) -> list[dict]:

@@ -7,9 +7,9 @@ the newest iterations instead leaves no failures to foresee: with the human corr
 episodes all succeed.) Variants: plain ensembles of 2, 5 and 10 members, a bootstrap of episodes (each member's
 fixed Poisson(1) weight per episode, RECAP's ``critic_kwargs=dict(critic_bootstrap=True)``) of 5 and 10, randomized
 prior functions, and the bootstrap with priors. For each: the AUROC of the novelty ``u = Var_i V_i(s)`` and of the
-risk (failure-bin probability) for the three failure events of ``benchmarks/request_signals.py``.
+risk (failure-bin probability) for the three failure events of ``study/diagnoses/request_signals.py``.
 
-    python -m benchmarks.novelty_ensembles logs/study5/main/RECAP_both/seed_0 logs/study5/main/RECAP_both/seed_5
+    python -m study.diagnoses.novelty_ensembles logs/study5/main/RECAP_both/seed_0 logs/study5/main/RECAP_both/seed_5
 """
 
 from __future__ import annotations
@@ -21,11 +21,11 @@ import numpy as np
 import torch as th
 
 import sb3_recap  # noqa: F401
-from benchmarks.request_signals import events
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import SOURCE_ROLLOUT, EpisodeBuffer
 from sb3_recap.recap.critics import ValueEnsemble
 from sb3_recap.recap.metrics import auroc
+from study.diagnoses.request_signals import events
 
 VARIANTS = {
     "plain, 2 members": dict(n_critics=2),

@@ -5,9 +5,9 @@ The demonstrations are the study's human's (``ReachExpert(noise=1.0)``, ``--epis
 seed), written with :func:`sb3_recap.datasets.to_minari` and read back through ``demonstrations=``. Both are evaluated
 on 100 seeded episodes (10**6 + seed) with no human; one JSON line per method.
 
-    OMP_NUM_THREADS=1 python -m benchmarks.dataset_demonstrations --seed S --output ROWS.jsonl
-    python -m benchmarks.dataset_demonstrations --table ROWS.jsonl
-    OMP_NUM_THREADS=1 python -m benchmarks.dataset_demonstrations --export-timing RUN [RUN ...] --env ENV --output ROWS.jsonl
+    OMP_NUM_THREADS=1 python -m study.diagnoses.dataset_demonstrations --seed S --output ROWS.jsonl
+    python -m study.diagnoses.dataset_demonstrations --table ROWS.jsonl
+    OMP_NUM_THREADS=1 python -m study.diagnoses.dataset_demonstrations --export-timing RUN [RUN ...] --env ENV --output F
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ import torch as th
 from scipy import stats
 
 import sb3_recap  # noqa: F401
-from benchmarks.reporting import report
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.datasets import episodes_from, to_minari
 from sb3_recap.envs import ReachExpert
+from study.reporting import report
 
 ENV_ID = "RecapReach-v0"
 EVALUATION_SEED_OFFSET = 1_000_000
