@@ -487,7 +487,7 @@ class RECAP(EpisodicAlgorithm):
         rate = self.target_request_rate / len(self.request_signals)
         for signal in self._calibrated_signals():
             scores = signal.stored_scores(self, buffer, recent, uncertainties, risks, values)
-            signal.set_theta(self, calibration.threshold_for_request_rate(scores, rate))
+            signal.calibrate(self, scores, rate)
 
     def _log_training(
         self,

@@ -1,11 +1,12 @@
 """
-What makes the robot ask for help: one class a request signal, each with the same interface, and the signals a
-``request_on`` names (``"either"`` is two of them, composed). A new signal is one class here and one entry in
-:data:`SIGNALS`.
+What makes RECAP ask for help: one class a request signal, each with the interface of
+:class:`sb3_recap.common.request_signal.RequestSignal` (SACfD's signal has it too), and the signals a ``request_on``
+names (``"either"`` is two of them, composed). A new signal is one class here and one entry in :data:`SIGNALS`.
 
-A signal scores each env's observation online (:meth:`RequestSignal.online_scores`), scores stored steps for the
-calibration of its theta (:meth:`RequestSignal.stored_scores`) and names the model attribute that holds its theta
-in force (``theta_attribute``: these stay the model's public attributes, saved in its zip and logged).
+A signal scores each env's observation online from the value ensemble's request scores
+(:meth:`RequestSignal.online_scores`), scores stored steps for the calibration of its theta
+(:meth:`RequestSignal.stored_scores`) and names the model attribute that holds its theta in force
+(``theta_attribute``: these stay the model's public attributes, saved in its zip and logged).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_recap.common import request_signal
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.utils import check_bool, check_choice, check_fraction, check_int, check_number
 from sb3_recap.recap import metrics
@@ -23,24 +25,16 @@ from sb3_recap.recap import metrics
 _RECAP = Any
 
 
-class RequestSignal:
+class RequestSignal(request_signal.RequestSignal):
     """
-    One reason to ask. The robot asks when a signal's score exceeds its theta.
+    One reason for RECAP to ask. The robot asks when a signal's score exceeds its theta.
 
-    :cvar name: the ``request_on`` value that names it alone.
     :cvar threshold_argument: RECAP's argument that fixes theta, or leaves it ``"auto"`` (recalibrated).
-    :cvar theta_attribute: RECAP's attribute holding the theta in force.
     :cvar calibrates_by_false_negatives: whether ``threshold_calibration="false_negative_rate"`` can set its theta.
     """
 
-    name: ClassVar[str]
     threshold_argument: ClassVar[str]
-    theta_attribute: ClassVar[str]
     calibrates_by_false_negatives: ClassVar[bool] = True
-
-    def reason(self, model: _RECAP) -> str:
-        """What a request's reason says the score is (``"<reason>=<score> > θ=<theta>"``)."""
-        raise NotImplementedError
 
     def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
         """
@@ -74,12 +68,6 @@ class RequestSignal:
         """
         return self.ensemble_scores(uncertainties[recent], None if risks is None else risks[recent])
 
-    def theta(self, model: _RECAP) -> float:
-        return getattr(model, self.theta_attribute)
-
-    def set_theta(self, model: _RECAP, theta: float) -> None:
-        setattr(model, self.theta_attribute, theta)
-
     def calibrated(self, model: _RECAP) -> bool:
         """Whether its theta is recalibrated every iteration (its threshold argument is ``"auto"``)."""
         return getattr(model, self.threshold_argument) == "auto"
@@ -87,11 +75,6 @@ class RequestSignal:
 
 class _EnsembleSignal(RequestSignal):
     """A score the value ensemble gives beside its value: online and in the calibration, the same one."""
-
-    reason_text: ClassVar[str]
-
-    def reason(self, model: _RECAP) -> str:
-        return self.reason_text
 
     def online_scores(self, model: _RECAP, novelty: np.ndarray, risk: np.ndarray, value: np.ndarray) -> np.ndarray:
         return self.ensemble_scores(novelty, risk)
@@ -169,8 +152,7 @@ def ask_for_help(model: _RECAP, env: VecEnv, novelty: np.ndarray, risk: np.ndarr
         its mean value), shape (n_envs,).
     """
     fired = [
-        (signal.reason(model), signal.online_scores(model, novelty, risk, value), signal.theta(model))
-        for signal in model.request_signals
+        (signal, signal.online_scores(model, novelty, risk, value), signal.theta(model)) for signal in model.request_signals
     ]
     # Python lists and floats, not numpy: on a cold cache each numpy comparison or reduction costs microseconds,
     # and most steps ask nobody. A calibrated theta is one of the float32 scores (or the float32 just below one),
@@ -180,9 +162,12 @@ def ask_for_help(model: _RECAP, env: VecEnv, novelty: np.ndarray, risk: np.ndarr
     for _, scores, theta in fired[1:]:
         above_any = [above or score > theta for above, score in zip(above_any, scores.tolist(), strict=True)]
 
-    def ratios(index: int) -> list[tuple[float, str, float, float]]:
-        """Each signal's (ratio to its theta, name, score, theta) at env ``index``."""
-        return [(score[index] / max(theta, 1e-12), name, score[index], theta) for name, score, theta in fired]
+    def ratios(index: int) -> list[tuple[float, str, float, float, int]]:
+        """Each signal's (ratio to its theta, reason, score, theta, position in ``fired``) at env ``index``."""
+        return [
+            (score[index] / max(theta, 1e-12), signal.reason(model), score[index], theta, which)
+            for which, (signal, score, theta) in enumerate(fired)
+        ]
 
     waiting = model._waiting_for_human.tolist()
     if not model.dry_run_requests and True in waiting:
@@ -197,8 +182,8 @@ def ask_for_help(model: _RECAP, env: VecEnv, novelty: np.ndarray, risk: np.ndarr
         if model._human_busy[index]:
             continue
         above = [entry for entry in ratios(index) if entry[2] > entry[3]]
-        ratio, name, score, theta = max(above)
-        reason = f"{name}={score:.4f} > θ={theta:.4f}"
+        ratio, _, score, _, which = max(above)
+        reason = fired[which][0].describe(model, score)
         if model.dry_run_requests:
             env.env_method("note_request", reason, indices=[index])
             continue

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import collections
 import pathlib
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -23,11 +23,11 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, TrainFreq
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_recap.common.calibration import threshold_for_request_rate
 from sb3_recap.common.callbacks import HumanEffortCallback
 from sb3_recap.common.datasets import episodes_from
 from sb3_recap.common.files import save_atomically
 from sb3_recap.common.ray_vec_env import record_fleet_faults
+from sb3_recap.common.request_signal import RequestSignal
 from sb3_recap.common.utils import check_episode_successes, check_fraction, check_int
 from sb3_recap.common.wrappers import InterventionWrapper
 
@@ -100,6 +100,17 @@ class MixedReplayBuffer(ReplayBuffer):
         )
 
 
+class CriticDisagreement(RequestSignal):
+    """SAC's critics' disagreement ``u = Var_i Q_i(s, a)`` at the action about to be taken."""
+
+    name, theta_attribute = "critic_disagreement", "uncertainty_threshold"
+    reason_text, score_format = "critics disagree: u", ".4g"
+
+    def online_scores(self, model: SACfD, *inputs: np.ndarray) -> np.ndarray:
+        observations, scaled_actions = inputs
+        return model.critic_disagreement(observations, scaled_actions)
+
+
 class SACfD(SAC):
     """
     SAC with demonstrations and human corrections in its replay, in the style of RLPD (Ball et al. 2023,
@@ -124,6 +135,10 @@ class SACfD(SAC):
     :param request_window: requests: how many recent u values (one per env and step) calibrate the threshold,
         recalibrated each time a tenth of them is new; no request before that first tenth.
     """
+
+    # the signal it asks on: RECAP's signals' interface (sb3_recap.common.request_signal), its theta in
+    # uncertainty_threshold
+    request_signal: ClassVar[RequestSignal] = CriticDisagreement()
 
     def __init__(
         self,
@@ -292,7 +307,7 @@ class SACfD(SAC):
         """SAC's action; with requests, ask for help where the critics disagree about it."""
         action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
         if self.intervention == "requests" and self.num_timesteps >= learning_starts:
-            self._request_help(self.critic_disagreement(self._last_obs, buffer_action))
+            self._request_help(self.request_signal.online_scores(self, self._last_obs, buffer_action))
         return action, buffer_action
 
     def critic_disagreement(self, observations: np.ndarray, scaled_actions: np.ndarray) -> np.ndarray:
@@ -310,13 +325,11 @@ class SACfD(SAC):
         self._since_calibration += len(uncertainties)
         # theta follows the window in steps of a tenth of it: a sort of the window every env step would sit on the hot path
         if self._since_calibration >= recalibrate_every and len(self._recent_uncertainties) >= recalibrate_every:
-            self.uncertainty_threshold = threshold_for_request_rate(
-                np.asarray(self._recent_uncertainties), self.target_request_rate
-            )
+            self.request_signal.calibrate(self, np.asarray(self._recent_uncertainties), self.target_request_rate)
             self._since_calibration = 0
         for index, uncertainty in enumerate(uncertainties):
-            if uncertainty > self.uncertainty_threshold:
-                reason = f"critics disagree: u={uncertainty:.4g} > θ={self.uncertainty_threshold:.4g}"
+            if uncertainty > self.request_signal.theta(self):
+                reason = self.request_signal.describe(self, uncertainty)
                 self.env.env_method("request_help", reason, priority=float(uncertainty), indices=[index])
 
     def _store_transition(
