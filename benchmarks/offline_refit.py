@@ -6,9 +6,11 @@ Labellings: ``hg_dagger`` (the human's steps only), ``recap`` (the run's own lab
 ensemble), ``bc`` (every step positive), ``n<N>`` (RECAP with N-step advantages of the same values, human steps
 ranked too), ``recap_floor_mc`` and ``recap_floor_n<N>`` (the run's labelling with Monte Carlo or its own
 N-step advantages, positives only where the advantage is above 0: ``min_advantage=0``), ``outcome`` (the human's
-steps and those of successful episodes positive, the rest negative) and ``oracle`` (the top ``--positive-fraction``
-of steps by how much the step brought the hand closer, an oracle RECAP never sees). Also prints how well each
-advantage tracks that oracle progress (Pearson r).
+steps and those of successful episodes positive, the rest negative), ``oracle`` (the top ``--positive-fraction``
+of steps by how much the step brought the hand closer, an oracle RECAP never sees), ``human_successful`` (the
+human's steps of its successful episodes only: BC on the successes), ``human_no_lapses`` (the human's steps
+without its lapse steps: the lapse oracle, which RECAP never sees) and ``recap_lapse_oracle`` (the run's labels with
+every lapse step negative). Also prints how well each advantage tracks that oracle progress (Pearson r).
 
 ``--cross-fit K`` labels with out-of-fold values instead of the run's own: the episodes are dealt into K folds
 (alternately) and each fold's steps are valued by a fresh ensemble with the run's settings fitted on the other folds
@@ -110,9 +112,14 @@ def labellings(
             )[1]
         finally:
             model.advantage_n_steps, model.min_advantage = settings
+    lapses = buffer.lapses & ~buffer.paused
+    in_a_success = buffer.successes[buffer.episode_index()]
     found = {
         **floored,
         "hg_dagger": human.astype(np.int8),
+        "human_successful": np.where(in_a_success, human, labeling_module.DISCARDED).astype(np.int8),
+        "human_no_lapses": np.where(lapses, labeling_module.DISCARDED, human).astype(np.int8),
+        "recap_lapse_oracle": np.where(lapses, labeling_module.NEGATIVE, recap_labels).astype(np.int8),
         "recap": recap_labels,
         "bc": every.astype(np.int8),
         "outcome": outcome.astype(np.int8),

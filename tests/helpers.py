@@ -75,18 +75,17 @@ def robot_episode(observations: np.ndarray, success: bool, action_dim: int = 7, 
     """
     An episode the robot ran alone (no human, no request) with these observations: a success, or a time-out.
 
-    :param fields: any other :class:`Episode` field (``source``, ``iteration``).
+    :param fields: any other :class:`Episode` field (``source``, ``iteration``), or one of these to replace
+        (``interventions``, ``lapses``).
     """
     length = len(observations)
-    return Episode(
-        observations=observations,
+    alone = dict(
         actions=np.zeros((length, action_dim)),
         rewards=-np.ones(length),
         interventions=np.zeros(length, dtype=bool),
         attention=np.zeros(length, dtype=bool),
         help_requested=np.zeros(length, dtype=bool),
         distances=np.ones(length),
-        success=success,
         truncated=not success,
-        **fields,
     )
+    return Episode(observations=observations, success=success, **{**alone, **fields})

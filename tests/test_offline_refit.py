@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from helpers import robot_episode
 
-from benchmarks.offline_refit import cross_fitted_values, main
+from benchmarks.offline_refit import cross_fitted_values, labellings, main
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
+from sb3_recap.recap.labeling import NEGATIVE, POSITIVE
 
 
 def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:
@@ -56,3 +57,23 @@ def test_a_failure_cost_without_refitted_values_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--failure-cost", "300"])
     assert "--failure-cost changes the value targets" in capsys.readouterr().err
+
+
+def test_the_lapse_oracles_drop_or_negate_exactly_the_lapse_steps_and_bc_on_successes_the_failed_demonstrations():
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", n_demo_episodes=0, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])
+    )
+    buffer = EpisodeBuffer(observation_dim=24, action_dim=7)
+    generator = np.random.default_rng(1)
+    lapses = np.zeros(10, dtype=bool)
+    lapses[3:5] = True
+    for success, human in [(True, True), (False, True), (False, False)]:
+        kind = dict(interventions=np.full(10, human), attention=np.full(10, human), lapses=lapses & human)
+        buffer.add(robot_episode(generator.normal(size=(10, 24)), success, source=int(human), **kind))
+    found = labellings(model, buffer, positive_fraction=0.4, n_steps=[])
+    human, lapse = buffer.interventions, buffer.lapses
+    assert lapse.sum() == 4 and not lapse[~human].any()
+    np.testing.assert_array_equal(found["human_no_lapses"] == POSITIVE, human & ~lapse)
+    np.testing.assert_array_equal(found["human_successful"] == POSITIVE, human & buffer.successes[buffer.episode_index()])
+    np.testing.assert_array_equal(found["recap_lapse_oracle"][lapse], NEGATIVE)
+    np.testing.assert_array_equal(found["recap_lapse_oracle"][~lapse], found["recap"][~lapse])
