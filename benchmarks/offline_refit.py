@@ -10,7 +10,10 @@ steps and those of successful episodes positive, the rest negative), ``oracle`` 
 of steps by how much the step brought the hand closer, an oracle RECAP never sees), ``human_successful`` (the
 human's steps of its successful episodes only: BC on the successes), ``human_no_lapses`` (the human's steps
 without its lapse steps: the lapse oracle, which RECAP never sees) and ``recap_lapse_oracle`` (the run's labels with
-every lapse step negative). Also prints how well each advantage tracks that oracle progress (Pearson r).
+every lapse step negative). Without the oracle: ``human_likely`` (the human's steps without the ``--unlikely-share``
+whose action is least likely under the run's own positive-conditioned policy) and ``recap_likelihood_filter`` (the
+run's labels with those steps negative); Gaussian policies only. Also prints how well each advantage tracks that
+oracle progress (Pearson r), and how well the value's advantage and the policy's likelihood rank the lapses (AUROC).
 
 ``--cross-fit K`` labels with out-of-fold values instead of the run's own: the episodes are dealt into K folds
 (alternately) and each fold's steps are valued by a fresh ensemble with the run's settings fitted on the other folds
@@ -41,8 +44,9 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
+from sb3_recap.common.policies import INDICATOR_POSITIVE
 from sb3_recap.recap import labeling as labeling_module
-from sb3_recap.recap.metrics import distances_before
+from sb3_recap.recap.metrics import auroc, distances_before
 
 
 def n_step_advantages(model: RECAP, buffer: EpisodeBuffer, values: np.ndarray, n_steps: int) -> np.ndarray:
@@ -68,6 +72,23 @@ def ranked_labels(scores: np.ndarray, buffer: EpisodeBuffer, positive_fraction: 
     return labels
 
 
+def unlikely_human_steps(model: RECAP, buffer: EpisodeBuffer, share: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    The human's steps whose action is least likely under the run's own policy conditioned "positive" (the lowest
+    ``share`` of them), and each step's log-likelihood (NaN off the human's steps). A lapse is an action the human
+    seldom takes where it stands; the value need not see it as costly for the policy to find it unusual.
+    """
+    human = buffer.interventions & ~buffer.paused
+    log_likelihood = np.full(buffer.n_steps, np.nan)
+    with th.no_grad():
+        observations = th.as_tensor(buffer.observations[human], device=model.device)
+        actions = th.as_tensor(buffer.actions[human], dtype=th.float32, device=model.device)
+        indicators = th.full((len(actions),), INDICATOR_POSITIVE, dtype=th.long, device=model.device)
+        log_likelihood[human] = model.policy.log_prob(observations, actions, indicators).cpu().numpy()
+    threshold = np.quantile(log_likelihood[human], share) if human.any() else -np.inf
+    return human & (log_likelihood <= threshold), log_likelihood
+
+
 def cross_fitted_values(model: RECAP, buffer: EpisodeBuffer, folds: int, gradient_steps: int, seed: int) -> np.ndarray:
     """
     Each step's mean value from a fresh ensemble with ``model``'s settings fitted on the other folds' episodes only
@@ -89,7 +110,12 @@ def cross_fitted_values(model: RECAP, buffer: EpisodeBuffer, folds: int, gradien
 
 
 def labellings(
-    model: RECAP, buffer: EpisodeBuffer, positive_fraction: float, n_steps: list[int], values: np.ndarray | None = None
+    model: RECAP,
+    buffer: EpisodeBuffer,
+    positive_fraction: float,
+    n_steps: list[int],
+    values: np.ndarray | None = None,
+    unlikely_share: float = 0.1,
 ) -> dict[str, np.ndarray]:
     """Every labelling compared, by name; ``values``: the steps' values to label with (default: the run's critics)."""
     if values is None:
@@ -127,6 +153,18 @@ def labellings(
     for n in n_steps:
         found[f"n{n}"] = ranked_labels(n_step_advantages(model, buffer, values, n), buffer, positive_fraction)
     found["oracle"] = ranked_labels(progress, buffer, positive_fraction)
+    if hasattr(model.policy, "log_prob"):  # the flow policy has no likelihood to rank by
+        unlikely, log_likelihood = unlikely_human_steps(model, buffer, unlikely_share)
+        found["human_likely"] = np.where(unlikely, labeling_module.DISCARDED, human).astype(np.int8)
+        found["recap_likelihood_filter"] = np.where(unlikely, labeling_module.NEGATIVE, recap_labels).astype(np.int8)
+        human_steps = buffer.interventions & ~buffer.paused
+        if buffer.lapses[human_steps].any() and not buffer.lapses[human_steps].all():
+            lapse = buffer.lapses[human_steps]
+            advantage = (model.value_targets(buffer) - values)[human_steps]
+            print(
+                f"lapses among the human's steps: AUROC of -advantage {auroc(-advantage, lapse):.2f}, "
+                f"of -log-likelihood {auroc(-log_likelihood[human_steps], lapse):.2f}"
+            )
     usable = ~buffer.paused & np.isfinite(distances_before(buffer) - buffer.distances)
     for n in n_steps:
         correlation = np.corrcoef(n_step_advantages(model, buffer, values, n)[usable], progress[usable])[0, 1]
@@ -143,6 +181,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--gradient-steps", type=int, default=6500)
     parser.add_argument("--env", default="RecapReach-v0", help="the run's env id (fit on, and evaluated on)")
     parser.add_argument("--positive-fraction", type=float, default=0.3)
+    parser.add_argument(
+        "--unlikely-share", type=float, default=0.1, help="human_likely: the share of the human's steps dropped as unlikely"
+    )
     parser.add_argument("--n-steps", type=int, nargs="*", default=[1, 3, 10])
     parser.add_argument("--only", nargs="*", help="only these labellings")
     parser.add_argument("--eval-episodes", type=int, default=100)
@@ -166,6 +207,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--failure-cost changes the value targets: refit the values with --fresh-critics --critic-steps N")
     if args.weight_within is not None and not (args.weight_within[0] > 0 and args.weight_within[1] >= 0):
         parser.error(f"--weight-within needs a radius > 0 (metres) and a weight >= 0, got {args.weight_within}")
+    if not 0 < args.unlikely_share < 1:
+        parser.error(f"--unlikely-share is a share of the human's steps, strictly between 0 and 1, got {args.unlikely_share}")
     if args.cross_fit is not None and (args.cross_fit < 2 or args.fresh_critics):
         parser.error(
             f"--cross-fit needs K >= 2 folds and fits its own fresh critics (no --fresh-critics), got {args.cross_fit}"
@@ -193,7 +236,9 @@ def main(argv: list[str] | None = None) -> None:
         weightings[f" x{weight:g} within {radius:g} m"] = np.where(distances_before(buffer) < radius, weight, 1.0)
     fits = [
         (name + suffix, labels, weights)
-        for name, labels in labellings(model, buffer, args.positive_fraction, args.n_steps, values).items()
+        for name, labels in labellings(
+            model, buffer, args.positive_fraction, args.n_steps, values, args.unlikely_share
+        ).items()
         if not args.only or name in args.only
         for suffix, weights in weightings.items()
     ]

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from helpers import robot_episode
 
-from benchmarks.offline_refit import cross_fitted_values, labellings, main
+from benchmarks.offline_refit import cross_fitted_values, labellings, main, unlikely_human_steps
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
-from sb3_recap.recap.labeling import NEGATIVE, POSITIVE
+from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, POSITIVE
 
 
 def unrelated_outcomes(n_episodes: int, length: int = 20) -> EpisodeBuffer:
@@ -77,3 +77,29 @@ def test_the_lapse_oracles_drop_or_negate_exactly_the_lapse_steps_and_bc_on_succ
     np.testing.assert_array_equal(found["human_successful"] == POSITIVE, human & buffer.successes[buffer.episode_index()])
     np.testing.assert_array_equal(found["recap_lapse_oracle"][lapse], NEGATIVE)
     np.testing.assert_array_equal(found["recap_lapse_oracle"][~lapse], found["recap"][~lapse])
+
+
+def test_the_likelihood_filter_drops_the_human_actions_its_own_policy_finds_least_likely():
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", n_demo_episodes=0, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])
+    )
+    buffer = EpisodeBuffer(observation_dim=24, action_dim=7)
+    generator = np.random.default_rng(2)
+    for human in (True, False):
+        episode = robot_episode(generator.normal(size=(20, 24)), True, interventions=np.full(20, human), source=int(human))
+        episode.actions[:] = 0.0
+        if human:
+            episode.actions[5:7] = 1.0  # two actions far from the policy's mean at its initialisation (about 0)
+        buffer.add(episode)
+    unlikely, log_likelihood = unlikely_human_steps(model, buffer, share=0.1)
+    np.testing.assert_array_equal(np.flatnonzero(unlikely), [5, 6])  # the lowest tenth of the 20 human steps
+    assert np.isnan(log_likelihood[~buffer.interventions]).all()
+    found = labellings(model, buffer, positive_fraction=0.4, n_steps=[])
+    assert (found["human_likely"][[5, 6]] == DISCARDED).all() and (found["human_likely"][:5] == POSITIVE).all()
+    np.testing.assert_array_equal(found["recap_likelihood_filter"][[5, 6]], NEGATIVE)
+
+
+def test_an_unlikely_share_outside_zero_and_one_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--unlikely-share", "1.5"])
+    assert "--unlikely-share is a share of the human's steps" in capsys.readouterr().err
