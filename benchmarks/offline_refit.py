@@ -44,7 +44,6 @@ import sb3_recap  # noqa: F401
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
-from sb3_recap.common.policies import INDICATOR_POSITIVE
 from sb3_recap.recap import labeling as labeling_module
 from sb3_recap.recap.metrics import auroc, distances_before
 
@@ -75,18 +74,10 @@ def ranked_labels(scores: np.ndarray, buffer: EpisodeBuffer, positive_fraction: 
 def unlikely_human_steps(model: RECAP, buffer: EpisodeBuffer, share: float) -> tuple[np.ndarray, np.ndarray]:
     """
     The human's steps whose action is least likely under the run's own policy conditioned "positive" (the lowest
-    ``share`` of them), and each step's log-likelihood (NaN off the human's steps). A lapse is an action the human
-    seldom takes where it stands; the value need not see it as costly for the policy to find it unusual.
+    ``share`` of them: RECAP's ``unlikely_human_share``), and each step's log-likelihood (NaN off the human's steps).
     """
-    human = buffer.interventions & ~buffer.paused
-    log_likelihood = np.full(buffer.n_steps, np.nan)
-    with th.no_grad():
-        observations = th.as_tensor(buffer.observations[human], device=model.device)
-        actions = th.as_tensor(buffer.actions[human], dtype=th.float32, device=model.device)
-        indicators = th.full((len(actions),), INDICATOR_POSITIVE, dtype=th.long, device=model.device)
-        log_likelihood[human] = model.policy.log_prob(observations, actions, indicators).cpu().numpy()
-    threshold = np.quantile(log_likelihood[human], share) if human.any() else -np.inf
-    return human & (log_likelihood <= threshold), log_likelihood
+    log_likelihood = model.human_action_log_likelihood(buffer)
+    return labeling_module.least_likely(log_likelihood, share), log_likelihood
 
 
 def cross_fitted_values(model: RECAP, buffer: EpisodeBuffer, folds: int, gradient_steps: int, seed: int) -> np.ndarray:

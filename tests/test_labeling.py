@@ -17,6 +17,7 @@ from sb3_recap.recap.labeling import (
     failure_point,
     failure_points,
     label_steps,
+    least_likely,
     monte_carlo_advantages,
     monte_carlo_returns,
     n_step_advantages,
@@ -789,3 +790,15 @@ def test_vectorised_step_count_targets_equal_per_episode_targets(episodes, failu
         [episode_targets(int(length), bool(success), failure_cost, max_episode_steps) for length, success in episodes]
     )
     np.testing.assert_allclose(step_count_targets(starts, lengths, successes, failure_cost, max_episode_steps), expected)
+
+
+@pytest.mark.parametrize("share", [0.1, 0.25, 0.5])
+def test_least_likely_takes_the_lowest_share_of_the_ranked_steps_and_never_an_unranked_one(share):
+    log_likelihood = np.array([np.nan, -5.0, -1.0, np.nan, -3.0, -2.0, -4.0, -0.5, -6.0, np.nan])
+    chosen = least_likely(log_likelihood, share)
+    ranked = np.isfinite(log_likelihood)
+    assert not chosen[~ranked].any()
+    lowest = np.sort(log_likelihood[ranked])[: max(1, int(np.floor(share * ranked.sum() + 1e-9)))]
+    assert set(log_likelihood[chosen]) >= set(lowest[:1]) and chosen.sum() <= np.ceil(share * ranked.sum()) + 1
+    assert np.all(log_likelihood[chosen][:, None] <= log_likelihood[ranked & ~chosen][None, :])  # every chosen is below
+    assert not least_likely(np.full(4, np.nan), share).any()

@@ -1370,3 +1370,23 @@ def test_each_request_keeps_its_reason():
     buffer = model.episode_buffer
     assert buffer.help_requested.sum() > 0 and len(buffer.help_reasons) == buffer.help_requested.sum()
     assert all(reason.strip() for reason in buffer.help_reasons)  # the wrapper's text, e.g. "value ensemble disagrees: ..."
+
+
+def test_unlikely_human_share_labels_the_human_steps_the_policy_finds_least_likely_negative(monkeypatch):
+    model = fast_model(unlikely_human_share=0.25)
+    model.learn(400)  # pre-training and one iteration
+    buffer = model.episode_buffer
+    human = buffer.interventions & ~buffer.paused
+    log_likelihood = np.where(human, np.arange(buffer.n_steps, dtype=float), np.nan)  # the earliest human steps least likely
+    monkeypatch.setattr(model, "human_action_log_likelihood", lambda _: log_likelihood)
+    model.train()
+    unlikely = human & (log_likelihood <= np.quantile(log_likelihood[human], 0.25))
+    assert unlikely.sum() >= 0.25 * human.sum() - 1 and (model.last_labels[unlikely] == labeling.NEGATIVE).all()
+    assert (model.last_labels[human & ~unlikely] != labeling.NEGATIVE).any()  # the others keep their own labels
+
+
+def test_unlikely_human_share_needs_a_policy_with_a_likelihood():
+    with pytest.raises(ValueError, match="unlikely_human_share needs a policy with a likelihood"):
+        fast_model(policy="FlowMlpPolicy", unlikely_human_share=0.1)
+    with pytest.raises(ValueError, match="unlikely_human_share"):
+        fast_model(unlikely_human_share=1.5)

@@ -11,7 +11,7 @@ from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
 from sb3_recap.common import chunking
 from sb3_recap.common.buffers import EpisodeBuffer
-from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, NEGATIVE, POSITIVE
+from sb3_recap.common.policies import DISCARDED, INDICATOR_DROPPED, INDICATOR_POSITIVE, NEGATIVE, POSITIVE
 from sb3_recap.common.utils import check_int
 
 
@@ -99,6 +99,21 @@ class PolicyFit:
         self.policy.set_training_mode(False)
         self._n_updates += steps
         return float(np.mean(losses))
+
+    def human_action_log_likelihood(self, buffer: EpisodeBuffer) -> np.ndarray:
+        """
+        Each of the human's steps' (not paused) log-likelihood of its action under the policy conditioned "positive";
+        NaN at every other step. Needs a policy with a likelihood (``log_prob``: the Gaussian ``MlpPolicy``).
+        """
+        human = buffer.interventions & ~buffer.paused
+        log_likelihood = np.full(buffer.n_steps, np.nan)
+        if human.any():
+            with th.no_grad():
+                observations = th.as_tensor(buffer.observations[human], device=self.device)
+                actions = th.as_tensor(buffer.actions[human], dtype=th.float32, device=self.device)
+                indicators = th.full((len(actions),), INDICATOR_POSITIVE, dtype=th.long, device=self.device)
+                log_likelihood[human] = self.policy.log_prob(observations, actions, indicators).cpu().numpy()
+        return log_likelihood
 
     def relabelled_episodes(self) -> np.ndarray:
         """

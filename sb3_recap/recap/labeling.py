@@ -29,6 +29,7 @@ LABELING_SETTINGS = {
     "margin_decay": 0.5,
     "demonstration_labels": "advantage",
     "correction_labels": "positive",
+    "unlikely_human_share": None,
 }
 
 
@@ -56,6 +57,10 @@ def check_labeling_settings(settings: dict) -> dict:
       ``"positive"`` always, like corrections.
     - ``correction_labels``: how the human's corrections are labelled: ``"positive"`` always (RECAP), or
       ``"advantage"``, ranked with the robot's steps, so that only a noisy human's better actions become positive.
+    - ``unlikely_human_share``: in the iterations after pre-training, this share of the human's steps (demonstrations
+      and corrections), those whose action is least likely under the policy conditioned "positive", is labelled
+      negative whatever its advantage: a lapse the value cannot see is an action the human seldom takes where it
+      stands (docs/metaworld.md, push). None: off (RECAP). Needs a policy with a likelihood (``MlpPolicy``).
     """
     check_number("min_advantage", settings["min_advantage"], optional=True)
     if settings["advantage_n_steps"] is not None:
@@ -71,12 +76,27 @@ def check_labeling_settings(settings: dict) -> dict:
     check_fraction("margin_decay", settings["margin_decay"])
     check_choice("demonstration_labels", settings["demonstration_labels"], HUMAN_LABELS)
     check_choice("correction_labels", settings["correction_labels"], HUMAN_LABELS)
+    if settings["unlikely_human_share"] is not None:
+        check_fraction("unlikely_human_share", settings["unlikely_human_share"])
     min_advantage = settings["min_advantage"]
     return {
         **settings,
         "min_advantage": None if min_advantage is None else float(min_advantage),
         "failure_cost": failure_cost if isinstance(failure_cost, str) else float(failure_cost),
     }
+
+
+def least_likely(log_likelihood: np.ndarray, share: float) -> np.ndarray:
+    """
+    The steps whose log-likelihood is among the lowest ``share`` of the finite ones (NaN: not a candidate).
+
+    :param log_likelihood: per step, NaN where the step is not ranked.
+    :param share: in (0, 1).
+    """
+    ranked = np.isfinite(log_likelihood)
+    if not ranked.any():
+        return ranked
+    return ranked & (np.nan_to_num(log_likelihood, nan=np.inf) <= np.quantile(log_likelihood[ranked], share))
 
 
 def step_count_rewards(length: int, success: bool, failure_cost: float) -> np.ndarray:

@@ -265,6 +265,10 @@ class RECAP(EpisodicAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
+        if getattr(self, "unlikely_human_share", None) is not None and not hasattr(self.policy, "log_prob"):
+            raise ValueError(
+                f"unlikely_human_share needs a policy with a likelihood (MlpPolicy), got {type(self.policy).__name__}"
+            )
         self.critics = self.new_value_ensemble()
 
     def new_value_ensemble(self, observation_dim: int | None = None) -> ValueEnsemble:
@@ -449,6 +453,9 @@ class RECAP(EpisodicAlgorithm):
         _, labels, threshold = self.compute_labels(values, self.value_targets(buffer), buffer)
         if self.iteration == 0:
             labels = np.full_like(labels, labeling_module.POSITIVE)
+        elif self.unlikely_human_share is not None:  # a lapse the value cannot see: an action unusual where it stands
+            unlikely = labeling_module.least_likely(self.human_action_log_likelihood(buffer), self.unlikely_human_share)
+            labels = np.where(unlikely, labeling_module.NEGATIVE, labels).astype(labels.dtype)
         weights, labels = self.loss_weights(labels, values, buffer)
         self._reset_policy_for_fit()
         policy_loss = self.fit_policy(labels, buffer, weights, policy_gradient_steps)
