@@ -51,6 +51,7 @@ def test_fresh_critics_refit_on_the_saved_episodes_with_another_failure_cost(tmp
     main([*argv, "--gradient-steps", "5", "--eval-episodes", "2", "--output", str(tmp_path / "rows.jsonl")])
     row = (tmp_path / "rows.jsonl").read_text()
     assert '"failure_cost": 300.0' in row and '"fresh_critics": true' in row
+    assert '"gradient_steps": 5' in row and '"seed": 0' in row
 
 
 def test_a_failure_cost_without_refitted_values_is_refused(tmp_path, capsys):
