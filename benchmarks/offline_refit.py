@@ -148,7 +148,7 @@ def labellings(
         unlikely, log_likelihood = unlikely_human_steps(model, buffer, unlikely_share)
         found["human_likely"] = np.where(unlikely, labeling_module.DISCARDED, human).astype(np.int8)
         found["recap_likelihood_filter"] = np.where(unlikely, labeling_module.NEGATIVE, recap_labels).astype(np.int8)
-        human_steps = buffer.interventions & ~buffer.paused
+        human_steps = human == labeling_module.POSITIVE
         if buffer.lapses[human_steps].any() and not buffer.lapses[human_steps].all():
             lapse = buffer.lapses[human_steps]
             advantage = (model.value_targets(buffer) - values)[human_steps]

@@ -792,13 +792,12 @@ def test_vectorised_step_count_targets_equal_per_episode_targets(episodes, failu
     np.testing.assert_allclose(step_count_targets(starts, lengths, successes, failure_cost, max_episode_steps), expected)
 
 
-@pytest.mark.parametrize("share", [0.1, 0.25, 0.5])
-def test_least_likely_takes_the_lowest_share_of_the_ranked_steps_and_never_an_unranked_one(share):
+@pytest.mark.parametrize(("share", "n_chosen"), [(0.1, 1), (0.25, 2), (0.5, 4)])
+def test_least_likely_takes_the_lowest_share_of_the_ranked_steps_and_never_an_unranked_one(share, n_chosen):
     log_likelihood = np.array([np.nan, -5.0, -1.0, np.nan, -3.0, -2.0, -4.0, -0.5, -6.0, np.nan])
     chosen = least_likely(log_likelihood, share)
-    ranked = np.isfinite(log_likelihood)
-    assert not chosen[~ranked].any()
-    lowest = np.sort(log_likelihood[ranked])[: max(1, int(np.floor(share * ranked.sum() + 1e-9)))]
-    assert set(log_likelihood[chosen]) >= set(lowest[:1]) and chosen.sum() <= np.ceil(share * ranked.sum()) + 1
-    assert np.all(log_likelihood[chosen][:, None] <= log_likelihood[ranked & ~chosen][None, :])  # every chosen is below
+    # numpy's linear quantile of the 7 ranked values: at or below it lie floor(share * 6) + 1 of them
+    np.testing.assert_array_equal(
+        np.sort(log_likelihood[chosen]), np.sort(log_likelihood[np.isfinite(log_likelihood)])[:n_chosen]
+    )
     assert not least_likely(np.full(4, np.nan), share).any()

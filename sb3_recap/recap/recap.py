@@ -265,7 +265,7 @@ class RECAP(EpisodicAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        if getattr(self, "unlikely_human_share", None) is not None and not hasattr(self.policy, "log_prob"):
+        if self.unlikely_human_share is not None and not hasattr(self.policy, "log_prob"):
             raise ValueError(
                 f"unlikely_human_share needs a policy with a likelihood (MlpPolicy), got {type(self.policy).__name__}"
             )
