@@ -9,6 +9,9 @@ The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout
     OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe push-v3 --seed 0 --bc --human-param noise=0 lapse_rate=0
 
 ``--human-param`` changes the human (``MetaWorldExpert``'s keywords) for a diagnosis, such as a clean one.
+``--curve-every N`` scores the policy of the moment every N env steps on ``--curve-episodes`` episodes (the same
+seeds each time, none of the final evaluation's) and adds them to the row as ``curve``: the learning curve against
+env steps and against human steps.
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import argparse
 import pathlib
 import time
 
+from stable_baselines3.common.callbacks import BaseCallback
+
 from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
@@ -24,6 +29,33 @@ from sb3_recap.envs.metaworld import MetaWorldExpert
 from study.reporting import key_values, report
 
 EVALUATION_SEED_OFFSET = 1_000_000
+CURVE_SEED_OFFSET = 2_000_000
+
+
+class LearningCurve(BaseCallback):
+    """Every ``every`` env steps, the success of the policy as it stands, with the env and human steps so far.
+
+    :param env_id: the env to score on (a fresh copy each time, no human).
+    :param every: env steps between two points.
+    :param n_episodes: episodes a point, on the same seeds each time.
+    :param seed: the first episode's seed.
+    """
+
+    def __init__(self, env_id: str, every: int, n_episodes: int, seed: int):
+        super().__init__()
+        self.env_id, self.every, self.n_episodes, self.seed = env_id, every, n_episodes, seed
+        self.points: list[dict[str, float]] = []
+
+    def add_point(self) -> None:
+        """Score the policy now (after ``learn``: the deployed one, its last fit included)."""
+        successes, _ = evaluate_outcomes(self.model, self.env_id, self.n_episodes, self.seed)
+        point = {"steps": self.model.num_timesteps, "human_steps": int(self.model.human_steps)}
+        self.points.append(point | {"success": float(successes.mean())})
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every == 0:
+            self.add_point()
+        return True
 
 
 def _renamed(figures: dict[str, float]) -> dict[str, float]:
@@ -48,8 +80,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--save", help="keep model.zip and episodes.npz in this folder")
     parser.add_argument("-p", "--param", nargs="*", default=[], help="RECAP keywords, KEY=VALUE")
     parser.add_argument("--human-param", nargs="*", default=[], help="MetaWorldExpert keywords, KEY=VALUE")
+    parser.add_argument("--curve-every", type=int, help="add a learning curve: a point every this many env steps")
+    parser.add_argument("--curve-episodes", type=int, default=20, help="evaluation episodes a curve point")
     parser.add_argument("--output", help="append the row to this .jsonl file")
     args = parser.parse_args(argv)
+    if args.curve_every is not None and args.curve_every <= 0:
+        parser.error(f"--curve-every must be a positive number of env steps, got {args.curve_every}")
+    if args.curve_episodes <= 0:
+        parser.error(f"--curve-episodes must be positive, got {args.curve_episodes}")
     kwargs = key_values(args.param, "-p")
     human_kwargs = key_values(args.human_param, "--human-param")
     # rows with the default human carry no "human_params" key, as before this option existed
@@ -76,8 +114,13 @@ def main(argv: list[str] | None = None) -> None:
         seed=args.seed,
         **group_arguments(algorithm, kwargs),
     )
-    model.learn(args.steps)
-    wall = time.perf_counter() - started
+    curve = None
+    if args.curve_every is not None:
+        curve = LearningCurve(env_id, args.curve_every, args.curve_episodes, CURVE_SEED_OFFSET + args.seed)
+    model.learn(args.steps, callback=curve)
+    if curve is not None:
+        curve.add_point()
+    wall = time.perf_counter() - started  # curve points included
     if args.save:
         folder = pathlib.Path(args.save)
         folder.mkdir(parents=True, exist_ok=True)
@@ -100,6 +143,8 @@ def main(argv: list[str] | None = None) -> None:
         "human_steps": int(model.human_steps),
         "attention_steps": int(buffer.attention.sum()),  # steps a human watched or acted (passive: every step)
     }
+    if curve is not None:
+        row["curve"] = curve.points
     report(row, args.output)
 
 

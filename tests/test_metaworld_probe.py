@@ -2,7 +2,9 @@
 
 import json
 
+import numpy as np
 import pytest
+import torch
 
 pytest.importorskip("metaworld")
 from benchmarks import lapse_labels, metaworld_probe
@@ -36,3 +38,32 @@ def test_a_changed_human_is_recorded_in_its_row_and_the_clean_human_is_not_worse
     noisy, clean_human = (json.loads(line) for line in rows.read_text().splitlines())
     assert "human_params" not in noisy and clean_human["human_params"] == {"noise": 0, "lapse_rate": 0}
     assert clean_human["success"] >= noisy["success"]
+
+
+@pytest.mark.slow
+def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
+    """The curve's evaluations happen between env steps: the run trains exactly as without them."""
+    from sb3_recap import RECAP
+
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", "--intervention", "none", "-p", *TINY]
+    rows, plain, curved = tmp_path / "rows.jsonl", tmp_path / "plain", tmp_path / "curved"
+    metaworld_probe.main([*arguments, "--save", str(plain), "--output", str(rows)])
+    metaworld_probe.main(
+        [*arguments, "--save", str(curved), "--output", str(rows), "--curve-every", "150", "--curve-episodes", "2"]
+    )
+    without, with_curve = (json.loads(line) for line in rows.read_text().splitlines())
+    assert "curve" not in without
+    assert [point["steps"] for point in with_curve["curve"]] == [150, 300, 450, with_curve["steps"]]
+    assert all(0 <= point["success"] <= 1 for point in with_curve["curve"])
+    humans = [point["human_steps"] for point in with_curve["curve"]]
+    assert humans == sorted(humans) and humans[-1] == with_curve["human_steps"]
+    for name in ("success", "success_length", "rollout_success", "human_steps"):
+        np.testing.assert_equal(with_curve[name], without[name])  # NaN (no success) equals NaN
+    plain_policy, curved_policy = (RECAP.load(folder / "model").policy.state_dict() for folder in (plain, curved))
+    assert all(torch.equal(plain_policy[name], curved_policy[name]) for name in plain_policy)
+
+
+@pytest.mark.parametrize("argv", [["--curve-every", "0"], ["--curve-every", "-5"], ["--curve-episodes", "0"]])
+def test_a_bad_curve_option_is_refused(argv):
+    with pytest.raises(SystemExit):
+        metaworld_probe.main(["pick-place-v3", *argv])

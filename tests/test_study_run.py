@@ -170,12 +170,16 @@ def test_bad_arguments(argv):
 @pytest.mark.xdist_group("ray")  # one local Ray at a time (make test-slow runs in several workers)
 def test_the_quick_study_as_ray_tasks_on_a_local_ray_and_resumed(tmp_path, capsys):
     """--ray local: every run a Ray task (still train.py, the same record); a second invocation redoes only what
-    lacks a record."""
+    lacks a record. Two methods suffice: each run takes the same path through Ray, and the whole quick plan runs
+    locally in ``test_every_planned_run_left_a_record``."""
     pytest.importorskip("ray", reason="--ray needs the [fleet] extra (make install installs it)")
     folder = tmp_path / "study"
-    argv = ["--quick", "--ray", "local", "-f", str(folder), "--docs", str(tmp_path / "docs")]
+    methods = ["BC", "RECAP"]
+    argv = ["--quick", "--ray", "local", "--methods", *methods, "--no-ablations", "-f", str(folder)]
+    argv += ["--docs", str(tmp_path / "docs")]
     runner.main(argv)
-    planned = runner.plan(spec.Settings.quick_settings())
+    planned = runner.plan(spec.Settings.quick_settings(), methods=methods, ablations=False)
+    assert len(planned) == len(methods)
     assert f"study: {len(planned)} of {len(planned)} runs to do" in capsys.readouterr().out
     records = {run: folder / run.folder_name / "record.json" for run in planned}
     for run, path in records.items():
