@@ -22,10 +22,12 @@ HIDDEN_PARAMS = ("n_iterations",)  # what --bc sets: the mode says it
 
 
 def group_label(row: dict) -> str:
-    """``algo mode key=value ...``, the parameters sorted (a row without ``algo`` is RECAP's)."""
+    """``algo mode key=value ... human:key=value ...``, each sorted (a row without ``algo`` is RECAP's; a changed
+    human's keywords, ``--human-param``, follow the algorithm's)."""
     params = {key: value for key, value in (row.get("params") or {}).items() if key not in HIDDEN_PARAMS}
     settings = " ".join(f"{key}={value}" for key, value in sorted(params.items()))
-    return " ".join(part for part in (row.get("algo", "recap"), row["mode"], settings) if part)
+    human = " ".join(f"human:{key}={value}" for key, value in sorted((row.get("human_params") or {}).items()))
+    return " ".join(part for part in (row.get("algo", "recap"), row["mode"], settings, human) if part)
 
 
 def table(rows: list[dict], reference: str | None, seeds: set[int] | None = None) -> str:

@@ -295,6 +295,17 @@ def test_add_accepts_nan_distances():
     assert np.all(np.isnan(buffer.distances))
 
 
+def test_distances_are_an_extra_an_episode_may_leave_out(tmp_path):
+    """A task without an oracle distance builds its episodes without one; the buffer keeps NaN, saved and loaded."""
+    episode = make_episode(np.random.default_rng(6), 4)
+    episode = Episode(**{**vars(episode), "distances": None})
+    assert episode.distances.shape == (4,) and np.all(np.isnan(episode.distances))
+    buffer = EpisodeBuffer(OBS_DIM, ACT_DIM)
+    buffer.add(episode)
+    buffer.save(tmp_path / "episodes")
+    assert np.all(np.isnan(EpisodeBuffer.load(tmp_path / "episodes.npz").distances))
+
+
 def test_add_rejects_zero_length_episode():
     episode = Episode(
         observations=np.zeros((0, OBS_DIM)),

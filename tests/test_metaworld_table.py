@@ -16,6 +16,13 @@ def test_group_labels_name_the_settings_but_not_what_the_mode_says():
     assert group_label({"seed": 0, "mode": "none", "success": 0.1}) == "recap none"
 
 
+def test_a_changed_human_is_a_group_of_its_own():
+    changed = row(0, 0.8, mode="bc") | {"human_params": {"noise": 0, "lapse_rate": 0}}
+    assert group_label(changed) == "recap bc human:lapse_rate=0 human:noise=0"
+    text = table([row(0, 0.5, mode="bc"), changed], reference="recap bc")
+    assert "human:lapse_rate=0 human:noise=0" in text and text.count("| recap bc") == 2
+
+
 def test_differences_are_paired_on_the_common_seeds():
     rows = [row(s, 0.5) for s in range(4)] + [row(s, 0.5 + 0.1 * s, min_advantage=0.0) for s in range(3)]
     rows.append(row(0, 0.2))  # a rerun of seed 0 replaces the first

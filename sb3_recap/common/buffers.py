@@ -85,18 +85,20 @@ class Episode:
     interventions: np.ndarray
     attention: np.ndarray
     help_requested: np.ndarray
-    distances: np.ndarray
     success: bool
     truncated: bool
     source: int = SOURCE_ROLLOUT
     iteration: int = 0
     initial_distance: float = float("nan")
+    distances: np.ndarray | None = None  # a task's oracle distance after each step (an extra); all NaN when None
     paused: np.ndarray | None = None  # the robot held still waiting for a human; all False when None
     lapses: np.ndarray | None = None  # the human's action was a lapse (an oracle, never a feature); all False when None
     final_observation: np.ndarray | None = None  # the observation after the last action; NaN (unknown) when None
     help_reasons: np.ndarray | None = None  # one reason per step of help_requested; "" (unknown) each when None
 
     def __post_init__(self) -> None:
+        if self.distances is None:
+            self.distances = np.full(len(self.actions), np.nan)
         if self.paused is None:
             self.paused = np.zeros(len(self.actions), dtype=bool)
         if self.lapses is None:
