@@ -20,42 +20,15 @@ import argparse
 import pathlib
 import time
 
-from stable_baselines3.common.callbacks import BaseCallback
-
 from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
+from sb3_recap.common.callbacks import LearningCurveCallback
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
 from sb3_recap.envs.metaworld import MetaWorldExpert
 from study.reporting import key_values, report
 
 EVALUATION_SEED_OFFSET = 1_000_000
 CURVE_SEED_OFFSET = 2_000_000
-
-
-class LearningCurve(BaseCallback):
-    """Every ``every`` env steps, the success of the policy as it stands, with the env and human steps so far.
-
-    :param env_id: the env to score on (a fresh copy each time, no human).
-    :param every: env steps between two points.
-    :param n_episodes: episodes a point, on the same seeds each time.
-    :param seed: the first episode's seed.
-    """
-
-    def __init__(self, env_id: str, every: int, n_episodes: int, seed: int):
-        super().__init__()
-        self.env_id, self.every, self.n_episodes, self.seed = env_id, every, n_episodes, seed
-        self.points: list[dict[str, float]] = []
-
-    def add_point(self) -> None:
-        """Score the policy now (after ``learn``: the deployed one, its last fit included)."""
-        successes, _ = evaluate_outcomes(self.model, self.env_id, self.n_episodes, self.seed)
-        point = {"steps": self.model.num_timesteps, "human_steps": int(self.model.human_steps)}
-        self.points.append(point | {"success": float(successes.mean())})
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps % self.every == 0:
-            self.add_point()
-        return True
 
 
 def _renamed(figures: dict[str, float]) -> dict[str, float]:
@@ -116,10 +89,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     curve = None
     if args.curve_every is not None:
-        curve = LearningCurve(env_id, args.curve_every, args.curve_episodes, CURVE_SEED_OFFSET + args.seed)
+        curve = LearningCurveCallback(args.curve_every, args.curve_episodes, CURVE_SEED_OFFSET + args.seed, env_id)
     model.learn(args.steps, callback=curve)
     if curve is not None:
-        curve.add_point()
+        curve.evaluate()  # the deployed policy, its last fit included
     wall = time.perf_counter() - started  # curve points included
     if args.save:
         folder = pathlib.Path(args.save)
@@ -144,7 +117,8 @@ def main(argv: list[str] | None = None) -> None:
         "attention_steps": int(buffer.attention.sum()),  # steps a human watched or acted (passive: every step)
     }
     if curve is not None:
-        row["curve"] = curve.points
+        names = ("steps", "human_steps", "attention_steps", "success")
+        row["curve"] = [dict(zip(names, point[:4], strict=True)) for point in curve.curve]
     report(row, args.output)
 
 
