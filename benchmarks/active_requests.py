@@ -10,7 +10,9 @@ policy is evaluated (100 seeded episodes, deterministic, no human). Human effort
     python -m benchmarks.active_requests --seeds 0 --interventions requests --fleet 10 1 -f allow_withdrawal=true
 
 ``--save DIR`` keeps each run's model and episodes as ``DIR/seed_<seed>_<intervention>/{model.zip,episodes.npz}``,
-the layout ``offline_refit.py`` reads: e.g. whether one human's fleet is short of data or of labels.
+the layout ``offline_refit.py`` reads: e.g. whether one human's fleet is short of data or of labels. Each run's row
+is kept there too (``record.json``, study.run's ``resumable_runs``): run again, the same command redoes only the runs
+without one.
 """
 
 import argparse
@@ -30,6 +32,7 @@ from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import human_effort, uncertainty_auroc
 from study.reporting import key_values, report
+from study.run import resumable_runs
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -59,49 +62,55 @@ def main(argv: list[str] | None = None) -> None:
     if not args.fleet and wrapper_params:  # the wrapper RECAP puts around the env it makes
         params["intervention_kwargs"] = {**params.get("intervention_kwargs", {}), **wrapper_params}
 
-    for seed in args.seeds:
-        for intervention in args.interventions:
-            start = time.perf_counter()
-            expert = ReachExpert(noise=args.expert_noise, seed=seed)
-            env, fleet = "RecapReach-v0", None
-            if args.fleet:
-                robots, humans = args.fleet
-                venv = make_vec_env(
-                    "RecapReach-v0",
-                    n_envs=robots,
-                    seed=seed,
-                    wrapper_class=InterventionWrapper,
-                    wrapper_kwargs={"expert": expert, "trigger": intervention, **wrapper_params},
-                )
-                env = fleet = Fleet(venv, humans, **fleet_params) if intervention == "requests" else venv
-            model = RECAP(
-                "MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **group_arguments(RECAP, params)
+    folder = pathlib.Path(args.save) if args.save else None
+    runs = {f"seed_{seed}_{mode}": (seed, mode) for seed in args.seeds for mode in args.interventions}
+
+    def train_and_measure(name: str) -> dict:
+        seed, intervention = runs[name]
+        start = time.perf_counter()
+        expert = ReachExpert(noise=args.expert_noise, seed=seed)
+        env, fleet = "RecapReach-v0", None
+        if args.fleet:
+            robots, humans = args.fleet
+            venv = make_vec_env(
+                "RecapReach-v0",
+                n_envs=robots,
+                seed=seed,
+                wrapper_class=InterventionWrapper,
+                wrapper_kwargs={"expert": expert, "trigger": intervention, **wrapper_params},
             )
-            model.learn(args.timesteps)
-            buffer = model.episode_buffer
-            effort = human_effort(buffer)
-            _, uncertainties, _ = model.values(buffer.observations)
-            row = {
-                "seed": seed,
-                "intervention": intervention,
-                "params": params,
-                "wrapper_params": wrapper_params,
-                "fleet": args.fleet,
-                **({"fleet_params": fleet_params} if fleet_params else {}),  # the rows before the flag have none
-                "env_steps": model.num_timesteps,
-                "success": evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed),
-                "rollout_success": float(np.mean(buffer.successes[buffer.iterations > 0])),
-                **effort,
-                "uncertainty_auroc": uncertainty_auroc(buffer, uncertainties, model.failure_horizon),
-                "threshold": model.uncertainty_threshold,
-                "seconds": round(time.perf_counter() - start, 1),
-            }
-            if fleet is not None:
-                row.update({f"fleet_{key}": value for key, value in fleet.statistics().items()})
-            if args.save:
-                folder = pathlib.Path(args.save) / f"seed_{seed}_{intervention}"
-                model.save_episode_buffer(folder / "episodes.npz")
-                model.save(folder / "model")
+            env = fleet = Fleet(venv, humans, **fleet_params) if intervention == "requests" else venv
+        model = RECAP("MlpPolicy", env, expert=expert, intervention=intervention, seed=seed, **group_arguments(RECAP, params))
+        model.learn(args.timesteps)
+        buffer = model.episode_buffer
+        effort = human_effort(buffer)
+        _, uncertainties, _ = model.values(buffer.observations)
+        row = {
+            "seed": seed,
+            "intervention": intervention,
+            "params": params,
+            "wrapper_params": wrapper_params,
+            "fleet": args.fleet,
+            **({"fleet_params": fleet_params} if fleet_params else {}),  # the rows before the flag have none
+            "env_steps": model.num_timesteps,
+            "success": evaluate_success_rate(model, n_episodes=args.eval_episodes, seed=10_000 + seed),
+            "rollout_success": float(np.mean(buffer.successes[buffer.iterations > 0])),
+            **effort,
+            "uncertainty_auroc": uncertainty_auroc(buffer, uncertainties, model.failure_horizon),
+            "threshold": model.uncertainty_threshold,
+            "seconds": round(time.perf_counter() - start, 1),
+        }
+        if fleet is not None:
+            row.update({f"fleet_{key}": value for key, value in fleet.statistics().items()})
+        if folder is not None:
+            model.save_episode_buffer(folder / name / "episodes.npz")
+            model.save(folder / name / "model")
+        return row
+
+    for name, row in resumable_runs(runs, train_and_measure, folder):
+        if row is None:
+            print(f"{name}: done before ({folder / name / 'record.json'})", flush=True)
+        else:
             report(row, args.output)
 
 

@@ -19,6 +19,7 @@ from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import label_accuracy
 from study.reporting import key_values, report
+from study.run import resumable_runs
 
 
 def score_labelings(model: RECAP) -> dict[str, dict[str, float]]:
@@ -38,19 +39,24 @@ def score_labelings(model: RECAP) -> dict[str, dict[str, float]]:
     return scores
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--expert-noise", type=float, default=1.0)
     parser.add_argument("-p", "--param", action="append", default=[], help="RECAP keyword as key=value (YAML value)")
-    parser.add_argument("--save-dir", help="save each seed's model and episodes here (for the failure-point plot)")
+    save_help = "keep each seed's model, episodes (for the failure-point plot) and row in DIR/<run>/; a rerun resumes"
+    parser.add_argument("--save-dir", metavar="DIR", help=save_help)
     parser.add_argument("--output", help="append one JSON line per seed to this file")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     params = key_values(args.param, "-p")
 
-    for seed in args.seeds:
-        start = time.perf_counter()
+    folder = pathlib.Path(args.save_dir) if args.save_dir else None
+    settings = [f"{key}-{value}" for key, value in params.items()]
+    runs = {"_".join([f"seed{seed}", *settings]): seed for seed in args.seeds}
+
+    def train_and_score(name: str) -> dict:
+        seed, start = runs[name], time.perf_counter()
         expert = ReachExpert(noise=args.expert_noise, seed=seed)
         model = RECAP("MlpPolicy", "RecapReach-v0", expert=expert, seed=seed, **group_arguments(RECAP, params))
         model.learn(args.timesteps)
@@ -62,12 +68,16 @@ def main() -> None:
             "scores": score_labelings(model),
             "seconds": round(time.perf_counter() - start, 1),
         }
-        if args.save_dir:
-            folder = pathlib.Path(args.save_dir)
-            name = "_".join([f"seed{seed}", *(f"{key}-{value}" for key, value in params.items())])
-            model.save(folder / name)
-            model.save_episode_buffer(folder / f"{name}_episodes")
-        report(row, args.output)
+        if folder is not None:
+            model.save(folder / name / "model")
+            model.save_episode_buffer(folder / name / "episodes")
+        return row
+
+    for name, row in resumable_runs(runs, train_and_score, folder):
+        if row is None:
+            print(f"{name}: done before ({folder / name / 'record.json'})", flush=True)
+        else:
+            report(row, args.output)
 
 
 if __name__ == "__main__":

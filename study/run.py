@@ -33,7 +33,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -251,6 +251,36 @@ def execute(run: Run, study_folder: pathlib.Path, settings: Settings) -> tuple[R
     record["wall_seconds"] = round(time.perf_counter() - started, 1)
     write_json_atomically(folder / "record.json", record)
     return run, f"{time.perf_counter() - started:.0f} s, success {record['success']:.2f}"
+
+
+def resumable_runs(
+    names: Iterable[str], work: Callable[[str], dict[str, Any]], folder: pathlib.Path | None
+) -> Iterator[tuple[str, dict[str, Any] | None]]:
+    """
+    A tool's own per-seed loop, resumed as the study's runs are: ``work(name)`` trains and measures one run and
+    returns its row, kept as ``folder/name/record.json`` (atomically, with the machine, the commit and
+    ``wall_seconds``). A run whose record is there is not redone; an interrupted one is wiped and run again.
+
+    :param names: the runs, each a folder name (``work`` may keep its model and episodes in ``folder/name``).
+    :param work: trains and measures the run of a name; returns its row.
+    :param folder: where the records go; None: every run runs and nothing is kept.
+    :return: each name with its new row, or with None where it was done before.
+    """
+    for name in names:
+        run_folder = None if folder is None else folder / name
+        if run_folder is not None and finished(run_folder):
+            yield name, None
+            continue
+        if run_folder is not None and run_folder.exists():
+            shutil.rmtree(run_folder)
+        started = time.perf_counter()
+        row = work(name)
+        if run_folder is not None:
+            run_folder.mkdir(parents=True, exist_ok=True)
+            record = {**row, "machine": machine_name(), "commit": source_commit()}
+            record["wall_seconds"] = round(time.perf_counter() - started, 1)  # last: finished() reads it
+            write_json_atomically(run_folder / "record.json", record)
+        yield name, row
 
 
 def machine_name() -> str:

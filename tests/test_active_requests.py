@@ -1,4 +1,5 @@
-"""benchmarks/active_requests.py --save: the model and episodes kept are those of the run its row reports."""
+"""benchmarks/active_requests.py --save: the model and episodes kept are those of the run its row reports, and a
+second invocation redoes nothing."""
 
 import json
 
@@ -33,12 +34,10 @@ FAST = [  # tests/test_recap.py's FAST, as -p keywords
 @pytest.mark.slow  # a whole (tiny) benchmark run; make test stays under its 10 minutes
 def test_a_saved_fleet_run_is_the_run_reported(tmp_path):
     rows, saved = tmp_path / "rows.jsonl", tmp_path / "runs"
-    main(
-        ["--seeds", "3", "--timesteps", "600", "--interventions", "requests", "--eval-episodes", "1"]
-        + [argument for keyword in FAST for argument in ("-p", keyword)]
-        + ["--fleet", "2", "1", "-w", "act_while_waiting=true"]
-        + ["--output", str(rows), "--save", str(saved)]
-    )
+    command = ["--seeds", "3", "--timesteps", "600", "--interventions", "requests", "--eval-episodes", "1"]
+    command += [argument for keyword in FAST for argument in ("-p", keyword)]
+    command += ["--fleet", "2", "1", "-w", "act_while_waiting=true", "--output", str(rows), "--save", str(saved)]
+    main(command)
     (row,) = [json.loads(line) for line in rows.read_text().splitlines()]
     folder = saved / "seed_3_requests"
     buffer = EpisodeBuffer.load(folder / "episodes.npz")
@@ -49,3 +48,9 @@ def test_a_saved_fleet_run_is_the_run_reported(tmp_path):
     assert effort["expert_steps"] == row["expert_steps"] > 0  # the buffer after learning, with the human's steps in it
     assert effort["attention_steps"] == row["attention_steps"]
     assert np.isclose(float(np.mean(buffer.successes[buffer.iterations > 0])), row["rollout_success"])
+    # the same command again: the run has its record, so nothing is redone or reported twice
+    record = json.loads((folder / "record.json").read_text())
+    assert record["success"] == row["success"] and record["wall_seconds"] > 0
+    before = (folder / "model.zip").stat().st_mtime_ns
+    main(command)
+    assert len(rows.read_text().splitlines()) == 1 and (folder / "model.zip").stat().st_mtime_ns == before

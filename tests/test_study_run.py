@@ -150,6 +150,27 @@ def test_finished_runs_are_not_redone_and_interrupted_ones_are(quick_study):
     assert not (folder / bc.folder_name / "record.json.tmp").exists()
 
 
+def test_a_tools_runs_resume_from_their_records(tmp_path):
+    """resumable_runs: each row kept as record.json; a run with one is not redone, an interrupted one is wiped."""
+    calls = []
+
+    def work(name):
+        calls.append(name)
+        (tmp_path / name).mkdir(exist_ok=True)  # the tool's own files (a model, episodes) go beside the record
+        (tmp_path / name / "model.zip").write_text(name)
+        return {"name": name, "success": 0.5}
+
+    results = list(runner.resumable_runs(["a", "b"], work, tmp_path))
+    assert results == [("a", {"name": "a", "success": 0.5}), ("b", {"name": "b", "success": 0.5})]
+    record = json.loads((tmp_path / "a" / "record.json").read_text())
+    assert record["success"] == 0.5 and "wall_seconds" in record and "machine" in record
+    (tmp_path / "b" / "record.json").unlink()
+    (tmp_path / "b" / "stale.tmp").write_text("")  # an interrupted run's leftovers
+    assert list(runner.resumable_runs(["a", "b"], work, tmp_path)) == [("a", None), ("b", {"name": "b", "success": 0.5})]
+    assert calls == ["a", "b", "b"] and not (tmp_path / "b" / "stale.tmp").exists()
+    assert [row for _, row in runner.resumable_runs(["a"], work, None)] == [{"name": "a", "success": 0.5}]
+
+
 def test_a_failing_run_is_reported(tmp_path):
     broken = spec.Method("recap", "recap.yml", (("n_critics", 0),))
     run = spec.Run("broken", broken, 0, "main")
