@@ -18,6 +18,7 @@ from sb3_recap.common.buffers import (
     FIELD_KINDS,
     FORMAT_NAME,
     FORMAT_VERSION,
+    READABLE_VERSIONS,
     SOURCE_DEMONSTRATION,
     SOURCE_ROLLOUT,
     STEP_FIELDS,
@@ -748,7 +749,7 @@ def draw_corruption(data, contents, field):
         contents[field][second] = wrap_int64(int(value[second]) - moved)
         names.add("episode_starts")
     elif operator == "unknown version":
-        contents[field] = np.array(data.draw(INT64.filter(lambda x: x not in (1, 2))))
+        contents[field] = np.array(data.draw(INT64.filter(lambda x: x not in READABLE_VERSIONS)))
     elif operator == "another name":
         contents[field] = np.array(data.draw(st.text(max_size=30).filter(lambda name: name != FORMAT_NAME)))
     return names

@@ -1364,6 +1364,7 @@ def test_an_episode_the_time_limit_cuts_keeps_its_final_observation_too():
     assert model.episode_buffer.truncations.all() and np.isfinite(model.episode_buffer.final_observations).all()
 
 
+@pytest.mark.slow  # three iterations end to end
 def test_each_request_keeps_its_reason():
     settings = {**TINY_RECAP, "n_steps": 400, "seed": 0, "intervention": "requests", "n_critics": 2}
     model = RECAP("MlpPolicy", "RecapReach-v0", expert=ReachExpert(), **group_arguments(RECAP, settings)).learn(1200)

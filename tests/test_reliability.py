@@ -336,6 +336,7 @@ def run_twice(vec_env: bool):
     return results
 
 
+@pytest.mark.slow  # two runs each; the fast set keeps test_conformance's same-seed check
 @pytest.mark.parametrize("vec_env", [False, True])
 def test_same_seed_same_buffer_labels_and_parameters(vec_env):
     (buffer_a, labels_a, parameters_a), (buffer_b, labels_b, parameters_b) = run_twice(vec_env)

@@ -153,6 +153,7 @@ def test_samplers_give_keywords_the_algorithms_accept(sampler):
     assert all(getattr(model, key) == value for key, value in params.items())
 
 
+@pytest.mark.slow  # a zoo run end to end
 def test_hg_dagger_trains_from_its_config_and_reloads(tmp_path):
     from sb3_recap.hg_dagger import HGDAgger
 
