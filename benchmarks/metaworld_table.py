@@ -19,30 +19,39 @@ import numpy as np
 from study.report import paired_difference  # noqa: E402
 
 HIDDEN_PARAMS = ("n_iterations",)  # what --bc sets: the mode says it
+UNBUDGETED_MODES = ("bc", "human")
 
 
 def group_label(row: dict) -> str:
-    """``algo mode key=value ... human:key=value ...``, each sorted (a row without ``algo`` is RECAP's; a changed
-    human's keywords, ``--human-param``, follow the algorithm's)."""
+    """``algo mode steps=N key=value ... human:key=value ...``, each sorted (a row without ``algo`` is RECAP's).
+
+    ``steps`` is the env-step budget of a run that learns; BC's and the human's rows have none (BC's env steps are
+    its demonstrations, which its human budget names). A changed human's keywords (``--human-param``) come last.
+    """
     params = {key: value for key, value in (row.get("params") or {}).items() if key not in HIDDEN_PARAMS}
+    if row["mode"] not in UNBUDGETED_MODES and row.get("steps") is not None:
+        params["steps"] = row["steps"]
     settings = " ".join(f"{key}={value}" for key, value in sorted(params.items()))
     human = " ".join(f"human:{key}={value}" for key, value in sorted((row.get("human_params") or {}).items()))
     return " ".join(part for part in (row.get("algo", "recap"), row["mode"], settings, human) if part)
 
 
 def table(rows: list[dict], reference: str | None, seeds: set[int] | None = None) -> str:
-    """The markdown table of the rows' groups (only ``seeds`` where given)."""
-    groups: dict[str, dict[int, dict]] = defaultdict(dict)
+    """The markdown table of the rows' groups, a task at a time (only ``seeds`` where given); the reference group
+    is the one of the same task."""
+    groups: dict[tuple[str, str], dict[int, dict]] = defaultdict(dict)
     for row in rows:
         if seeds is None or row["seed"] in seeds:
-            groups[group_label(row)][row["seed"]] = row  # a rerun of a seed replaces it
-    if reference is not None and reference not in groups:
-        raise SystemExit(f"no group {reference!r}; the groups are {sorted(groups)}")
+            groups[(row.get("task", ""), group_label(row))][row["seed"]] = row  # a rerun of a seed replaces it
+    labels = {label for _, label in groups}
+    if reference is not None and reference not in labels:
+        raise SystemExit(f"no group {reference!r}; the groups are {sorted(labels)}")
     lines = [
-        "| group | seeds | success | success length | successes / 1k steps | human steps | wall (s) | − reference [95% CI] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | group | seeds | success | success length | successes / 1k steps | human steps | wall (s) "
+        "| − reference [95% CI] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label, by_seed in sorted(groups.items()):
+    for (task, label), by_seed in sorted(groups.items()):
         runs = list(by_seed.values())
 
         def mean(key: str, runs: list[dict] = runs) -> float:
@@ -51,13 +60,14 @@ def table(rows: list[dict], reference: str | None, seeds: set[int] | None = None
 
         success = [run["success"] for run in runs]
         difference = "—"
-        if reference is not None and label != reference:
-            common = sorted(set(by_seed) & set(groups[reference]))
+        peer = groups.get((task, reference), {}) if reference is not None else {}
+        if label != reference and peer:
+            common = sorted(set(by_seed) & set(peer))
             if common:
-                low_high = paired_difference([by_seed[s]["success"] - groups[reference][s]["success"] for s in common])
+                low_high = paired_difference([by_seed[s]["success"] - peer[s]["success"] for s in common])
                 difference = f"{low_high[0]:+.2f} [{low_high[1]:+.2f}, {low_high[2]:+.2f}] ({len(common)} pairs)"
         lines.append(
-            f"| {label} | {','.join(map(str, sorted(by_seed)))} | {np.mean(success):.2f} ± {np.std(success):.2f} | "
+            f"| {task} | {label} | {','.join(map(str, sorted(by_seed)))} | {np.mean(success):.2f} ± {np.std(success):.2f} | "
             f"{mean('success_length'):.1f} | {mean('successes_per_1000_steps'):.1f} | {mean('human_steps'):,.0f} | "
             f"{mean('wall'):.0f} | {difference} |"
         )

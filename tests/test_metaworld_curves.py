@@ -25,7 +25,7 @@ def test_the_mean_curve_is_over_the_runs_at_each_step():
 
 def test_groups_keep_one_task_and_the_named_groups_only():
     rows = [row(0, 0.5), row(0, 0.6, task="pick-place-v3"), row(0, 0.7, mode="bc", n_iterations=0)]
-    assert sorted(metaworld_curves.grouped(rows, "push-v3", None)) == ["recap bc", "recap none"]
+    assert sorted(metaworld_curves.grouped(rows, "push-v3", None)) == ["recap bc", "recap none steps=600"]
     assert list(metaworld_curves.grouped(rows, "push-v3", {"recap bc": "BC"})) == ["BC"]
 
 
@@ -36,7 +36,7 @@ def test_the_figure_is_written(tmp_path):
     rows.write_text("\n".join(json.dumps(line) for line in lines))
     output = tmp_path / "curves.png"
     metaworld_curves.main(
-        [str(rows), "--task", "push-v3", "--name", "recap none=RECAP", "--name", "recap bc=BC", "-o", str(output)]
+        [str(rows), "--task", "push-v3", "--name", "recap none steps=600=RECAP", "--name", "recap bc=BC", "-o", str(output)]
     )
     assert output.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

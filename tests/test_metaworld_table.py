@@ -5,8 +5,8 @@ import pytest
 from benchmarks.metaworld_table import group_label, table
 
 
-def row(seed, success, mode="none", algo="recap", **params):
-    return dict(seed=seed, success=success, mode=mode, algo=algo, params=params, human_steps=100, wall=1.0)
+def row(seed, success, mode="none", algo="recap", task="push-v3", **params):
+    return dict(seed=seed, success=success, mode=mode, algo=algo, task=task, params=params, human_steps=100, wall=1.0)
 
 
 def test_group_labels_name_the_settings_but_not_what_the_mode_says():
@@ -14,6 +14,22 @@ def test_group_labels_name_the_settings_but_not_what_the_mode_says():
         "recap bc pretrain_gradient_steps=5000"
     )
     assert group_label({"seed": 0, "mode": "none", "success": 0.1}) == "recap none"
+    assert group_label({"seed": 0, "mode": "none", "steps": 60000, "params": {"n_steps": 5000}}) == (
+        "recap none n_steps=5000 steps=60000"  # the env-step budget of a run that learns
+    )
+    assert group_label({"seed": 0, "mode": "bc", "steps": 1276}) == "recap bc"  # BC's steps are its demonstrations
+
+
+def test_tasks_are_grouped_apart_and_compared_with_their_own_reference():
+    rows = [row(s, 0.5) for s in range(3)] + [row(s, 0.9, task="pick-place-v3") for s in range(3)]
+    rows += [row(s, 0.6, mode="bc") for s in range(3)] + [row(s, 0.8, mode="bc", task="pick-place-v3") for s in range(3)]
+    lines = table(rows, reference="recap bc").splitlines()
+    assert next(line for line in lines if line.startswith("| push-v3 | recap none")).endswith(
+        "-0.10 [-0.10, -0.10] (3 pairs) |"
+    )
+    assert next(line for line in lines if line.startswith("| pick-place-v3 | recap none")).endswith(
+        "+0.10 [+0.10, +0.10] (3 pairs) |"
+    )
 
 
 def test_a_changed_human_is_a_group_of_its_own():
