@@ -43,8 +43,9 @@ def _renamed(figures: dict[str, float]) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("task")
-    # sac: SB3's SAC on Meta-World's dense reward, no human (more information than the step-count reward)
-    parser.add_argument("--algo", default="recap", choices=("recap", "hg_dagger", "sac"))
+    # sac: SB3's SAC on Meta-World's dense reward, no human (more information than the step-count reward);
+    # sacfd: SAC with the human's demonstrations and corrections on the step-count reward (the same information)
+    parser.add_argument("--algo", default="recap", choices=("recap", "hg_dagger", "sac", "sacfd"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--intervention", default="none", choices=("none", "passive", "requests"))
@@ -74,6 +75,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.algo == "sac":
         sac_row(args, kwargs)
+        return
+    if args.algo == "sacfd":
+        sacfd_row(args, kwargs, human_kwargs)
         return
     if args.bc:
         kwargs["n_iterations"] = 0
@@ -138,6 +142,44 @@ def sac_row(args: argparse.Namespace, kwargs: dict) -> None:
     figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
     row = {"task": args.task, "seed": args.seed, "algo": "sac", "mode": "dense", "params": kwargs}
     row |= {"steps": int(model.num_timesteps), **_renamed(figures), "wall": wall, "human_steps": 0, "attention_steps": 0}
+    report(row, args.output)
+
+
+def sacfd_row(args: argparse.Namespace, kwargs: dict, human_kwargs: dict) -> None:
+    """SACfD (SAC's defaults, ``-p`` overrides them, ``max_human_steps`` among them) on the step-count reward, the
+    human in its env as ``--intervention`` says (passive or requests), scored as the other rows are."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_recap import SACfD
+    from sb3_recap.common.wrappers import InterventionWrapper
+
+    if args.intervention == "none":
+        raise SystemExit("--algo sacfd needs its human: --intervention passive or requests")
+    env_id = f"RecapMW-{args.task}"
+    human = MetaWorldExpert(args.task, seed=args.seed, **human_kwargs)
+    started = time.perf_counter()
+    env = make_vec_env(
+        env_id,
+        seed=args.seed,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={"expert": human, "trigger": args.intervention},
+    )
+    model = SACfD("MlpPolicy", env, intervention=args.intervention, seed=args.seed, **kwargs)
+    model.learn(args.steps)
+    wall = time.perf_counter() - started
+    if args.save:
+        model.save(pathlib.Path(args.save) / "model")
+    figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
+    effort = model.human_effort
+    row = {"task": args.task, "seed": args.seed, "algo": "sacfd", "mode": args.intervention, "params": kwargs}
+    row |= {"human_params": human_kwargs} if human_kwargs else {}
+    row |= {
+        "steps": int(model.num_timesteps),
+        **_renamed(figures),
+        "wall": wall,
+        "rollout_success": effort["robot_success_rate"],
+    }
+    row |= {"human_steps": int(effort["human_steps"]), "attention_steps": int(effort["human_attention_steps"])}
     report(row, args.output)
 
 

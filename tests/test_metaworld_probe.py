@@ -67,3 +67,16 @@ def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
 def test_a_bad_curve_option_is_refused(argv):
     with pytest.raises(SystemExit):
         metaworld_probe.main(["pick-place-v3", *argv])
+
+
+@pytest.mark.slow
+def test_a_sacfd_row_spends_exactly_its_human_budget(tmp_path):
+    rows = tmp_path / "rows.jsonl"
+    tiny_sac = ["n_demo_episodes=1", "learning_starts=50", "batch_size=32", "buffer_size=1000", "max_human_steps=150"]
+    arguments = ["pick-place-v3", "--seed", "3", "--algo", "sacfd", "--steps", "400", "--intervention", "passive"]
+    metaworld_probe.main([*arguments, "-p", *tiny_sac, "--output", str(rows)])
+    (row,) = (json.loads(line) for line in rows.read_text().splitlines())
+    assert (row["algo"], row["mode"], row["steps"], row["human_steps"]) == ("sacfd", "passive", 400, 150)
+    assert row["attention_steps"] >= row["human_steps"] and 0 <= row["success"] <= 1
+    with pytest.raises(SystemExit, match="needs its human"):
+        metaworld_probe.main(["pick-place-v3", "--algo", "sacfd", "--intervention", "none"])

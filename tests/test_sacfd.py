@@ -323,8 +323,18 @@ def test_no_demonstrations():
         (lambda: SACfD("MlpPolicy", human_env(), **{**FAST, "n_demo_episodes": 1.5}), "n_demo_episodes"),
         (lambda: SACfD("MlpPolicy", human_env(), demonstration_fraction=1.0, **FAST), "demonstration_fraction"),
         (lambda: SACfD("MlpPolicy", human_env(), replay_buffer_class=ReplayBuffer, **FAST), "MixedReplayBuffer"),
+        (lambda: SACfD("MlpPolicy", human_env(), max_human_steps=-1, **FAST), "max_human_steps"),
     ],
-    ids=["env-id", "unwrapped", "requests-trigger", "negative-demos", "fractional-demos", "fraction-1", "plain-buffer"],
+    ids=[
+        "env-id",
+        "unwrapped",
+        "requests-trigger",
+        "negative-demos",
+        "fractional-demos",
+        "fraction-1",
+        "plain-buffer",
+        "negative-budget",
+    ],
 )
 def test_bad_arguments(make, message):
     with pytest.raises(ValueError, match=message):
@@ -436,6 +446,26 @@ def test_demonstrations_stop_at_the_budget():
     model = SACfD("MlpPolicy", env, **FAST)
     model.learn(100, callback=StopAt(1000))
     assert model.num_timesteps == 100 and model.replay_buffer.demonstrations.size() == 100
+
+
+@pytest.mark.parametrize("budget", [0, 30, 150])
+def test_the_human_budget_ends_demonstrations_and_corrections(budget):
+    """Past max_human_steps nobody demonstrates, corrects or answers: the human's steps stop at the budget."""
+    model = SACfD("MlpPolicy", human_env(), max_human_steps=budget, **FAST)
+    recorder = StepRecorder()
+    model.learn(TIMESTEPS, callback=recorder)
+    human = [step["demonstration"] or step["intervention"] for step in recorder.steps]
+    assert sum(human) == budget == model.human_steps == model.human_effort["human_steps"]  # one env: not a step past it
+    spent_at = int(np.argmax(np.cumsum(human) >= budget))  # the step that spent it (0 for a budget of 0)
+    assert not any(human[spent_at + 1 :]) and not any(model.env.get_attr("enabled"))
+    assert model.replay_buffer.demonstrations.size() == budget
+
+
+def test_without_a_budget_the_human_keeps_correcting():
+    model = SACfD("MlpPolicy", human_env(), **FAST)
+    recorder = StepRecorder()
+    model.learn(TIMESTEPS, callback=recorder)
+    assert any(step["intervention"] for step in recorder.steps) and all(model.env.get_attr("enabled"))
 
 
 def test_a_success_that_is_not_a_bool_is_refused():

@@ -134,6 +134,10 @@ class SACfD(SAC):
     :param target_request_rate: requests: share of the recent u values above the threshold, in (0, 1).
     :param request_window: requests: how many recent u values (one per env and step) calibrate the threshold,
         recalibrated each time a tenth of them is new; no request before that first tenth.
+    :param max_human_steps: the human's budget for the run, in steps it controls (demonstrations included), as
+        RECAP's: past it the demonstrations stop, nobody corrects or answers, and SAC learns from its own steps alone
+        (with several envs, up to ``n_envs - 1`` steps past it). Counted over this process's ``learn`` calls; None: no
+        limit.
     """
 
     # the signal it asks on: RECAP's signals' interface (sb3_recap.common.request_signal), its theta in
@@ -152,9 +156,13 @@ class SACfD(SAC):
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         demonstrations: Any = None,
+        max_human_steps: int | None = None,
         **kwargs: Any,
     ):
         check_int("n_demo_episodes", n_demo_episodes, minimum=0)
+        if max_human_steps is not None:
+            check_int("max_human_steps", max_human_steps, minimum=0)
+        self.max_human_steps = max_human_steps
         replay_buffer_class = replay_buffer_class or MixedReplayBuffer
         if not issubclass(replay_buffer_class, MixedReplayBuffer):
             raise ValueError(f"SACfD needs a MixedReplayBuffer (sub)class, got {replay_buffer_class.__name__}")
@@ -250,7 +258,9 @@ class SACfD(SAC):
         try:
             finished = 0
             # the budget ends the demonstrations too: an env whose episodes never end would hold them for ever
-            while finished < self.n_demo_episodes and self.num_timesteps < self._total_timesteps:
+            while (
+                finished < self.n_demo_episodes and self.num_timesteps < self._total_timesteps and not self.human_budget_spent
+            ):
                 actions = np.zeros((env.num_envs, *self.action_space.shape), dtype=np.float32)  # the expert replaces them
                 new_obs, rewards, dones, infos = env.step(actions)
                 self.num_timesteps += env.num_envs
@@ -264,8 +274,35 @@ class SACfD(SAC):
             replay_buffer.collecting_demonstrations = False
             env.env_method("set_expert_control", False)
             callback.update_locals({"demonstration": False})  # callbacks keep the locals they were given last
+        self._check_human_budget()  # a budget the demonstrations spent: the robot's first step is its own
         self.demonstrations_collected = True
         return True
+
+    @property
+    def human_effort(self) -> dict[str, float]:
+        """The human's effort in this process's ``learn`` calls so far (:meth:`HumanEffortCallback.summary`)."""
+        effort = getattr(self, "_human_effort", None)
+        return (effort or HumanEffortCallback()).summary()
+
+    @property
+    def human_steps(self) -> int:
+        """Steps the human controlled (demonstrations included), as RECAP's ``human_steps``."""
+        effort = getattr(self, "_human_effort", None)
+        return 0 if effort is None else int(effort.expert_steps)
+
+    @property
+    def human_budget_spent(self) -> bool:
+        """The human has controlled ``max_human_steps`` steps (this process's count) and no longer comes."""
+        return self.max_human_steps is not None and self.human_steps >= self.max_human_steps
+
+    def _on_step(self) -> None:
+        super()._on_step()
+        self._check_human_budget()
+
+    def _check_human_budget(self) -> None:
+        # past the budget nobody takes over or answers: a takeover in progress ends (RECAP's rule)
+        if self.human_budget_spent and self.env is not None and any(self.env.get_attr("enabled")):
+            self.env.env_method("set_enabled", False)
 
     def _import_demonstrations(self, replay_buffer: ReplayBuffer) -> None:
         """The ``demonstrations``' transitions into the human buffer, next observations from each episode's own."""
