@@ -8,6 +8,7 @@ The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout
     OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --human
     OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe push-v3 --seed 0 --bc --human-param noise=0 lapse_rate=0
 
+``--eval-episodes`` (100, the study's) sets the final evaluation's episodes; a row on another number records it.
 ``--human-param`` changes the human (``MetaWorldExpert``'s keywords) for a diagnosis, such as a clean one.
 ``--curve-every N`` scores the policy of the moment every N env steps on ``--curve-episodes`` episodes (the same
 seeds each time, none of the final evaluation's) and adds them to the row as ``curve``: the learning curve against
@@ -29,15 +30,19 @@ from study.reporting import key_values, report
 
 EVALUATION_SEED_OFFSET = 1_000_000
 CURVE_SEED_OFFSET = 2_000_000
+STUDY_EVAL_EPISODES = 100
 
 
-def _renamed(figures: dict[str, float]) -> dict[str, float]:
-    """throughput()'s figures under the rows' names (success, success_length, successes_per_1000_steps)."""
-    return {
+def scored(agent, env_id: str, args: argparse.Namespace) -> dict[str, float]:
+    """The agent on ``--eval-episodes`` seeded episodes with no human, under the rows' names (success, success_length,
+    successes_per_1000_steps); a row scored on other than the study's 100 episodes says on how many."""
+    figures = throughput(*evaluate_outcomes(agent, env_id, args.eval_episodes, EVALUATION_SEED_OFFSET + args.seed))
+    row = {
         "success": figures["success_rate"],
         "success_length": figures["mean_success_length"],
         "successes_per_1000_steps": figures["successes_per_1000_steps"],
     }
+    return row if args.eval_episodes == STUDY_EVAL_EPISODES else {**row, "eval_episodes": args.eval_episodes}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -56,12 +61,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--human-param", nargs="*", default=[], help="MetaWorldExpert keywords, KEY=VALUE")
     parser.add_argument("--curve-every", type=int, help="add a learning curve: a point every this many env steps")
     parser.add_argument("--curve-episodes", type=int, default=20, help="evaluation episodes a curve point")
+    parser.add_argument("--eval-episodes", type=int, default=STUDY_EVAL_EPISODES, help="final evaluation episodes")
     parser.add_argument("--output", help="append the row to this .jsonl file")
     args = parser.parse_args(argv)
     if args.curve_every is not None and args.curve_every <= 0:
         parser.error(f"--curve-every must be a positive number of env steps, got {args.curve_every}")
-    if args.curve_episodes <= 0:
-        parser.error(f"--curve-episodes must be positive, got {args.curve_episodes}")
+    for option in ("curve_episodes", "eval_episodes"):
+        if getattr(args, option) <= 0:
+            parser.error(f"--{option.replace('_', '-')} must be a positive number of episodes, got {getattr(args, option)}")
     kwargs = key_values(args.param, "-p")
     human_kwargs = key_values(args.human_param, "--human-param")
     # rows with the default human carry no "human_params" key, as before this option existed
@@ -69,8 +76,8 @@ def main(argv: list[str] | None = None) -> None:
     env_id = f"RecapMW-{args.task}"
     if args.human:
         human = MetaWorldExpert(args.task, seed=args.seed, **human_kwargs)
-        figures = throughput(*evaluate_outcomes(human, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
-        row = {"task": args.task, "seed": args.seed, "algo": "human", "mode": "human", **human_row, **_renamed(figures)}
+        figures = scored(human, env_id, args)
+        row = {"task": args.task, "seed": args.seed, "algo": "human", "mode": "human", **human_row, **figures}
         report(row, args.output)
         return
     if args.algo == "sac":
@@ -103,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         model.save(folder / "model")
         model.save_episode_buffer(folder / "episodes")
-    figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
+    figures = scored(model, env_id, args)
     buffer = model.episode_buffer
     robot = buffer.sources == 0
     row = {
@@ -114,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
         "params": kwargs,
         **human_row,
         "steps": int(model.num_timesteps),
-        **_renamed(figures),
+        **figures,
         "wall": wall,
         "rollout_success": float(buffer.successes[robot].mean()) if robot.any() else None,
         "human_steps": int(model.human_steps),
@@ -139,9 +146,9 @@ def sac_row(args: argparse.Namespace, kwargs: dict) -> None:
     if args.save:
         model.save(pathlib.Path(args.save) / "model")
     env_id = f"RecapMW-{args.task}"
-    figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
+    figures = scored(model, env_id, args)
     row = {"task": args.task, "seed": args.seed, "algo": "sac", "mode": "dense", "params": kwargs}
-    row |= {"steps": int(model.num_timesteps), **_renamed(figures), "wall": wall, "human_steps": 0, "attention_steps": 0}
+    row |= {"steps": int(model.num_timesteps), **figures, "wall": wall, "human_steps": 0, "attention_steps": 0}
     report(row, args.output)
 
 
@@ -169,13 +176,13 @@ def sacfd_row(args: argparse.Namespace, kwargs: dict, human_kwargs: dict) -> Non
     wall = time.perf_counter() - started
     if args.save:
         model.save(pathlib.Path(args.save) / "model")
-    figures = throughput(*evaluate_outcomes(model, env_id, 100, EVALUATION_SEED_OFFSET + args.seed))
+    figures = scored(model, env_id, args)
     effort = model.human_effort
     row = {"task": args.task, "seed": args.seed, "algo": "sacfd", "mode": args.intervention, "params": kwargs}
     row |= {"human_params": human_kwargs} if human_kwargs else {}
     row |= {
         "steps": int(model.num_timesteps),
-        **_renamed(figures),
+        **figures,
         "wall": wall,
         "rollout_success": effort["robot_success_rate"],
     }

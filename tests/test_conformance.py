@@ -15,6 +15,9 @@ from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 
+# one worker runs the module: its trained fixtures (module scope) are built once, not once a worker
+pytestmark = pytest.mark.xdist_group("conformance")
+
 SMALL_EPISODIC = dict(
     n_steps=200, batch_size=32, policy_gradient_steps=5, policy_epochs=None, pretrain_gradient_steps=5, n_demo_episodes=1
 )

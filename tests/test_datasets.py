@@ -25,6 +25,9 @@ from sb3_recap.envs import ReachExpert
 minari = pytest.importorskip("minari")
 from sb3_recap import datasets  # noqa: E402
 
+# one worker runs the module: its trained fixtures (module scope) are built once, not once a worker
+pytestmark = pytest.mark.xdist_group("datasets")
+
 FIELDS = (*STEP_FIELDS, *EPISODE_FIELDS, FINAL_OBSERVATIONS, HELP_REASONS)  # every field a buffer saves
 
 

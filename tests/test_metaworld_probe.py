@@ -11,15 +11,17 @@ from benchmarks import lapse_labels, metaworld_probe
 
 TINY = ["n_demo_episodes=2", "pretrain_gradient_steps=5", "policy_epochs=null", "policy_gradient_steps=5"]
 TINY += ["critic_gradient_steps=5", "n_steps=150", "final_policy_epochs=null"]
+FEW = ["--eval-episodes", "20"]  # the study's 100 episodes would make up most of each test's time
 
 
 @pytest.mark.slow
 def test_a_probe_run_reports_what_it_saved_and_its_lapses_are_scored(tmp_path):
     rows, run = tmp_path / "rows.jsonl", tmp_path / "run"
-    arguments = ["pick-place-v3", "--seed", "3", "--steps", "400", "--intervention", "passive", "--save", str(run)]
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "400", "--intervention", "passive", "--save", str(run), *FEW]
     metaworld_probe.main([*arguments, "-p", *TINY, "max_human_steps=150", "--output", str(rows)])
-    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", "--output", str(rows)])
+    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", "--output", str(rows), *FEW])
     trained, human = (json.loads(line) for line in rows.read_text().splitlines())
+    assert trained["eval_episodes"] == human["eval_episodes"] == 20
     assert trained["steps"] >= 400 and trained["human_steps"] == 150 and trained["params"]["max_human_steps"] == 150
     assert 0 <= trained["success"] <= 1 and trained["attention_steps"] >= trained["human_steps"]
     assert human["algo"] == "human" and human["success"] > 0.5  # the noisy human on pick-place succeeds mostly
@@ -32,9 +34,9 @@ def test_a_probe_run_reports_what_it_saved_and_its_lapses_are_scored(tmp_path):
 @pytest.mark.slow
 def test_a_changed_human_is_recorded_in_its_row_and_the_clean_human_is_not_worse(tmp_path):
     rows = tmp_path / "rows.jsonl"
-    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", "--output", str(rows)])
+    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", "--output", str(rows), *FEW])
     clean = ["--human-param", "noise=0", "lapse_rate=0"]
-    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", *clean, "--output", str(rows)])
+    metaworld_probe.main(["pick-place-v3", "--seed", "3", "--human", *clean, "--output", str(rows), *FEW])
     noisy, clean_human = (json.loads(line) for line in rows.read_text().splitlines())
     assert "human_params" not in noisy and clean_human["human_params"] == {"noise": 0, "lapse_rate": 0}
     assert clean_human["success"] >= noisy["success"]
@@ -45,7 +47,7 @@ def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
     """The curve's evaluations happen between env steps: the run trains exactly as without them."""
     from sb3_recap import RECAP
 
-    arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", "--intervention", "none", "-p", *TINY]
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", *FEW, "--intervention", "none", "-p", *TINY]
     rows, plain, curved = tmp_path / "rows.jsonl", tmp_path / "plain", tmp_path / "curved"
     metaworld_probe.main([*arguments, "--save", str(plain), "--output", str(rows)])
     metaworld_probe.main(
@@ -63,8 +65,10 @@ def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
     assert all(torch.equal(plain_policy[name], curved_policy[name]) for name in plain_policy)
 
 
-@pytest.mark.parametrize("argv", [["--curve-every", "0"], ["--curve-every", "-5"], ["--curve-episodes", "0"]])
-def test_a_bad_curve_option_is_refused(argv):
+@pytest.mark.parametrize(
+    "argv", [["--curve-every", "0"], ["--curve-every", "-5"], ["--curve-episodes", "0"], ["--eval-episodes", "0"]]
+)
+def test_a_bad_curve_or_evaluation_option_is_refused(argv):
     with pytest.raises(SystemExit):
         metaworld_probe.main(["pick-place-v3", *argv])
 
@@ -73,7 +77,7 @@ def test_a_bad_curve_option_is_refused(argv):
 def test_a_sacfd_row_spends_exactly_its_human_budget(tmp_path):
     rows = tmp_path / "rows.jsonl"
     tiny_sac = ["n_demo_episodes=1", "learning_starts=50", "batch_size=32", "buffer_size=1000", "max_human_steps=150"]
-    arguments = ["pick-place-v3", "--seed", "3", "--algo", "sacfd", "--steps", "400", "--intervention", "passive"]
+    arguments = ["pick-place-v3", "--seed", "3", "--algo", "sacfd", "--steps", "400", "--intervention", "passive", *FEW]
     metaworld_probe.main([*arguments, "-p", *tiny_sac, "--output", str(rows)])
     (row,) = (json.loads(line) for line in rows.read_text().splitlines())
     assert (row["algo"], row["mode"], row["steps"], row["human_steps"]) == ("sacfd", "passive", 400, 150)

@@ -69,6 +69,7 @@ def trained(tmp_path):
     return train_fast_model(tmp_path / "log")
 
 
+@pytest.mark.xdist_group("test_recap_shared")
 def test_learn_collects_demonstrations_then_iterates(shared, shared_log):
     trained = shared
     buffer = trained.episode_buffer
@@ -96,6 +97,7 @@ def test_learn_collects_demonstrations_then_iterates(shared, shared_log):
 
 @pytest.mark.parametrize("demonstration_labels", ["advantage", "positive"])
 @pytest.mark.parametrize("correction_labels", ["advantage", "positive"])
+@pytest.mark.xdist_group("test_recap_shared")
 def test_positive_fraction_and_forced_positives(shared, demonstration_labels, correction_labels):
     shared.demonstration_labels, shared.correction_labels = demonstration_labels, correction_labels
     buffer = shared.episode_buffer
@@ -117,6 +119,7 @@ def test_positive_fraction_and_forced_positives(shared, demonstration_labels, co
 
 @pytest.mark.parametrize("failure_margin", ["hard", "soft"])
 @pytest.mark.parametrize("human_weight", [1.0, 3.0])
+@pytest.mark.xdist_group("test_recap_shared")
 def test_human_weight_scales_the_human_steps_loss(shared, failure_margin, human_weight):
     labeling, margin, weight = shared.labeling, shared.failure_margin, shared.human_weight
     shared.labeling, shared.failure_margin, shared.human_weight = "failure_point", failure_margin, human_weight
@@ -141,6 +144,7 @@ def test_bad_human_weight(human_weight):
         fast_model(human_weight=human_weight)
 
 
+@pytest.mark.xdist_group("test_recap_shared")
 def test_fit_policy_outside_learn_fits_the_given_labels(shared):
     """A fresh model (no learn, no logger) fitted on another's episodes moves its positive actions onto them."""
     buffer = shared.episode_buffer
@@ -157,6 +161,7 @@ def test_fit_policy_outside_learn_fits_the_given_labels(shared):
     assert model._n_updates == 300
 
 
+@pytest.mark.xdist_group("test_recap_shared")
 def test_fit_policy_draws_only_usable_steps(shared, monkeypatch):
     buffer = shared.episode_buffer
     model = fast_model()
@@ -188,6 +193,7 @@ def test_fit_policy_draws_only_usable_steps(shared, monkeypatch):
         (None, "nan", "weights"),
     ],
 )
+@pytest.mark.xdist_group("test_recap_shared")
 def test_fit_policy_bad_input(shared, labels, weights, message):
     buffer = shared.episode_buffer
     good = np.full(buffer.n_steps, labeling.POSITIVE, dtype=np.int8)
@@ -198,6 +204,7 @@ def test_fit_policy_bad_input(shared, labels, weights, message):
 
 
 @pytest.mark.parametrize("decay", [0.0, 0.9])
+@pytest.mark.xdist_group("test_recap_shared")
 def test_fit_policy_ends_at_the_moving_average_of_its_iterates(shared, decay):
     """The fitted weights are the warmed-up moving average of the weights after each minibatch (0: the last ones)."""
     buffer = shared.episode_buffer
@@ -337,6 +344,7 @@ def test_recap_with_corrections_learns_where_pretraining_fails(fit):
         assert abs(after - before) <= 0.1, (before, after)
 
 
+@pytest.mark.xdist_group("test_recap_shared")
 def test_predict_single_and_batched(shared):
     trained = shared
     env = gym.make("RecapReach-v0")
@@ -435,6 +443,7 @@ def test_critic_bootstrap_and_priors_reach_the_ensemble_its_fit_and_a_saved_mode
     assert not fast_model().critics.bootstrap  # the default: members differ by their initialisations only
 
 
+@pytest.mark.xdist_group("test_recap_shared")
 def test_save_load_identical_actions_and_values(shared, tmp_path):
     trained = shared
     observations = np.stack([gym.make("RecapReach-v0").reset(seed=seed)[0] for seed in range(8)])
@@ -487,6 +496,7 @@ def test_exclude_and_include_params(trained, tmp_path):
     assert loaded.positive_fraction == 0.2 and loaded.policy_gradient_steps == defaults["policy_gradient_steps"]
 
 
+@pytest.mark.xdist_group("test_recap_shared")
 def test_set_parameters_errors_and_round_trip(shared):
     trained = shared
     params = trained.get_parameters()
@@ -963,6 +973,7 @@ def passive_run():
 
 
 @pytest.mark.parametrize("request_on", ["novelty", "progress"])
+@pytest.mark.xdist_group("test_recap_shared")
 def test_dry_run_requests_note_where_the_robot_would_ask_and_change_nothing(request_on, passive_run):
     """The passive run's episodes, step for step; the thetas calibrated as in requests mode; notes, never requests."""
     plain = passive_run

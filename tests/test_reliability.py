@@ -471,14 +471,35 @@ SAVE_STAGES = {
 }
 
 
+@pytest.fixture(scope="module")
+def run_saved_twice(tmp_path_factory) -> pathlib.Path:
+    """A small run saved after 300 steps ("first") and after 200 more ("second"): the Ctrl-C tests load it, not train it."""
+    folder = tmp_path_factory.mktemp("run")
+    model = small_model()
+    for name, steps in (("first", 300), ("second", 200)):
+        model.learn(steps, reset_num_timesteps=False)
+        model.save(folder / f"{name}.zip")
+        model.save_episode_buffer(folder / f"{name}.npz")
+    return folder
+
+
+def loaded_run(folder: pathlib.Path, name: str) -> RECAP:
+    model = RECAP.load(folder / f"{name}.zip")
+    model.load_episode_buffer(folder / f"{name}.npz")
+    return model
+
+
 @pytest.mark.parametrize("stage", SAVE_STAGES)
 @pytest.mark.parametrize("saved_before", [False, True])
-def test_ctrl_c_at_each_stage_of_the_zoos_save_leaves_the_model_and_the_episodes(tmp_path, monkeypatch, stage, saved_before):
-    model = small_model()
-    model.learn(300)
+@pytest.mark.xdist_group("run_saved_twice")  # one worker: the module fixture is built once, not once a worker
+def test_ctrl_c_at_each_stage_of_the_zoos_save_leaves_the_model_and_the_episodes(
+    tmp_path, monkeypatch, run_saved_twice, stage, saved_before
+):
+    model = loaded_run(run_saved_twice, "first")
     if saved_before:  # an earlier save of the run is there: the interrupted save still replaces it, whole
         zoo_manager(tmp_path).save_trained_model(model)
-        model.learn(200, reset_num_timesteps=False)
+        model = loaded_run(run_saved_twice, "second")
+    assert model.num_timesteps == (500 if saved_before else 300)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal's Ctrl-C finds it (not a shell's SIG_IGN)
     interrupt_during(monkeypatch, *SAVE_STAGES[stage])
     with pytest.raises(KeyboardInterrupt):

@@ -13,6 +13,8 @@ from study import report, spec
 from study import run as runner
 
 
+# every test that reads it is in the xdist group "quick_study": one worker builds it once (a module fixture is built
+# once a worker, and make test-slow's two workers built it twice)
 @pytest.fixture(scope="module")
 def quick_study(tmp_path_factory):
     folder, docs = tmp_path_factory.mktemp("study"), tmp_path_factory.mktemp("docs")
@@ -33,6 +35,7 @@ def table(markdown: str, first_column: str) -> tuple[list[str], list[list[str]]]
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("quick_study")
 def test_every_planned_run_left_a_record(quick_study):
     folder, _ = quick_study
     settings = spec.Settings.quick_settings()
@@ -57,6 +60,7 @@ def test_every_planned_run_left_a_record(quick_study):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("quick_study")
 def test_main_table_has_the_columns_and_every_method(quick_study):
     _, docs = quick_study
     header, rows = table((docs / "results.md").read_text(), "Method")
@@ -69,6 +73,7 @@ def test_main_table_has_the_columns_and_every_method(quick_study):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("quick_study")
 def test_every_number_in_the_main_table_comes_from_the_records(quick_study):
     """One seed per method in --quick, so each cell is that run's figure, formatted; recomputed here from JSON."""
     folder, docs = quick_study
@@ -99,6 +104,7 @@ def test_every_number_in_the_main_table_comes_from_the_records(quick_study):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("quick_study")
 def test_report_follows_the_records(quick_study, tmp_path):
     """Change a record and regenerate: the table changes with it (nothing in the report is fixed text)."""
     folder, _ = quick_study
@@ -116,6 +122,7 @@ def test_report_follows_the_records(quick_study, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("quick_study")
 def test_paired_comparisons_and_the_experts_own_speed_are_reported(quick_study):
     folder, docs = quick_study
     text = (docs / "results.md").read_text()
@@ -133,6 +140,7 @@ def test_paired_comparisons_and_the_experts_own_speed_are_reported(quick_study):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("quick_study")
 def test_finished_runs_are_not_redone_and_interrupted_ones_are(quick_study):
     folder, _ = quick_study
     settings = spec.Settings.quick_settings()
