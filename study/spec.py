@@ -108,6 +108,7 @@ QUICK_OVERRIDES = {
         "pretrain_gradient_steps": 10,
         "policy_gradient_steps": 10,
         "policy_epochs": None,
+        "final_policy_epochs": None,  # RECAP's 80-epoch last fit would be most of a quick run's time
         "critic_gradient_steps": 10,
         "batch_size": 64,
     },

@@ -22,6 +22,7 @@ SMALL = {
     "pretrain_gradient_steps": 2,
     "policy_gradient_steps": 2,
     "policy_epochs": None,
+    "final_policy_epochs": None,  # RECAP's 80-epoch last fit would be most of a tiny run's time
     "critic_gradient_steps": 2,
     "batch_size": 16,
 }

@@ -19,7 +19,13 @@ from sb3_recap.envs import ReachExpert
 pytestmark = pytest.mark.xdist_group("conformance")
 
 SMALL_EPISODIC = dict(
-    n_steps=200, batch_size=32, policy_gradient_steps=5, policy_epochs=None, pretrain_gradient_steps=5, n_demo_episodes=1
+    n_steps=200,
+    batch_size=32,
+    policy_gradient_steps=5,
+    policy_epochs=None,
+    pretrain_gradient_steps=5,
+    n_demo_episodes=1,
+    final_policy_epochs=None,  # RECAP's 80-epoch last fit would be most of a tiny run's time
 )
 SMALL_CRITICS = dict(critic_gradient_steps=5, n_critics=2, critic_net_arch=[16])
 ALGORITHMS = {

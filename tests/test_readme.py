@@ -34,7 +34,7 @@ COMMANDS = [command for command in BLOCK + INLINE if command]
 # a tiny budget per algorithm, put before the README's own -params (so that its values win where they overlap)
 TINY = {
     "recap": "n_steps:200 n_demo_episodes:1 pretrain_gradient_steps:5 policy_gradient_steps:5 policy_epochs:None "
-    "critic_gradient_steps:5",
+    "final_policy_epochs:None critic_gradient_steps:5",
     "ppo": "n_steps:128 batch_size:32 n_epochs:1",
     "sacfd": "n_demo_episodes:1 learning_starts:50 batch_size:32",
 }

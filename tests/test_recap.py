@@ -30,6 +30,7 @@ FAST = dict(
     batch_size=64,
     policy_gradient_steps=20,
     policy_epochs=None,
+    final_policy_epochs=None,  # RECAP's 80-epoch last fit would be most of a tiny run's time (its own tests set it)
     policy_reset=False,
     critic_gradient_steps=20,
     pretrain_gradient_steps=20,

@@ -23,7 +23,7 @@ from sb3_recap.zoo import (
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FAST_RECAP = (
     "n_steps:300 n_demo_episodes:2 pretrain_gradient_steps:10 critic_gradient_steps:10 policy_gradient_steps:10 "
-    "policy_epochs:None"
+    "policy_epochs:None final_policy_epochs:None"
 )
 
 

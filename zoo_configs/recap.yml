@@ -21,7 +21,7 @@ RecapReach-v0: &recap
 # advantages, positives only above A = 0, and the policy fitted as long as RecapReach's final fit in every iteration.
 # The human's budget is the study's, 5,000 steps, most of it as 70 demonstrations (pick-place: about 4,000 steps;
 # push's longer ones spend it all), the rest on requests, and the last fit passes 240 times over the steps: chosen on
-# the tuning seeds, confirmed on pick-place's study seeds 0-7 (0.97; docs/metaworld.md, "RECAP+both on the human's
+# the tuning seeds, confirmed on pick-place's study seeds 0-9 (0.97; docs/metaworld.md, "RECAP+both on the human's
 # budget"). Assembly's study budget was 10,000 (-params max_human_steps:10000). The env-step budget is not searched.
 RecapMW-<task>:
   n_timesteps: 30000
