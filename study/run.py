@@ -41,7 +41,7 @@ import numpy as np
 from sb3_recap.common.callbacks import LearningCurveCallback
 from sb3_recap.common.evaluation import episode_outcomes, throughput
 from sb3_recap.common.files import atomic_path
-from sb3_recap.common.ray_vec_env import import_ray
+from sb3_recap.common.ray_vec_env import LOCAL_RAY_SYSTEM_CONFIG, import_ray
 from sb3_recap.envs import ReachExpert
 from study.report import write_report
 from study.spec import (
@@ -248,6 +248,8 @@ def execute(run: Run, study_folder: pathlib.Path, settings: Settings) -> tuple[R
     record = json.loads((folder / "record.json").read_text())
     record["command"] = command
     record["machine"], record["commit"] = machine_name(), source_commit()
+    # the priority its train.py ran at (inherited): a run below its neighbours' is slower on a busy host, not worse
+    record["niceness"] = os.nice(0) if hasattr(os, "nice") else 0
     record["wall_seconds"] = round(time.perf_counter() - started, 1)
     write_json_atomically(folder / "record.json", record)
     return run, f"{time.perf_counter() - started:.0f} s, success {record['success']:.2f}"
@@ -352,7 +354,10 @@ def ray_tasks(runs: list[Run], study_folder: pathlib.Path, settings: Settings, a
         return
     started_here = not ray.is_initialized()
     if started_here:
-        ray.init(address=address, include_dashboard=False, logging_level="ERROR")
+        # a new local Ray runs its tasks at the study's niceness: at Ray's default (15) a busy host starves every run
+        # (tests/test_study_run.py's quick study on Ray took 1,093 s beside three busy processes; at 0, 69 s beside two)
+        start = {"_system_config": LOCAL_RAY_SYSTEM_CONFIG} if address == "local" else {}
+        ray.init(address=address, include_dashboard=False, logging_level="ERROR", **start)
     # study.run's execute, by reference even when this is __main__ (python -m study.run): each worker imports it
     execute_there = ray.remote(num_cpus=1)(importlib.import_module("study.run").execute)
     try:

@@ -1,6 +1,7 @@
 """The study end to end in --quick mode: runs through the zoo, records, resuming, and the generated report."""
 
 import json
+import os
 import pathlib
 import re
 import shutil
@@ -215,6 +216,7 @@ def test_the_quick_study_as_ray_tasks_on_a_local_ray_and_resumed(tmp_path, capsy
         record = json.loads(path.read_text())
         assert (record["name"], record["seed"]) == (run.name, run.seed)
         assert record["command"][1].endswith("train.py")
+        assert record["niceness"] == os.nice(0)  # a local Ray's tasks at the study's priority, not Ray's 15
     assert json.loads((folder / "study_runs.jsonl").read_text())["ray"] == "local"
     bc = next(run for run in planned if run.name == "BC")
     records.pop(bc).unlink()  # an interrupted run: only it is submitted again
