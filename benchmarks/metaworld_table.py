@@ -33,7 +33,9 @@ def group_label(row: dict) -> str:
         params["steps"] = row["steps"]
     settings = " ".join(f"{key}={value}" for key, value in sorted(params.items()))
     human = " ".join(f"human:{key}={value}" for key, value in sorted((row.get("human_params") or {}).items()))
-    return " ".join(part for part in (row.get("algo", "recap"), row["mode"], settings, human) if part)
+    # a row scored on other than the study's 100 evaluation episodes (metaworld_probe.py --eval-episodes) says so
+    scored = f"eval_episodes={row['eval_episodes']}" if "eval_episodes" in row else ""
+    return " ".join(part for part in (row.get("algo", "recap"), row["mode"], settings, human, scored) if part)
 
 
 def table(rows: list[dict], reference: str | None, seeds: set[int] | None = None) -> str:

@@ -39,6 +39,12 @@ def test_a_changed_human_is_a_group_of_its_own():
     assert "human:lapse_rate=0 human:noise=0" in text and text.count("| recap bc") == 2
 
 
+def test_a_row_on_fewer_evaluation_episodes_is_a_group_of_its_own():
+    few = row(0, 0.8) | {"eval_episodes": 20}
+    assert group_label(few) == "recap none eval_episodes=20"
+    assert table([row(0, 0.5), few], reference="recap none").count("| recap none") == 2
+
+
 def test_differences_are_paired_on_the_common_seeds():
     rows = [row(s, 0.5) for s in range(4)] + [row(s, 0.5 + 0.1 * s, min_advantage=0.0) for s in range(3)]
     rows.append(row(0, 0.2))  # a rerun of seed 0 replaces the first
