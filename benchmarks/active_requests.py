@@ -31,8 +31,8 @@ from sb3_recap.common.fleet import Fleet
 from sb3_recap.common.wrappers import InterventionWrapper
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import human_effort, uncertainty_auroc
-from study.reporting import key_values, report
-from study.run import resumable_runs
+from study.reporting import key_values
+from study.run import report_resumable_runs
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -107,11 +107,7 @@ def main(argv: list[str] | None = None) -> None:
             model.save(folder / name / "model")
         return row
 
-    for name, row in resumable_runs(runs, train_and_measure, folder):
-        if row is None:
-            print(f"{name}: done before ({folder / name / 'record.json'})", flush=True)
-        else:
-            report(row, args.output)
+    report_resumable_runs(runs, train_and_measure, folder, args.output)
 
 
 if __name__ == "__main__":

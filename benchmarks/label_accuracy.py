@@ -18,8 +18,8 @@ from sb3_recap import RECAP
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.envs import ReachExpert
 from sb3_recap.recap.metrics import label_accuracy
-from study.reporting import key_values, report
-from study.run import resumable_runs
+from study.reporting import key_values
+from study.run import report_resumable_runs
 
 
 def score_labelings(model: RECAP) -> dict[str, dict[str, float]]:
@@ -73,11 +73,7 @@ def main(argv: list[str] | None = None) -> None:
             model.save_episode_buffer(folder / name / "episodes")
         return row
 
-    for name, row in resumable_runs(runs, train_and_score, folder):
-        if row is None:
-            print(f"{name}: done before ({folder / name / 'record.json'})", flush=True)
-        else:
-            report(row, args.output)
+    report_resumable_runs(runs, train_and_score, folder, args.output)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ from sb3_recap.common.files import atomic_path
 from sb3_recap.common.ray_vec_env import LOCAL_RAY_SYSTEM_CONFIG, import_ray
 from sb3_recap.envs import ReachExpert
 from study.report import write_report
+from study.reporting import report
 from study.spec import (
     ABLATIONS,
     GUIDANCE_VALUES,
@@ -283,6 +284,18 @@ def resumable_runs(
             record["wall_seconds"] = round(time.perf_counter() - started, 1)  # last: finished() reads it
             write_json_atomically(run_folder / "record.json", record)
         yield name, row
+
+
+def report_resumable_runs(
+    names: Iterable[str], work: Callable[[str], dict[str, Any]], folder: pathlib.Path | None, output: str | None
+) -> None:
+    """:func:`resumable_runs`, each new row reported (``study.reporting.report``: stdout and ``output``), each run done
+    before named with its record."""
+    for name, row in resumable_runs(names, work, folder):
+        if row is None:
+            print(f"{name}: done before ({folder / name / 'record.json'})", flush=True)
+        else:
+            report(row, output)
 
 
 def machine_name() -> str:

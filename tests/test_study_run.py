@@ -180,6 +180,14 @@ def test_a_tools_runs_resume_from_their_records(tmp_path):
     assert [row for _, row in runner.resumable_runs(["a"], work, None)] == [{"name": "a", "success": 0.5}]
 
 
+def test_a_tools_new_rows_are_reported_and_its_finished_runs_named(tmp_path, capsys):
+    output, folder = tmp_path / "rows.jsonl", tmp_path / "runs"
+    runner.report_resumable_runs(["a"], lambda name: {"name": name}, folder, str(output))
+    runner.report_resumable_runs(["a", "b"], lambda name: {"name": name}, folder, str(output))
+    assert [json.loads(line)["name"] for line in output.read_text().splitlines()] == ["a", "b"]  # a only once
+    assert f"a: done before ({folder / 'a' / 'record.json'})" in capsys.readouterr().out
+
+
 def test_a_failing_run_is_reported(tmp_path):
     broken = spec.Method("recap", "recap.yml", (("n_critics", 0),))
     run = spec.Run("broken", broken, 0, "main")

@@ -206,6 +206,7 @@ class SACfD(SAC):
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset)
         self._check_env(self.env)
+        self._human_sent_away_at = None  # a new env's human is told of a spent budget too
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False):
         # the human-effort figures belong in this algorithm's logs as in RECAP's; one counter for the model's lifetime,
@@ -226,7 +227,7 @@ class SACfD(SAC):
         save_atomically(lambda temporary: super(SACfD, self).save(temporary, exclude, include), path)
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = ["_human_effort", "_recent_uncertainties", "_since_calibration", "demonstrations"]
+        excluded = ["_human_effort", "_human_sent_away_at", "_recent_uncertainties", "_since_calibration", "demonstrations"]
         return [*super()._excluded_save_params(), *excluded]
 
     def collect_rollouts(
@@ -300,9 +301,13 @@ class SACfD(SAC):
         self._check_human_budget()
 
     def _check_human_budget(self) -> None:
-        # past the budget nobody takes over or answers: a takeover in progress ends (RECAP's rule)
-        if self.human_budget_spent and self.env is not None and any(self.env.get_attr("enabled")):
-            self.env.env_method("set_enabled", False)
+        # past the budget nobody takes over or answers: a takeover in progress ends (RECAP's rule). The envs are told
+        # once, and again only after a human step since (asking them every step is a round trip to each worker)
+        sent_away_at = getattr(self, "_human_sent_away_at", None)
+        if not self.human_budget_spent or self.env is None or sent_away_at == self.human_steps:
+            return
+        self.env.env_method("set_enabled", False)
+        self._human_sent_away_at = self.human_steps
 
     def _import_demonstrations(self, replay_buffer: ReplayBuffer) -> None:
         """The ``demonstrations``' transitions into the human buffer, next observations from each episode's own."""
