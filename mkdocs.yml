@@ -39,7 +39,8 @@ nav:
       - The reading: results_reading.md
       - In short: study_summary.md
       - RECAP's first measurements: recap.md
-      - Meta-World: metaworld.md
+      - "Meta-World: results (sixth edition)": results_metaworld.md
+      - "Meta-World: measurements": metaworld.md
       - Speed: speed.md
   - API reference:
       - Algorithms: api/algorithms.md

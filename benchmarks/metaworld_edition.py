@@ -1,0 +1,413 @@
+"""
+The study's sixth edition, on Meta-World: ``docs/results_metaworld.md`` written from the committed rows of
+metaworld_probe.py (``benchmarks/results/metaworld_*.jsonl``). Per task, one table of the methods at the issue's human
+budget; then the paired differences it asks for; then each of its targets, read off the rows as met, not met, short
+of seeds, or not run. Nothing on the page is typed by hand: rerun this after rows land (a test checks it is current).
+
+    python -m benchmarks.metaworld_edition [--output docs/results_metaworld.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from benchmarks.metaworld_table import group_label
+from study.report import paired_difference
+
+RESULTS = pathlib.Path(__file__).parent / "results"
+PAGE = pathlib.Path(__file__).parents[1] / "docs" / "results_metaworld.md"
+
+HUMAN_BUDGET = {"push-v3": 5000, "pick-place-v3": 5000, "assembly-v3": 10000}
+TARGET_SUCCESS = {"push-v3": 0.95, "pick-place-v3": 0.95, "assembly-v3": 0.85}
+STUDY_SEEDS = 10  # the issue's "≥ 10 seeds"
+THROUGHPUT_TARGET = 1.3  # RECAP+both's successes per 1k env steps ÷ the noisy human's, on pick-place
+COST_TARGET = 1.0  # RECAP+both's wall-clock ÷ SB3 SAC's, the same env steps, one sitting
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the edition: the rows of ``records`` whose ``group_label`` is ``group``."""
+
+    task: str
+    name: str
+    records: str
+    group: str
+
+
+def label(algo: str, mode: str, steps: int | None = None, **params: object) -> str:
+    """The group label of rows run with these settings (``metaworld_table.group_label``)."""
+    return group_label({"algo": algo, "mode": mode, "steps": steps, "params": params})
+
+
+# the settings the sittings converged on (docs/metaworld.md): the searched fit, and the 240-epoch last fit
+SEARCHED = dict(advantage_n_steps=None, min_advantage=0.0, pretrain_gradient_steps=5000, policy_epochs=80)
+LAST_FIT_240 = SEARCHED | dict(final_policy_epochs=240)
+PUSH_FROM_BC = LAST_FIT_240 | dict(max_human_steps=5000, n_demo_episodes=500)
+HG_DAGGER_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=None, policy_gradient_steps=5000)
+
+BOTH = "RECAP+both"  # 70 demonstrations, then requests, failure point detection, the 240-epoch last fit
+FROM_BC = "RECAP, demonstrations only"  # every human step a demonstration, then the robot alone
+FPD_FROM_BC = "RECAP+FPD, demonstrations only"
+BC = "BC on the budget"
+HG_DAGGER = "HG-DAgger"
+SACFD = "SACfD (step-count reward)"
+SAC = "SAC (dense reward)"
+HUMAN = "the noisy human"
+
+
+def _methods(task: str, records: str, human_records: str, extra: tuple[Method, ...] = ()) -> tuple[Method, ...]:
+    budget = dict(max_human_steps=HUMAN_BUDGET[task])
+    both = LAST_FIT_240 | budget | dict(n_demo_episodes=70, labeling="failure_point")
+    from_bc = LAST_FIT_240 | budget | dict(n_demo_episodes=500)
+    return (
+        Method(task, BOTH, records, label("recap", "requests", 30000, **both)),
+        Method(task, FROM_BC, records, label("recap", "none", 30000, **from_bc)),
+        Method(task, FPD_FROM_BC, records, label("recap", "none", 30000, **from_bc, labeling="failure_point")),
+        *extra,
+        Method(task, BC, records, label("recap", "bc", **budget, n_demo_episodes=500, pretrain_gradient_steps=5000)),
+        Method(task, HG_DAGGER, records, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **budget)),
+        Method(task, SACFD, records, label("sacfd", "passive", 30000, **budget, n_demo_episodes=70)),
+        Method(task, SAC, "metaworld_sac.jsonl", label("sac", "dense", 30000)),
+        Method(task, HUMAN, human_records, label("human", "human")),
+    )
+
+
+OLD_BOTH = "RECAP+both, 20 demonstrations, last fit 80"
+METHODS: tuple[Method, ...] = (
+    *_methods(
+        "pick-place-v3",
+        "metaworld_human_budget.jsonl",
+        "metaworld_human.jsonl",
+        (
+            Method(
+                "pick-place-v3",
+                OLD_BOTH,
+                "metaworld_human_budget.jsonl",
+                label("recap", "requests", 30000, **SEARCHED, max_human_steps=5000, labeling="failure_point"),
+            ),
+            Method(
+                "pick-place-v3",
+                "RECAP, passive human, 20 demonstrations, last fit 80",
+                "metaworld_human_budget.jsonl",
+                label("recap", "passive", 30000, **SEARCHED, max_human_steps=5000),
+            ),
+        ),
+    ),
+    *_methods(
+        "push-v3",
+        "metaworld_push_budget.jsonl",
+        "metaworld_push_human.jsonl",
+        (
+            Method(
+                "push-v3",
+                "RECAP, demonstrations only, 60k env steps, likelihood filter 0.1",
+                "metaworld_push_budget.jsonl",
+                label("recap", "none", 60000, **PUSH_FROM_BC, unlikely_human_share=0.1),
+            ),
+            Method(
+                "push-v3",
+                OLD_BOTH,
+                "metaworld_push_budget.jsonl",
+                label("recap", "requests", 30000, **SEARCHED, max_human_steps=5000, labeling="failure_point"),
+            ),
+        ),
+    ),
+    *_methods(
+        "assembly-v3",
+        "metaworld_assembly_budget.jsonl",
+        "metaworld_assembly_human.jsonl",
+        (
+            Method(
+                "assembly-v3",
+                OLD_BOTH,
+                "metaworld_assembly_budget.jsonl",
+                label("recap", "requests", 30000, **SEARCHED, max_human_steps=10000, labeling="failure_point"),
+            ),
+        ),
+    ),
+)
+
+# (task, method, peer): success differences paired over the seeds both have
+COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
+    (task, method, peer)
+    for task in HUMAN_BUDGET
+    for method, peer in (
+        (BOTH, HG_DAGGER),
+        (BOTH, BC),
+        (BOTH, HUMAN),
+        (BOTH, FROM_BC),
+        (FROM_BC, BC),
+        (FPD_FROM_BC, FROM_BC),
+        (OLD_BOTH, HG_DAGGER),
+        (BC, HG_DAGGER),
+    )
+)
+
+COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
+LABEL_RECORDS = {"pick-place-v3": "metaworld_lapse_labels_frombc.jsonl"}  # lapse_labels.py on FPD_FROM_BC's runs
+
+
+def load_rows(folder: pathlib.Path, name: str) -> list[dict]:
+    path = folder / name
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def runs_by_seed(method: Method, folder: pathlib.Path) -> dict[int, dict]:
+    """The method's rows, one per seed (a rerun replaces the earlier row, as metaworld_table.py does)."""
+    by_seed: dict[int, dict] = {}
+    for row in load_rows(folder, method.records):
+        if row.get("task") == method.task and "mode" in row and group_label(row) == method.group:
+            by_seed[row["seed"]] = row
+    return by_seed
+
+
+def _mean(runs: list[dict], key: str) -> float | None:
+    values = [run[key] for run in runs if run.get(key) is not None and np.isfinite(run[key])]
+    return float(np.mean(values)) if values else None
+
+
+def _cell(value: float | None, form: str) -> str:
+    return "—" if value is None else format(value, form)
+
+
+def _seeds(seeds: list[int]) -> str:
+    """``0–9`` for a run of consecutive seeds, else the list."""
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}–{seeds[-1]}"
+    return ",".join(map(str, seeds))
+
+
+def method_table(task: str, runs: dict[str, dict[int, dict]]) -> str:
+    lines = [
+        "| method | seeds | success | success length | successes / 1k env steps | human steps | attention steps | wall (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for method in (m for m in METHODS if m.task == task):
+        by_seed = runs[method.name]
+        if not by_seed:
+            lines.append(f"| {method.name} | not run | | | | | | |")
+            continue
+        rows = [by_seed[seed] for seed in sorted(by_seed)]
+        success = [row["success"] for row in rows]
+        lines.append(
+            f"| {method.name} | {_seeds(sorted(by_seed))} | {np.mean(success):.2f} ± {np.std(success):.2f} | "
+            f"{_cell(_mean(rows, 'success_length'), '.1f')} | {_cell(_mean(rows, 'successes_per_1000_steps'), '.1f')} | "
+            f"{_cell(_mean(rows, 'human_steps'), ',.0f')} | {_cell(_mean(rows, 'attention_steps'), ',.0f')} | "
+            f"{_cell(_mean(rows, 'wall'), ',.0f')} |"
+        )
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Paired:
+    pairs: int
+    mean: float
+    low: float
+    high: float
+
+    def __str__(self) -> str:
+        if self.pairs == 0:
+            return "no common seeds"
+        interval = f"[{self.low:+.2f}, {self.high:+.2f}]" if np.isfinite(self.low) else "(one pair)"
+        return f"{self.mean:+.2f} {interval} ({self.pairs} pairs)"
+
+    @property
+    def above_zero(self) -> bool:
+        return self.pairs >= 2 and self.low > 0
+
+
+def paired(ours: dict[int, dict], theirs: dict[int, dict], figure: Callable[[dict, dict], float]) -> Paired:
+    """``figure(our row, their row)`` per common seed: its mean and 95% bootstrap interval."""
+    common = sorted(set(ours) & set(theirs))
+    if not common:
+        return Paired(0, float("nan"), float("nan"), float("nan"))
+    return Paired(len(common), *paired_difference([figure(ours[seed], theirs[seed]) for seed in common]))
+
+
+def success_difference(ours: dict, theirs: dict) -> float:
+    return ours["success"] - theirs["success"]
+
+
+def throughput_ratio(ours: dict, theirs: dict) -> float:
+    return ours["successes_per_1000_steps"] / theirs["successes_per_1000_steps"]
+
+
+def comparison_table(runs: dict[tuple[str, str], dict[int, dict]]) -> str:
+    lines = ["| task | method − peer | success, paired [95% CI] |", "|---|---|---|"]
+    for task, method, peer in COMPARISONS:
+        result = paired(runs[(task, method)], runs[(task, peer)], success_difference)
+        if result.pairs:
+            lines.append(f"| {task} | {method} − {peer} | {result} |")
+    return "\n".join(lines)
+
+
+def success_target(task: str, by_seed: dict[int, dict]) -> str:
+    """RECAP+both at or above the task's success within its human budget, over the study's seeds."""
+    target, budget = TARGET_SUCCESS[task], HUMAN_BUDGET[task]
+    if not by_seed:
+        return "not run"
+    rows = list(by_seed.values())
+    success, most_human = float(np.mean([row["success"] for row in rows])), max(row["human_steps"] for row in rows)
+    episodes = {row.get("eval_episodes", 100) for row in rows}
+    figures = f"{success:.3f} over {len(rows)} seeds, at most {most_human:,} human steps"
+    if most_human > budget or episodes != {100}:
+        return f"**not met** ({figures}; the budget is {budget:,}, 100 evaluation episodes)"
+    if success < target:
+        return f"**not met** ({figures})"
+    if len(rows) < STUDY_SEEDS:
+        return f"short of seeds ({figures}; {STUDY_SEEDS} needed)"
+    return f"met ({figures})"
+
+
+def interval_target(result: Paired) -> str:
+    """A paired difference whose interval must lie above 0, over the study's seeds."""
+    if result.pairs == 0:
+        return "not run"
+    if result.above_zero and result.pairs >= STUDY_SEEDS:
+        return f"met: {result}"
+    if result.pairs < STUDY_SEEDS:
+        return f"short of seeds: {result}"
+    return f"**not met**: {result}"
+
+
+def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) -> list[tuple[str, str]]:
+    """Each of the issue's targets and what the rows say of it."""
+    results = []
+    for task in HUMAN_BUDGET:
+        results.append(
+            (
+                f"{task}: {BOTH} ≥ {TARGET_SUCCESS[task]} with ≤ {HUMAN_BUDGET[task]:,} human steps",
+                success_target(task, runs[(task, BOTH)]),
+            )
+        )
+    for task in HUMAN_BUDGET:
+        results.append(
+            (
+                f"{task}: {BOTH} above {HUMAN}",
+                interval_target(paired(runs[(task, BOTH)], runs[(task, HUMAN)], success_difference)),
+            )
+        )
+    ahead = {task: paired(runs[(task, BOTH)], runs[(task, HG_DAGGER)], success_difference) for task in HUMAN_BUDGET}
+    decided = [task for task, result in ahead.items() if result.above_zero and result.pairs >= STUDY_SEEDS]
+    results.append(
+        (
+            f"{BOTH} ahead of {HG_DAGGER} on the same budget, the interval above 0 on ≥ 2 tasks",
+            ("met" if len(decided) >= 2 else "**not met** or short of seeds")
+            + "; "
+            + "; ".join(f"{task}: {result}" for task, result in ahead.items()),
+        )
+    )
+    for task in ("pick-place-v3", "push-v3"):
+        results.append(
+            (
+                f"{task}: the robot learns from its own attempts ({FROM_BC} − {BC}, the interval above 0)",
+                interval_target(paired(runs[(task, FROM_BC)], runs[(task, BC)], success_difference)),
+            )
+        )
+    for task in HUMAN_BUDGET:
+        result = paired(runs[(task, FPD_FROM_BC)], runs[(task, FROM_BC)], success_difference)
+        status = (
+            "not run" if result.pairs == 0 else f"{'decided' if result.pairs >= STUDY_SEEDS else 'short of seeds'}: {result}"
+        )
+        results.append((f"{task}: H2, {FPD_FROM_BC} − {FROM_BC}", status))
+    ratio = paired(runs[("pick-place-v3", BOTH)], runs[("pick-place-v3", HUMAN)], throughput_ratio)
+    if ratio.pairs:
+        met = "met" if ratio.mean >= THROUGHPUT_TARGET and ratio.pairs >= STUDY_SEEDS else "**not met** or short of seeds"
+        throughput = f"{met}: {ratio.mean:.2f}× [{ratio.low:.2f}, {ratio.high:.2f}] ({ratio.pairs} pairs)"
+    else:
+        throughput = "not run"
+    results.append((f"pick-place-v3: {BOTH}'s successes per 1k env steps ≥ {THROUGHPUT_TARGET}× {HUMAN}'s", throughput))
+    results.append((f"pick-place-v3: {BOTH}'s wall-clock ≤ {COST_TARGET}× SB3 SAC's, one sitting", cost_target(folder)))
+    return results
+
+
+def cost_target(folder: pathlib.Path) -> str:
+    rows = load_rows(folder, COST_RECORDS)
+    recap = [row for row in rows if row.get("algo") == "recap"]
+    sac = {row["seed"]: row for row in rows if row.get("algo") == "sac"}
+    ratios = [
+        (row["wall"] / sac[row["seed"]]["wall"], row["wall"], sac[row["seed"]]["wall"]) for row in recap if row["seed"] in sac
+    ]
+    if not ratios:
+        return "not run"
+    ratio, ours, theirs = ratios[-1]
+    return f"{'met' if ratio <= COST_TARGET else '**not met**'}: {ratio:.2f}× ({ours:,.0f} s against {theirs:,.0f} s)"
+
+
+def label_table(folder: pathlib.Path) -> str:
+    """Label precision and recall against the lapse oracle, with and without failure point detection."""
+    lines = [
+        "| task | labelling | runs | precision (negatives on or after the lapse) | recall | before the lapse, discarded |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task, records in LABEL_RECORDS.items():
+        rows = load_rows(folder, records)
+        for labeling in ("trajectory", "failure_point"):
+            mine = {re.search(r"seed(\d+)$", row["run"]).group(1): row for row in rows if row["labeling"] == labeling}
+            if not mine:
+                continue
+            figures = [
+                _cell(_mean(list(mine.values()), key), ".2f")
+                for key in ("lapse_negative_precision", "lapse_negative_recall", "lapse_discarded_before")
+            ]
+            lines.append(f"| {task} | {labeling} | {len(mine)} | " + " | ".join(figures) + " |")
+    return "\n".join(lines)
+
+
+def render(folder: pathlib.Path = RESULTS) -> str:
+    runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS}
+    sections = [
+        "# Results on Meta-World: the sixth edition (in progress)",
+        "",
+        "Written by `python -m benchmarks.metaworld_edition` from the committed rows of `benchmarks/metaworld_probe.py`"
+        " (`benchmarks/results/metaworld_*.jsonl`); do not edit by hand. How each row was run, the diagnoses and the"
+        " reading: [metaworld.md](metaworld.md).",
+        "",
+        "- Human: `MetaWorldExpert`, noise 0.3 with lapses. Budget: "
+        + ", ".join(f"{task} {budget:,} human steps" for task, budget in HUMAN_BUDGET.items())
+        + " a run, demonstrations included. 30k env steps unless the name says otherwise.",
+        "- Success: 100 seeded evaluation episodes a run, deterministic, with no human. Mean ± std over seeds. Every"
+        " difference is paired over the seeds both rows have, with a 95% bootstrap interval.",
+        f"- {BOTH}: 70 demonstrations, then requests (novelty, target rate 0.02) until the budget is spent,"
+        f" failure point detection, the 240-epoch last fit. {FROM_BC}: the whole budget as demonstrations, then the"
+        f" robot's own steps alone, trajectory labels ({FPD_FROM_BC}: failure point detection).",
+        "",
+        "## The issue's targets, read off the rows",
+        "",
+        "| target | status |",
+        "|---|---|",
+        *(f"| {name} | {status} |" for name, status in targets(runs, folder)),
+        "",
+    ]
+    for task in HUMAN_BUDGET:
+        sections += [
+            f"## {task} ({HUMAN_BUDGET[task]:,} human steps)",
+            "",
+            method_table(task, {m: r for (t, m), r in runs.items() if t == task}),
+            "",
+        ]
+    sections += ["## Paired differences in success", "", comparison_table(runs), ""]
+    sections += ["## Labels against the lapse oracle (the saved runs, no refit)", "", label_table(folder), ""]
+    return "\n".join(sections)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--records", default=str(RESULTS), help="the folder of metaworld_*.jsonl")
+    parser.add_argument("--output", default=str(PAGE), help="the page to write")
+    args = parser.parse_args(argv)
+    pathlib.Path(args.output).write_text(render(pathlib.Path(args.records)))
+    print(args.output)
+
+
+if __name__ == "__main__":
+    main()

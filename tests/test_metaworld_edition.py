@@ -1,0 +1,98 @@
+"""benchmarks/metaworld_edition.py: the sixth edition's page, its targets read off the rows, and that it is current."""
+
+import json
+
+import pytest
+
+from benchmarks.metaworld_edition import (
+    BC,
+    BOTH,
+    FROM_BC,
+    METHODS,
+    PAGE,
+    RESULTS,
+    STUDY_SEEDS,
+    Paired,
+    interval_target,
+    render,
+    runs_by_seed,
+    success_target,
+)
+
+
+def rows(n, success=0.96, human_steps=5000, **extra):
+    return {seed: dict(seed=seed, success=success, human_steps=human_steps, **extra) for seed in range(n)}
+
+
+def test_the_committed_page_is_current():
+    """The page is the rows' rendering: a new row without a rerun of the edition fails here."""
+    assert PAGE.read_text() == render(RESULTS)
+
+
+@pytest.mark.parametrize(
+    ("runs", "status"),
+    [
+        ({}, "not run"),
+        (rows(STUDY_SEEDS), "met"),
+        (rows(STUDY_SEEDS - 1), "short of seeds"),
+        (rows(STUDY_SEEDS, success=0.94), "**not met**"),  # below the target, whatever the seeds
+        (rows(3, success=0.5), "**not met**"),
+        (rows(STUDY_SEEDS) | {0: dict(seed=0, success=1.0, human_steps=5001)}, "**not met**"),  # over the budget
+        (rows(STUDY_SEEDS, eval_episodes=20), "**not met**"),  # not the study's 100 evaluation episodes
+    ],
+)
+def test_the_success_target_needs_the_seeds_the_budget_and_the_success(runs, status):
+    assert success_target("pick-place-v3", runs).startswith(status)
+
+
+@pytest.mark.parametrize(
+    ("result", "status"),
+    [
+        (Paired(0, float("nan"), float("nan"), float("nan")), "not run"),
+        (Paired(STUDY_SEEDS, 0.05, 0.01, 0.09), "met"),
+        (Paired(STUDY_SEEDS, 0.02, -0.001, 0.05), "**not met**"),  # an interval that reaches 0 is not above it
+        (Paired(STUDY_SEEDS - 2, 0.05, 0.01, 0.09), "short of seeds"),
+    ],
+)
+def test_an_interval_target_is_met_only_above_zero_on_the_study_seeds(result, status):
+    assert interval_target(result).startswith(status)
+
+
+def write(folder, name, lines):
+    (folder / name).write_text("".join(json.dumps(line) + "\n" for line in lines))
+
+
+def test_the_page_reads_each_method_from_its_own_rows(tmp_path):
+    """A method's rows are those of its task and group; a rerun of a seed replaces it; the rest reads "not run"."""
+    both = next(method for method in METHODS if method.task == "pick-place-v3" and method.name == BOTH)
+    bc = next(method for method in METHODS if method.task == "pick-place-v3" and method.name == BC)
+    params = {
+        "advantage_n_steps": None,
+        "min_advantage": 0.0,
+        "pretrain_gradient_steps": 5000,
+        "policy_epochs": 80,
+        "final_policy_epochs": 240,
+        "max_human_steps": 5000,
+        "n_demo_episodes": 70,
+        "labeling": "failure_point",
+    }
+    mine = [
+        dict(task="pick-place-v3", seed=seed, algo="recap", mode="requests", params=params, steps=30000, success=0.9)
+        for seed in range(3)
+    ]
+    mine.append(mine[0] | {"success": 0.3})  # the rerun of seed 0
+    mine.append(mine[1] | {"task": "push-v3"})  # another task's
+    bc_rows = [
+        dict(task="pick-place-v3", seed=seed, algo="recap", mode="bc", success=0.5, human_steps=5000, steps=5000)
+        | {"params": {"max_human_steps": 5000, "n_demo_episodes": 500, "pretrain_gradient_steps": 5000, "n_iterations": 0}}
+        for seed in range(3)
+    ]
+    for row in mine + bc_rows:
+        row.setdefault("human_steps", 5000)
+    write(tmp_path, both.records, mine + bc_rows)
+    assert {seed: row["success"] for seed, row in runs_by_seed(both, tmp_path).items()} == {0: 0.3, 1: 0.9, 2: 0.9}
+    assert sorted(runs_by_seed(bc, tmp_path)) == [0, 1, 2]
+    page = render(tmp_path)
+    assert f"| pick-place-v3 | {BOTH} − {BC} | +0.20 [" in page  # (0.3 + 0.9 + 0.9) / 3 - 0.5
+    assert f"| {FROM_BC} | not run |" in page
+    assert "short of seeds" not in page.split(f"pick-place-v3: {BOTH} ≥")[1].split("\n")[0]  # 0.70 < 0.95: not met
