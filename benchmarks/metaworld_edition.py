@@ -33,11 +33,11 @@ COST_TARGET = 1.0  # RECAP+both's wall-clock ÷ SB3 SAC's, the same env steps, o
 
 @dataclass(frozen=True)
 class Method:
-    """One row of the edition: the rows of ``records`` whose ``group_label`` is ``group``."""
+    """One row of the edition: the rows of the ``records`` files whose ``group_label`` is ``group``."""
 
     task: str
     name: str
-    records: str
+    records: str | tuple[str, ...]
     group: str
 
 
@@ -51,6 +51,8 @@ SEARCHED = dict(advantage_n_steps=None, min_advantage=0.0, pretrain_gradient_ste
 LAST_FIT_240 = SEARCHED | dict(final_policy_epochs=240)
 PUSH_FROM_BC = LAST_FIT_240 | dict(max_human_steps=5000, n_demo_episodes=500)
 HG_DAGGER_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=None, policy_gradient_steps=5000)
+
+COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
 
 BOTH = "RECAP+both"  # 70 demonstrations, then requests, failure point detection, the 240-epoch last fit
 FROM_BC = "RECAP, demonstrations only"  # every human step a demonstration, then the robot alone
@@ -74,7 +76,7 @@ def _methods(task: str, records: str, human_records: str, extra: tuple[Method, .
         Method(task, BC, records, label("recap", "bc", **budget, n_demo_episodes=500, pretrain_gradient_steps=5000)),
         Method(task, HG_DAGGER, records, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **budget)),
         Method(task, SACFD, records, label("sacfd", "passive", 30000, **budget, n_demo_episodes=70)),
-        Method(task, SAC, "metaworld_sac.jsonl", label("sac", "dense", 30000)),
+        Method(task, SAC, ("metaworld_sac.jsonl", COST_RECORDS), label("sac", "dense", 30000)),
         Method(task, HUMAN, human_records, label("human", "human")),
     )
 
@@ -150,7 +152,6 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
     )
 )
 
-COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
 LABEL_RECORDS = {"pick-place-v3": "metaworld_lapse_labels_frombc.jsonl"}  # lapse_labels.py on FPD_FROM_BC's runs
 
 
@@ -164,7 +165,8 @@ def load_rows(folder: pathlib.Path, name: str) -> list[dict]:
 def runs_by_seed(method: Method, folder: pathlib.Path) -> dict[int, dict]:
     """The method's rows, one per seed (a rerun replaces the earlier row, as metaworld_table.py does)."""
     by_seed: dict[int, dict] = {}
-    for row in load_rows(folder, method.records):
+    names = (method.records,) if isinstance(method.records, str) else method.records
+    for row in (row for name in names for row in load_rows(folder, name)):
         if row.get("task") == method.task and "mode" in row and group_label(row) == method.group:
             by_seed[row["seed"]] = row
     return by_seed
