@@ -58,7 +58,8 @@ BOTH = "RECAP+both"  # 70 demonstrations, then requests, failure point detection
 FROM_BC = "RECAP, demonstrations only"  # every human step a demonstration, then the robot alone
 FPD_FROM_BC = "RECAP+FPD, demonstrations only"
 BC = "BC on the budget"
-HG_DAGGER = "HG-DAgger"
+HG_DAGGER = "HG-DAgger"  # 20 demonstrations, then the passive human; 5,000 minibatches a fit
+HG_DAGGER_70 = "HG-DAgger, 70 demonstrations"  # the budget spent as RECAP+both spends it
 SACFD = "SACfD (step-count reward)"
 SAC = "SAC (dense reward)"
 HUMAN = "the noisy human"
@@ -75,6 +76,9 @@ def _methods(task: str, records: str, human_records: str, extra: tuple[Method, .
         *extra,
         Method(task, BC, records, label("recap", "bc", **budget, n_demo_episodes=500, pretrain_gradient_steps=5000)),
         Method(task, HG_DAGGER, records, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **budget)),
+        Method(
+            task, HG_DAGGER_70, records, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **budget, n_demo_episodes=70)
+        ),
         Method(task, SACFD, records, label("sacfd", "passive", 30000, **budget, n_demo_episodes=70)),
         Method(task, SAC, ("metaworld_sac.jsonl", COST_RECORDS), label("sac", "dense", 30000)),
         Method(task, HUMAN, human_records, label("human", "human")),
@@ -142,6 +146,7 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
     for task in HUMAN_BUDGET
     for method, peer in (
         (BOTH, HG_DAGGER),
+        (BOTH, HG_DAGGER_70),
         (BOTH, BC),
         (BOTH, HUMAN),
         (BOTH, FROM_BC),
@@ -149,6 +154,7 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
         (FPD_FROM_BC, FROM_BC),
         (OLD_BOTH, HG_DAGGER),
         (BC, HG_DAGGER),
+        (BC, HG_DAGGER_70),
     )
 )
 
@@ -298,14 +304,14 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
                 interval_target(paired(runs[(task, BOTH)], runs[(task, HUMAN)], success_difference)),
             )
         )
-    ahead = {task: paired(runs[(task, BOTH)], runs[(task, HG_DAGGER)], success_difference) for task in HUMAN_BUDGET}
-    decided = [task for task, result in ahead.items() if result.above_zero and result.pairs >= STUDY_SEEDS]
+    ahead = {task: ahead_of_hg_dagger(task, runs) for task in HUMAN_BUDGET}
+    decided = [task for task, (_, result) in ahead.items() if result.above_zero and result.pairs >= STUDY_SEEDS]
     results.append(
         (
-            f"{BOTH} ahead of {HG_DAGGER} on the same budget, the interval above 0 on ≥ 2 tasks",
+            f"{BOTH} ahead of HG-DAgger (its best setting run) on the same budget, the interval above 0 on ≥ 2 tasks",
             ("met" if len(decided) >= 2 else "**not met** or short of seeds")
             + "; "
-            + "; ".join(f"{task}: {result}" for task, result in ahead.items()),
+            + "; ".join(f"{task}, against {peer}: {result}" for task, (peer, result) in ahead.items()),
         )
     )
     for task in ("pick-place-v3", "push-v3"):
@@ -330,6 +336,15 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
     results.append((f"pick-place-v3: {BOTH}'s successes per 1k env steps ≥ {THROUGHPUT_TARGET}× {HUMAN}'s", throughput))
     results.append((f"pick-place-v3: {BOTH}'s wall-clock ≤ {COST_TARGET}× SB3 SAC's, one sitting", cost_target(folder)))
     return results
+
+
+def ahead_of_hg_dagger(task: str, runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, Paired]:
+    """RECAP+both against the HG-DAgger setting with the highest mean success on this task (a peer at its best)."""
+    settings = [name for name in (HG_DAGGER, HG_DAGGER_70) if runs[(task, name)]]
+    if not settings:
+        return HG_DAGGER, paired(runs[(task, BOTH)], {}, success_difference)
+    best = max(settings, key=lambda name: np.mean([row["success"] for row in runs[(task, name)].values()]))
+    return best, paired(runs[(task, BOTH)], runs[(task, best)], success_difference)
 
 
 def cost_target(folder: pathlib.Path) -> str:

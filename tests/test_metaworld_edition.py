@@ -8,11 +8,14 @@ from benchmarks.metaworld_edition import (
     BC,
     BOTH,
     FROM_BC,
+    HG_DAGGER,
+    HG_DAGGER_70,
     METHODS,
     PAGE,
     RESULTS,
     STUDY_SEEDS,
     Paired,
+    ahead_of_hg_dagger,
     interval_target,
     render,
     runs_by_seed,
@@ -96,3 +99,14 @@ def test_the_page_reads_each_method_from_its_own_rows(tmp_path):
     assert f"| pick-place-v3 | {BOTH} − {BC} | +0.20 [" in page  # (0.3 + 0.9 + 0.9) / 3 - 0.5
     assert f"| {FROM_BC} | not run |" in page
     assert "short of seeds" not in page.split(f"pick-place-v3: {BOTH} ≥")[1].split("\n")[0]  # 0.70 < 0.95: not met
+
+
+def test_recap_is_held_against_hg_daggers_best_setting():
+    """Of the HG-DAgger settings run on a task, the one with the higher mean success is the peer."""
+    runs = {(task, name): {} for task in ("pick-place-v3",) for name in (BOTH, HG_DAGGER, HG_DAGGER_70)}
+    runs[("pick-place-v3", BOTH)] = rows(4, success=0.9)
+    runs[("pick-place-v3", HG_DAGGER)] = rows(4, success=0.4)
+    assert ahead_of_hg_dagger("pick-place-v3", runs)[0] == HG_DAGGER
+    runs[("pick-place-v3", HG_DAGGER_70)] = rows(2, success=0.85)
+    peer, result = ahead_of_hg_dagger("pick-place-v3", runs)
+    assert peer == HG_DAGGER_70 and result.pairs == 2 and result.mean == pytest.approx(0.05)
