@@ -52,6 +52,38 @@ def test_make_metaworld_seed_and_horizon():
     np.testing.assert_array_equal(env.reset()[0], mw.make_metaworld("push-v3", seed=5).reset()[0])
 
 
+@pytest.mark.parametrize("task", STUDY_TASKS)
+def test_a_simulation_state_carries_the_episode_into_another_env(task):
+    """A copy in another layout, put in the source's state, steps on bit for bit (the failure ceiling's copies)."""
+    source, copy = mw.MetaWorldEnv(task), mw.MetaWorldEnv(task)
+    human = mw.MetaWorldExpert(task, seed=0)
+    observation, _ = source.reset(seed=3)
+    copy.reset(seed=5)  # another layout: another goal, another object
+    for _ in range(30):
+        observation, *_ = source.step(human.predict(observation)[0])
+    copy.set_simulation_state(source.get_simulation_state())
+    for _ in range(60):
+        action = human.predict(observation)[0]
+        observation, reward, terminated, _, info = source.step(action)
+        copied = copy.step(action)
+        np.testing.assert_array_equal(copied[0], observation)  # bit for bit
+        assert copied[1:] == (reward, terminated, False, info)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda state: {"mujoco": state["mujoco"]}, "the dict get_simulation_state"),
+        (lambda state: state | {"task": "push-v3"}, "this env is 'pick-place-v3'; the state is of 'push-v3'"),
+    ],
+)
+def test_bad_simulation_states_raise(change, message):
+    env = mw.MetaWorldEnv("pick-place-v3")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.set_simulation_state(change(env.get_simulation_state()))
+
+
 @pytest.mark.parametrize("bad", [dict(task="pick-place-v2"), dict(task="pick-place-v3", reward_type="shaped")])
 def test_bad_env_arguments_are_named(bad):
     with pytest.raises(ValueError, match="task|reward_type"):

@@ -266,21 +266,50 @@ class MetaWorldEnv(gym.Env):
 
     # the full simulator state, for the failure ceiling's copies (as RecapReachEnv has)
     def get_simulation_state(self) -> dict[str, Any]:
-        """A copy of everything a step depends on: MuJoCo's state and the previous frame of the observation."""
+        """
+        A copy of everything a step depends on, so that another env of the same task put in it steps on bit for bit:
+        MuJoCo's integration state, the layout the last reset wrote into the model (object bodies and goal sites),
+        and the task's plain attributes (the target, the object's initial pose, the previous frame of the
+        observation, the step count). The episode's time limit lives in the ``TimeLimit`` wrapper, not here.
+        """
         import mujoco
 
-        size = mujoco.mj_stateSize(self._env.model, mujoco.mjtState.mjSTATE_INTEGRATION)
-        state = np.empty(size)
-        mujoco.mj_getState(self._env.model, self._env.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
-        return {"mujoco": state, "prev_obs": np.array(self._env._prev_obs)}
+        model, data = self._env.model, self._env.data
+        state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        attributes = {
+            name: np.array(value) if isinstance(value, np.ndarray) else value
+            for name, value in vars(self._env).items()
+            if isinstance(value, _PLAIN_ATTRIBUTES)
+        }
+        layout = {name: getattr(model, name).copy() for name in _LAYOUT_FIELDS}
+        return {"task": self.task, "mujoco": state, "layout": layout, "attributes": attributes}
 
     def set_simulation_state(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`get_simulation_state` (the layout of the episode it came from stays)."""
+        """
+        Restore a state from :meth:`get_simulation_state` of this env or another of the same task.
+
+        :param state: the dict ``get_simulation_state`` returned
+        """
         import mujoco
 
-        mujoco.mj_setState(self._env.model, self._env.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION)
-        mujoco.mj_forward(self._env.model, self._env.data)
-        self._env._prev_obs = np.array(state["prev_obs"])
+        if not isinstance(state, dict) or set(state) != {"task", "mujoco", "layout", "attributes"}:
+            raise ValueError("a Meta-World simulation state is the dict get_simulation_state() returns")
+        if state["task"] != self.task:
+            raise ValueError(f"this env is {self.task!r}; the state is of {state['task']!r}")
+        model, data = self._env.model, self._env.data
+        mujoco.mj_setState(model, data, np.asarray(state["mujoco"], dtype=np.float64), mujoco.mjtState.mjSTATE_INTEGRATION)
+        for name in _LAYOUT_FIELDS:
+            getattr(model, name)[:] = state["layout"][name]
+        for name, value in state["attributes"].items():
+            setattr(self._env, name, np.array(value) if isinstance(value, np.ndarray) else value)
+        mujoco.mj_forward(model, data)  # the derived quantities (hand and pad positions, contacts) of the new state
+
+
+# what a Meta-World reset writes into the model (object bodies and goal sites) and which plain attributes of the task
+# a step reads: arrays and numbers only, never the model, the data, the renderer or the random generator
+_LAYOUT_FIELDS = ("body_pos", "body_quat", "site_pos", "site_quat")
+_PLAIN_ATTRIBUTES = (np.ndarray, bool, int, float, np.number)
 
 
 def make_metaworld(
