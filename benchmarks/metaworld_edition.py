@@ -360,23 +360,31 @@ def cost_target(folder: pathlib.Path) -> str:
     return f"{'met' if ratio <= COST_TARGET else '**not met**'}: {ratio:.2f}× ({ours:,.0f} s against {theirs:,.0f} s)"
 
 
+LABEL_FIGURES = ("lapse_negative_precision", "lapse_negative_recall", "lapse_discarded_before")
+
+
 def label_table(folder: pathlib.Path) -> str:
-    """Label precision and recall against the lapse oracle, with and without failure point detection."""
+    """Label precision and recall against the lapse oracle, with and without failure point detection, and the
+    difference paired over the runs (the same buffers, the same values: only the labelling differs)."""
     lines = [
         "| task | labelling | runs | precision (negatives on or after the lapse) | recall | before the lapse, discarded |",
         "|---|---|---|---|---|---|",
     ]
     for task, records in LABEL_RECORDS.items():
         rows = load_rows(folder, records)
-        for labeling in ("trajectory", "failure_point"):
-            mine = {re.search(r"seed(\d+)$", row["run"]).group(1): row for row in rows if row["labeling"] == labeling}
-            if not mine:
-                continue
-            figures = [
-                _cell(_mean(list(mine.values()), key), ".2f")
-                for key in ("lapse_negative_precision", "lapse_negative_recall", "lapse_discarded_before")
-            ]
-            lines.append(f"| {task} | {labeling} | {len(mine)} | " + " | ".join(figures) + " |")
+        by_labeling = {
+            labeling: {int(re.search(r"seed(\d+)$", row["run"]).group(1)): row for row in rows if row["labeling"] == labeling}
+            for labeling in ("trajectory", "failure_point")
+        }
+        for labeling, runs in by_labeling.items():
+            if runs:
+                figures = [_cell(_mean(list(runs.values()), key), ".2f") for key in LABEL_FIGURES]
+                lines.append(f"| {task} | {labeling} | {len(runs)} | " + " | ".join(figures) + " |")
+        ours, theirs = by_labeling["failure_point"], by_labeling["trajectory"]
+        differences = [paired(ours, theirs, lambda a, b, key=key: a[key] - b[key]) for key in LABEL_FIGURES]
+        if differences[0].pairs:
+            cells = " | ".join(f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]" for d in differences)
+            lines.append(f"| {task} | failure_point − trajectory, paired | {differences[0].pairs} | {cells} |")
     return "\n".join(lines)
 
 
