@@ -23,7 +23,10 @@ The estimate uses a finite number of copies, and its noise lowers its AUROC: on 
 0.90 where 64 gave 0.91 and 0.95 (seed 0).
 
     python -m benchmarks.failure_ceiling logs/study5/main/RECAP_both/seed_0 --episodes 1000 --rollouts 64
-    python -m benchmarks.failure_ceiling RUN --env RecapMW-pick-place-v3 --episodes 500 --successes 20 --rollouts 32
+    python -m benchmarks.failure_ceiling RUN --env RecapMW-pick-place-v3 --episodes 100 --successes 20 --rollouts 32
+    python -m benchmarks.failure_ceiling RUN --env RecapMW-pick-place-v3 --model checkpoints/model_10000_steps.zip
+
+``--model`` picks the policy within each run folder: an early one from ``metaworld_probe.py --checkpoint-every``.
 """
 
 from __future__ import annotations
@@ -131,12 +134,13 @@ def measure(
     every: int,
     seed: int,
     n_successes: int | None = None,
+    model_name: str = "model.zip",
 ) -> dict[str, np.ndarray]:
     """
     Per kept step of every failed episode and of ``n_successes`` successful ones drawn at random (None: all): the
     Monte Carlo failure share (NaN without copies), every score of :data:`SCORES` and whether the episode failed.
     """
-    model = RECAP.load(run / "model.zip", device="cpu")
+    model = RECAP.load(run / model_name, device="cpu")
     if model.collection_guidance is not None:
         model.policy.guidance = model.collection_guidance
     th.manual_seed(seed)
@@ -210,6 +214,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", type=pathlib.Path, help="run folders with a model.zip")
     parser.add_argument("--env", default="RecapReach-v0", help="the env id the runs learnt on")
+    parser.add_argument("--model", default="model.zip", help="the policy, as a path within each run folder")
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--successes", type=int, help="successful episodes given the ceiling, drawn at random (all)")
     parser.add_argument("--rollouts", type=int, default=64, help="copies played on from each state (0: no ceiling)")
@@ -228,7 +233,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|" + "---|" * len(SCORES) + "---|" + "---|" * len(SCORES))
     for run in args.runs:
         seed = run_seed(run)
-        rows = measure(run, args.env, args.episodes, args.rollouts, args.every, args.seed + seed, args.successes)
+        rows = measure(run, args.env, args.episodes, args.rollouts, args.every, args.seed + seed, args.successes, args.model)
         figures = aurocs(rows)
         cells = [f"{figures['states_early']} ({figures['failing_states_early']})"]
         cells += [f"{figures[f'{score}_early']:.3f}" for score in SCORES]
@@ -237,7 +242,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| {run} | " + " | ".join(cells) + " |", flush=True)
         if args.output_json:
             n_episodes, n_failed, n_with_ceiling = rows["episodes"].tolist()
-            row = {"run": str(run), "env": args.env, "seed": seed, "episodes": n_episodes, "rollouts": args.rollouts}
+            row = {"run": str(run), "model": args.model, "env": args.env, "seed": seed, "episodes": n_episodes}
+            row |= {"rollouts": args.rollouts, "every": args.every}
             row |= {"failed_episodes": n_failed, "successful_episodes_scored": n_with_ceiling, **figures}
             with args.output_json.open("a") as file:
                 file.write(json.dumps(row) + "\n")

@@ -12,7 +12,8 @@ The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout
 ``--human-param`` changes the human (``MetaWorldExpert``'s keywords) for a diagnosis, such as a clean one.
 ``--curve-every N`` scores the policy of the moment every N env steps on ``--curve-episodes`` episodes (the same
 seeds each time, none of the final evaluation's) and adds them to the row as ``curve``: the learning curve against
-env steps and against human steps.
+env steps and against human steps. ``--checkpoint-every N`` (with ``--save``) keeps the model of the moment every N
+env steps in ``SAVE/checkpoints`` (SB3's ``CheckpointCallback``): the early policies for failure_ceiling.py.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from __future__ import annotations
 import argparse
 import pathlib
 import time
+
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
 from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
@@ -61,11 +64,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--human-param", nargs="*", default=[], help="MetaWorldExpert keywords, KEY=VALUE")
     parser.add_argument("--curve-every", type=int, help="add a learning curve: a point every this many env steps")
     parser.add_argument("--curve-episodes", type=int, default=20, help="evaluation episodes a curve point")
+    parser.add_argument("--checkpoint-every", type=int, help="with --save: keep the model every this many env steps")
     parser.add_argument("--eval-episodes", type=int, default=STUDY_EVAL_EPISODES, help="final evaluation episodes")
     parser.add_argument("--output", help="append the row to this .jsonl file")
     args = parser.parse_args(argv)
-    if args.curve_every is not None and args.curve_every <= 0:
-        parser.error(f"--curve-every must be a positive number of env steps, got {args.curve_every}")
+    for option in ("curve_every", "checkpoint_every"):
+        if getattr(args, option) is not None and getattr(args, option) <= 0:
+            parser.error(f"--{option.replace('_', '-')} must be a positive number of env steps, got {getattr(args, option)}")
+    if args.checkpoint_every is not None and not args.save:
+        parser.error("--checkpoint-every keeps the checkpoints in the --save folder: give --save DIR")
     for option in ("curve_episodes", "eval_episodes"):
         if getattr(args, option) <= 0:
             parser.error(f"--{option.replace('_', '-')} must be a positive number of episodes, got {getattr(args, option)}")
@@ -101,7 +108,10 @@ def main(argv: list[str] | None = None) -> None:
     curve = None
     if args.curve_every is not None:
         curve = LearningCurveCallback(args.curve_every, args.curve_episodes, CURVE_SEED_OFFSET + args.seed, env_id)
-    model.learn(args.steps, callback=curve)
+    callbacks: list[BaseCallback] = [] if curve is None else [curve]
+    if args.checkpoint_every is not None:
+        callbacks.append(CheckpointCallback(args.checkpoint_every, str(pathlib.Path(args.save) / "checkpoints"), "model"))
+    model.learn(args.steps, callback=CallbackList(callbacks) if callbacks else None)
     if curve is not None:
         curve.evaluate()  # the deployed policy, its last fit included
     wall = time.perf_counter() - started  # curve points included

@@ -43,8 +43,8 @@ def test_a_changed_human_is_recorded_in_its_row_and_the_clean_human_is_not_worse
 
 
 @pytest.mark.slow
-def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
-    """The curve's evaluations happen between env steps: the run trains exactly as without them."""
+def test_the_learning_curve_and_the_checkpoints_leave_the_run_unchanged(tmp_path):
+    """The curve's evaluations and the checkpoints happen between env steps: the run trains exactly as without them."""
     from sb3_recap import RECAP
 
     arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", *FEW, "--intervention", "none", "-p", *TINY]
@@ -52,7 +52,9 @@ def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
     metaworld_probe.main([*arguments, "--save", str(plain), "--output", str(rows)])
     metaworld_probe.main(
         [*arguments, "--save", str(curved), "--output", str(rows), "--curve-every", "150", "--curve-episodes", "2"]
+        + ["--checkpoint-every", "200"]
     )
+    assert sorted(path.name for path in (curved / "checkpoints").iterdir()) == ["model_200_steps.zip", "model_400_steps.zip"]
     without, with_curve = (json.loads(line) for line in rows.read_text().splitlines())
     assert "curve" not in without
     assert [point["steps"] for point in with_curve["curve"]] == [150, 300, 450, with_curve["steps"]]
@@ -66,7 +68,15 @@ def test_the_learning_curve_leaves_the_run_unchanged(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "argv", [["--curve-every", "0"], ["--curve-every", "-5"], ["--curve-episodes", "0"], ["--eval-episodes", "0"]]
+    "argv",
+    [
+        ["--curve-every", "0"],
+        ["--curve-every", "-5"],
+        ["--curve-episodes", "0"],
+        ["--eval-episodes", "0"],
+        ["--checkpoint-every", "0", "--save", "D"],
+        ["--checkpoint-every", "200"],  # no --save folder to keep them in
+    ],
 )
 def test_a_bad_curve_or_evaluation_option_is_refused(argv):
     with pytest.raises(SystemExit):
