@@ -140,6 +140,27 @@ METHODS: tuple[Method, ...] = (
     ),
 )
 
+# a budget tight enough that HG-DAgger cannot reach 0.9 (the regime the method exists for): pick-place at 2,000
+TIGHT_BUDGET = 2000
+TIGHT_RECORDS = "metaworld_tight_budget.jsonl"
+BOTH_TIGHT, BC_TIGHT, HG_DAGGER_TIGHT = (f"{name}, {TIGHT_BUDGET:,} human steps" for name in (BOTH, BC, HG_DAGGER))
+_TIGHT = dict(max_human_steps=TIGHT_BUDGET)
+TIGHT_METHODS: tuple[Method, ...] = (
+    Method(
+        "pick-place-v3",
+        BOTH_TIGHT,
+        TIGHT_RECORDS,
+        label("recap", "requests", 30000, **LAST_FIT_240, **_TIGHT, n_demo_episodes=70, labeling="failure_point"),
+    ),
+    Method(
+        "pick-place-v3",
+        BC_TIGHT,
+        TIGHT_RECORDS,
+        label("recap", "bc", **_TIGHT, n_demo_episodes=500, pretrain_gradient_steps=5000),
+    ),
+    Method("pick-place-v3", HG_DAGGER_TIGHT, TIGHT_RECORDS, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **_TIGHT)),
+)
+
 # (task, method, peer): success differences paired over the seeds both have
 COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
     (task, method, peer)
@@ -155,6 +176,10 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
         (OLD_BOTH, HG_DAGGER),
         (BC, HG_DAGGER),
         (BC, HG_DAGGER_70),
+        (BOTH_TIGHT, HG_DAGGER_TIGHT),
+        (BOTH_TIGHT, BC_TIGHT),
+        (BOTH_TIGHT, HUMAN),
+        (BC_TIGHT, HG_DAGGER_TIGHT),
     )
 )
 
@@ -194,13 +219,13 @@ def _seeds(seeds: list[int]) -> str:
     return ",".join(map(str, seeds))
 
 
-def method_table(task: str, runs: dict[str, dict[int, dict]]) -> str:
+def method_table(methods: tuple[Method, ...], runs: dict[tuple[str, str], dict[int, dict]]) -> str:
     lines = [
         "| method | seeds | success | success length | successes / 1k env steps | human steps | attention steps | wall (s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for method in (m for m in METHODS if m.task == task):
-        by_seed = runs[method.name]
+    for method in methods:
+        by_seed = runs[(method.task, method.name)]
         if not by_seed:
             lines.append(f"| {method.name} | not run | | | | | | |")
             continue
@@ -252,7 +277,7 @@ def throughput_ratio(ours: dict, theirs: dict) -> float:
 def comparison_table(runs: dict[tuple[str, str], dict[int, dict]]) -> str:
     lines = ["| task | method − peer | success, paired [95% CI] |", "|---|---|---|"]
     for task, method, peer in COMPARISONS:
-        result = paired(runs[(task, method)], runs[(task, peer)], success_difference)
+        result = paired(runs.get((task, method), {}), runs.get((task, peer), {}), success_difference)
         if result.pairs:
             lines.append(f"| {task} | {method} − {peer} | {result} |")
     return "\n".join(lines)
@@ -334,6 +359,14 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
     else:
         throughput = "not run"
     results.append((f"pick-place-v3: {BOTH}'s successes per 1k env steps ≥ {THROUGHPUT_TARGET}× {HUMAN}'s", throughput))
+    tight = runs[("pick-place-v3", HG_DAGGER_TIGHT)]
+    if tight:
+        peer_success = float(np.mean([row["success"] for row in tight.values()]))
+        difference = paired(runs[("pick-place-v3", BOTH_TIGHT)], tight, success_difference)
+        status = f"{HG_DAGGER} reaches {peer_success:.2f} over {len(tight)} seeds; {BOTH} − {HG_DAGGER}: {difference}"
+    else:
+        status = "not run"
+    results.append((f"pick-place-v3 at {TIGHT_BUDGET:,} human steps, where HG-DAgger should not reach 0.9", status))
     results.append((f"pick-place-v3: {BOTH}'s wall-clock ≤ {COST_TARGET}× SB3 SAC's, one sitting", cost_target(folder)))
     return results
 
@@ -389,7 +422,7 @@ def label_table(folder: pathlib.Path) -> str:
 
 
 def render(folder: pathlib.Path = RESULTS) -> str:
-    runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS}
+    runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
     sections = [
         "# Results on Meta-World: the sixth edition (in progress)",
         "",
@@ -417,9 +450,15 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         sections += [
             f"## {task} ({HUMAN_BUDGET[task]:,} human steps)",
             "",
-            method_table(task, {m: r for (t, m), r in runs.items() if t == task}),
+            method_table(tuple(method for method in METHODS if method.task == task), runs),
             "",
         ]
+    sections += [
+        f"## pick-place-v3 at a tight budget ({TIGHT_BUDGET:,} human steps)",
+        "",
+        method_table(TIGHT_METHODS, runs),
+        "",
+    ]
     sections += ["## Paired differences in success", "", comparison_table(runs), ""]
     sections += ["## Labels against the lapse oracle (the saved runs, no refit)", "", label_table(folder), ""]
     return "\n".join(sections)
