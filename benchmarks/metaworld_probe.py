@@ -14,6 +14,8 @@ The model and its episodes are kept in ``--save DIR`` (offline_refit.py's layout
 seeds each time, none of the final evaluation's) and adds them to the row as ``curve``: the learning curve against
 env steps and against human steps. ``--checkpoint-every N`` (with ``--save``) keeps the model of the moment every N
 env steps in ``SAVE/checkpoints`` (SB3's ``CheckpointCallback``): the early policies for failure_ceiling.py.
+``--replay-requests`` times each episode's first request against a watching human's takeover without the bias of
+honouring it (``RequestReplayCallback``: a replay from the request, nothing honoured) into ``request_timing``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.callbacks import LearningCurveCallback
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
+from sb3_recap.common.request_replay import RequestReplayCallback, request_first
 from sb3_recap.envs.metaworld import MetaWorldExpert
 from study.reporting import key_values, report
 
@@ -64,6 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--human-param", nargs="*", default=[], help="MetaWorldExpert keywords, KEY=VALUE")
     parser.add_argument("--curve-every", type=int, help="add a learning curve: a point every this many env steps")
     parser.add_argument("--curve-episodes", type=int, default=20, help="evaluation episodes a curve point")
+    parser.add_argument("--replay-requests", action="store_true", help="time the requests by replays (RECAP, requests)")
     parser.add_argument("--checkpoint-every", type=int, help="with --save: keep the model every this many env steps")
     parser.add_argument("--eval-episodes", type=int, default=STUDY_EVAL_EPISODES, help="final evaluation episodes")
     parser.add_argument("--output", help="append the row to this .jsonl file")
@@ -71,6 +75,8 @@ def main(argv: list[str] | None = None) -> None:
     for option in ("curve_every", "checkpoint_every"):
         if getattr(args, option) is not None and getattr(args, option) <= 0:
             parser.error(f"--{option.replace('_', '-')} must be a positive number of env steps, got {getattr(args, option)}")
+    if args.replay_requests and (args.algo != "recap" or args.intervention != "requests"):
+        parser.error("--replay-requests times RECAP's requests: --algo recap --intervention requests")
     if args.checkpoint_every is not None and not args.save:
         parser.error("--checkpoint-every keeps the checkpoints in the --save folder: give --save DIR")
     for option in ("curve_episodes", "eval_episodes"):
@@ -109,6 +115,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.curve_every is not None:
         curve = LearningCurveCallback(args.curve_every, args.curve_episodes, CURVE_SEED_OFFSET + args.seed, env_id)
     callbacks: list[BaseCallback] = [] if curve is None else [curve]
+    replays = RequestReplayCallback() if args.replay_requests else None
+    if replays is not None:
+        callbacks.append(replays)
     if args.checkpoint_every is not None:
         callbacks.append(CheckpointCallback(args.checkpoint_every, str(pathlib.Path(args.save) / "checkpoints"), "model"))
     model.learn(args.steps, callback=CallbackList(callbacks) if callbacks else None)
@@ -137,6 +146,9 @@ def main(argv: list[str] | None = None) -> None:
         "human_steps": int(model.human_steps),
         "attention_steps": int(buffer.attention.sum()),  # steps a human watched or acted (passive: every step)
     }
+    if replays is not None:
+        row["request_timing"] = request_first(replays.timing)
+        row["request_timing_online_only"] = request_first(replays.timing, online_only=True)
     if curve is not None:
         names = ("steps", "human_steps", "attention_steps", "success")
         row["curve"] = [dict(zip(names, point[:4], strict=True)) for point in curve.curve]

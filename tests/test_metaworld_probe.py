@@ -76,6 +76,8 @@ def test_the_learning_curve_and_the_checkpoints_leave_the_run_unchanged(tmp_path
         ["--eval-episodes", "0"],
         ["--checkpoint-every", "0", "--save", "D"],
         ["--checkpoint-every", "200"],  # no --save folder to keep them in
+        ["--replay-requests"],  # RECAP with requests only
+        ["--replay-requests", "--intervention", "requests", "--algo", "hg_dagger"],
     ],
 )
 def test_a_bad_curve_or_evaluation_option_is_refused(argv):
@@ -94,3 +96,13 @@ def test_a_sacfd_row_spends_exactly_its_human_budget(tmp_path):
     assert row["attention_steps"] >= row["human_steps"] and 0 <= row["success"] <= 1
     with pytest.raises(SystemExit, match="needs its human"):
         metaworld_probe.main(["pick-place-v3", "--algo", "sacfd", "--intervention", "none"])
+
+
+@pytest.mark.slow
+def test_requests_are_timed_by_their_replays(tmp_path):
+    rows = tmp_path / "rows.jsonl"
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", *FEW, "--intervention", "requests", "--replay-requests"]
+    metaworld_probe.main([*arguments, "-p", *TINY, "target_request_rate=0.2", "--output", str(rows)])
+    row = json.loads(rows.read_text())
+    timing, biased = row["request_timing"], row["request_timing_online_only"]
+    assert timing["episodes"] == biased["episodes"] > 0 and timing["both"] >= biased["both"]

@@ -185,6 +185,9 @@ class InterventionWrapper(gym.Wrapper):
         self.enabled = True
         self._warned_no_disturbed = False
         self.expert_control = False  # a demonstration: the expert controls every step
+        #: keep the episode's state at each accepted request in :attr:`request_snapshot` (RequestReplayCallback)
+        self.snapshot_requests = False
+        self.request_snapshot: dict[str, Any] | None = None
         self._last_obs: np.ndarray | None = None
         self._distance = np.inf
         self._reset_state()
@@ -210,6 +213,11 @@ class InterventionWrapper(gym.Wrapper):
         if not self.enabled:
             self.mode = ROBOT
 
+    def keep_request_snapshots(self, keep: bool = True) -> None:
+        """Keep the episode's :meth:`snapshot` at each accepted request in :attr:`request_snapshot` (a replay of it
+        with nothing honoured: :class:`~sb3_recap.common.request_replay.RequestReplayCallback`)."""
+        self.snapshot_requests = bool(keep)
+
     def set_expert_control(self, expert_control: bool) -> None:
         """Let the expert control every step (demonstrations) or give control back to the robot."""
         self.expert_control = bool(expert_control)
@@ -228,10 +236,52 @@ class InterventionWrapper(gym.Wrapper):
             raise RuntimeError(f"request_help needs trigger='requests', this wrapper's trigger is {self.trigger!r}")
         if not self.enabled or self.expert_control or self.in_takeover:
             return False
+        if self.snapshot_requests:
+            self.request_snapshot = self.snapshot()
         self._set_mode(WAITING if defer else PAUSED)
         where = f" at {self.progress_key} {self._distance:.2f} m" if np.isfinite(self._distance) else ""
         self._pending_request = (reason or "help requested") + where
         return True
+
+    def snapshot(self) -> dict[str, Any]:
+        """
+        The episode as it stands, for a replay in another wrapper (:meth:`restore`): the simulator's state (the env
+        must have ``get_simulation_state``), the last observation, the unseen judgement's state and the time limit's
+        step count.
+        """
+        if self._last_obs is None:
+            raise gym.error.ResetNeeded("call reset() before snapshot()")
+        simulator = self.env.unwrapped
+        if not callable(getattr(simulator, "get_simulation_state", None)):
+            raise TypeError(
+                f"a snapshot needs an env with get_simulation_state() and set_simulation_state(); "
+                f"{type(simulator).__name__} has none"
+            )
+        time_limit = _time_limit(self.env)
+        return {
+            "state": simulator.get_simulation_state(),
+            "observation": np.array(self._last_obs),
+            "judgement": (self._distance, self._best_distance, self._steps_since_progress, self._distance_at_push),
+            "elapsed_steps": None if time_limit is None else time_limit._elapsed_steps,
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> np.ndarray:
+        """
+        Put this wrapper's env where :meth:`snapshot` found another's (the same env id), the robot in control and the
+        judgement where it was; this env must have been reset once.
+
+        :return: the observation to act on.
+        """
+        if self._last_obs is None:
+            raise gym.error.ResetNeeded("call reset() once before restore()")
+        self.env.unwrapped.set_simulation_state(snapshot["state"])
+        self._reset_state()
+        self._distance, self._best_distance, self._steps_since_progress, self._distance_at_push = snapshot["judgement"]
+        time_limit = _time_limit(self.env)
+        if time_limit is not None and snapshot["elapsed_steps"] is not None:
+            time_limit._elapsed_steps = snapshot["elapsed_steps"]
+        self._last_obs = np.array(snapshot["observation"])
+        return self._last_obs
 
     def note_request(self, reason: str = "") -> bool:
         """
@@ -370,3 +420,12 @@ class InterventionWrapper(gym.Wrapper):
             self._best_distance, self._steps_since_progress, self._distance_at_push = distance, 0, None
             return True
         return False
+
+
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+    """The ``TimeLimit`` among ``env``'s wrappers, or None."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, gym.wrappers.TimeLimit):
+            return env
+        env = env.env
+    return None
