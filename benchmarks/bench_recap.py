@@ -12,6 +12,10 @@
    the first study's fitting and labelling settings (``FIRST_STUDY_SETTINGS``): what the longer policy fit costs.
 
     python -m benchmarks.bench_recap [--timesteps 20000] [--learn-only | --micro-only]
+    python -m benchmarks.bench_recap --micro-only --env RecapMW-pick-place-v3   # the cost of asking on Meta-World
+
+``--env`` sets the env of the collection comparison (3), with its human (``ReachExpert``, or the Meta-World task's
+``MetaWorldExpert``).
 """
 
 import argparse
@@ -45,6 +49,15 @@ FIRST_STUDY_SETTINGS = dict(
     guidance=1.0,
     final_policy_epochs=None,
 )
+
+
+def human_for(env_id: str):
+    """The scripted human of ``env_id``: RecapReach's, or the Meta-World task's."""
+    if env_id.startswith("RecapMW-"):
+        from sb3_recap.envs import MetaWorldExpert
+
+        return MetaWorldExpert(env_id.removeprefix("RecapMW-"), seed=0)
+    return ReachExpert()
 
 
 def forward_seconds(ensemble: ValueEnsemble, batch_size: int, repeats: int) -> float:
@@ -97,6 +110,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--collection-steps", type=int, default=2000)
     parser.add_argument("--collection-repeats", type=int, default=9, help="alternated pairs of collection runs")
+    parser.add_argument("--env", default="RecapReach-v0", help="the env of the collection comparison")
     parser.add_argument("--learn-only", action="store_true", help="only the learn() comparisons (3 and 4)")
     parser.add_argument("--micro-only", action="store_true", help="only the forward and collection comparisons (1 and 3)")
     args = parser.parse_args()
@@ -116,17 +130,17 @@ def micro_benchmarks(args: argparse.Namespace) -> None:
         t5, t1 = forward_seconds(five, batch_size, args.repeats), forward_seconds(one, batch_size, args.repeats)
         print(f"  batch {batch_size:>4}: 5 members {t5 * 1e6:8.1f} us, 1 member {t1 * 1e6:8.1f} us, ratio {t5 / t1:.2f}")
 
-    print("\ncollection only (no training), 5 critics:")
+    print(f"\ncollection only (no training) on {args.env}, 5 critics:")
     for n_envs in (1, 8):
         # the same wrapped envs for both, so that the difference is the cost of computing u(s) and asking
 
         def wrapped_envs(n_envs: int = n_envs):
             return make_vec_env(
-                "RecapReach-v0",
+                args.env,
                 n_envs=n_envs,
                 seed=0,
                 wrapper_class=InterventionWrapper,
-                wrapper_kwargs={"expert": ReachExpert(), "trigger": "requests"},
+                wrapper_kwargs={"expert": human_for(args.env), "trigger": "requests"},
             )
 
         none = RECAP("MlpPolicy", wrapped_envs(), intervention="none", seed=0)
@@ -134,7 +148,7 @@ def micro_benchmarks(args: argparse.Namespace) -> None:
             "MlpPolicy",
             wrapped_envs(),
             intervention="requests",
-            expert=ReachExpert(),
+            expert=human_for(args.env),
             request_kwargs=dict(threshold=1e9),
             seed=0,
         )
