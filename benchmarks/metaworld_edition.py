@@ -23,6 +23,8 @@ from study.report import paired_difference
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 PAGE = pathlib.Path(__file__).parents[1] / "docs" / "results_metaworld.md"
+README = pathlib.Path(__file__).parents[1] / "README.md"
+README_START, README_END = "<!-- metaworld:start -->", "<!-- metaworld:end -->"
 
 HUMAN_BUDGET = {"push-v3": 5000, "pick-place-v3": 5000, "assembly-v3": 10000}
 TARGET_SUCCESS = {"push-v3": 0.95, "pick-place-v3": 0.95, "assembly-v3": 0.85}
@@ -421,6 +423,51 @@ def label_table(folder: pathlib.Path) -> str:
     return "\n".join(lines)
 
 
+def _success_cell(by_seed: dict[int, dict]) -> str:
+    if not by_seed:
+        return "not run"
+    return f"{np.mean([row['success'] for row in by_seed.values()]):.2f} ({len(by_seed)})"
+
+
+def headline(folder: pathlib.Path = RESULTS) -> str:
+    """The README's Meta-World block: success (seeds) of the main rows at each task's budget, and at the tight one."""
+    runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
+    lines = [
+        README_START,
+        "",
+        f"| Meta-World task (human steps a run) | {BOTH} | {FROM_BC} | {BC} | HG-DAgger, its best setting | {HUMAN} |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = [(task, HUMAN_BUDGET[task], BOTH, FROM_BC, BC) for task in HUMAN_BUDGET]
+    rows.append(("pick-place-v3", TIGHT_BUDGET, BOTH_TIGHT, None, BC_TIGHT))
+    for task, budget, both, from_bc, bc in rows:
+        settings = (HG_DAGGER, HG_DAGGER_70) if budget == HUMAN_BUDGET[task] else (HG_DAGGER_TIGHT,)
+        run_settings = [runs[(task, name)] for name in settings if runs[(task, name)]]
+        best = max(run_settings, key=lambda r: np.mean([row["success"] for row in r.values()]), default={})
+        cells = [_success_cell(runs[(task, both)]), "—" if from_bc is None else _success_cell(runs[(task, from_bc)])]
+        cells += [_success_cell(runs[(task, bc)]), _success_cell(best), _success_cell(runs[(task, HUMAN)])]
+        lines.append(f"| {task} ({budget:,}) | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Success over 100 evaluation episodes with no human, mean over seeds (their number in brackets), written from the"
+        ' committed rows by `python -m benchmarks.metaworld_edition`; "not run": this setting has not run on the task'
+        " (other settings' rows are on the page). The targets, the paired differences and their intervals:"
+        " [docs/results_metaworld.md](docs/results_metaworld.md).",
+        "",
+        README_END,
+    ]
+    return "\n".join(lines)
+
+
+def update_readme(readme: pathlib.Path, block: str) -> None:
+    """Replace the README's Meta-World block (between its markers) with ``block``."""
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        raise ValueError(f"{readme} has no {README_START} ... {README_END} block for the Meta-World headline")
+    before, rest = text.split(README_START, 1)
+    readme.write_text(before + block + rest.split(README_END, 1)[1])
+
+
 def render(folder: pathlib.Path = RESULTS) -> str:
     runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
     sections = [
@@ -468,9 +515,14 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--records", default=str(RESULTS), help="the folder of metaworld_*.jsonl")
     parser.add_argument("--output", default=str(PAGE), help="the page to write")
+    parser.add_argument("--readme", default=str(README), help="the README whose Meta-World block is rewritten")
+    parser.add_argument("--no-readme", action="store_true", help="leave the README alone")
     args = parser.parse_args(argv)
     pathlib.Path(args.output).write_text(render(pathlib.Path(args.records)))
     print(args.output)
+    if not args.no_readme:
+        update_readme(pathlib.Path(args.readme), headline(pathlib.Path(args.records)))
+        print(args.readme)
 
 
 if __name__ == "__main__":

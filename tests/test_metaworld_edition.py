@@ -12,14 +12,19 @@ from benchmarks.metaworld_edition import (
     HG_DAGGER_70,
     METHODS,
     PAGE,
+    README,
+    README_END,
+    README_START,
     RESULTS,
     STUDY_SEEDS,
     Paired,
     ahead_of_hg_dagger,
+    headline,
     interval_target,
     render,
     runs_by_seed,
     success_target,
+    update_readme,
 )
 
 
@@ -27,9 +32,22 @@ def rows(n, success=0.96, human_steps=5000, **extra):
     return {seed: dict(seed=seed, success=success, human_steps=human_steps, **extra) for seed in range(n)}
 
 
-def test_the_committed_page_is_current():
-    """The page is the rows' rendering: a new row without a rerun of the edition fails here."""
+def test_the_committed_page_and_readme_block_are_current():
+    """The page and the README's block are the rows' rendering: a new row without a rerun of the edition fails here."""
     assert PAGE.read_text() == render(RESULTS)
+    readme = README.read_text()
+    assert readme.count(README_START) == readme.count(README_END) == 1
+    assert headline(RESULTS) in readme
+
+
+def test_the_readme_block_is_replaced_between_its_markers(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"before\n{README_START}\nold\n{README_END}\nafter\n")
+    update_readme(readme, f"{README_START}\nnew\n{README_END}")
+    assert readme.read_text() == f"before\n{README_START}\nnew\n{README_END}\nafter\n"
+    readme.write_text("no block")
+    with pytest.raises(ValueError, match="metaworld:start"):
+        update_readme(readme, "x")
 
 
 @pytest.mark.parametrize(
