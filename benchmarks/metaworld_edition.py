@@ -51,7 +51,8 @@ def label(algo: str, mode: str, steps: int | None = None, **params: object) -> s
 # the settings the sittings converged on (docs/metaworld.md): the searched fit, and the 240-epoch last fit
 SEARCHED = dict(advantage_n_steps=None, min_advantage=0.0, pretrain_gradient_steps=5000, policy_epochs=80)
 LAST_FIT_240 = SEARCHED | dict(final_policy_epochs=240)
-PUSH_FROM_BC = LAST_FIT_240 | dict(max_human_steps=5000, n_demo_episodes=500)
+# push's demonstrations-only setting, from its tuning seeds (docs/metaworld.md, the fourth sitting)
+PUSH_STEPS, PUSH_UNLIKELY_SHARE = 60000, 0.1
 HG_DAGGER_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=None, policy_gradient_steps=5000)
 
 COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
@@ -67,14 +68,22 @@ SAC = "SAC (dense reward)"
 HUMAN = "the noisy human"
 
 
-def _methods(task: str, records: str, human_records: str, extra: tuple[Method, ...] = ()) -> tuple[Method, ...]:
+def _methods(
+    task: str,
+    records: str,
+    human_records: str,
+    extra: tuple[Method, ...] = (),
+    from_bc_steps: int = 30000,
+    **from_bc_settings: object,
+) -> tuple[Method, ...]:
+    """The task's rows; ``from_bc_steps`` and ``from_bc_settings``: the demonstrations-only setting its tuning chose."""
     budget = dict(max_human_steps=HUMAN_BUDGET[task])
     both = LAST_FIT_240 | budget | dict(n_demo_episodes=70, labeling="failure_point")
-    from_bc = LAST_FIT_240 | budget | dict(n_demo_episodes=500)
+    from_bc = LAST_FIT_240 | budget | dict(n_demo_episodes=500) | from_bc_settings
     return (
         Method(task, BOTH, records, label("recap", "requests", 30000, **both)),
-        Method(task, FROM_BC, records, label("recap", "none", 30000, **from_bc)),
-        Method(task, FPD_FROM_BC, records, label("recap", "none", 30000, **from_bc, labeling="failure_point")),
+        Method(task, FROM_BC, records, label("recap", "none", from_bc_steps, **from_bc)),
+        Method(task, FPD_FROM_BC, records, label("recap", "none", from_bc_steps, **from_bc, labeling="failure_point")),
         *extra,
         Method(task, BC, records, label("recap", "bc", **budget, n_demo_episodes=500, pretrain_gradient_steps=5000)),
         Method(task, HG_DAGGER, records, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **budget)),
@@ -115,17 +124,13 @@ METHODS: tuple[Method, ...] = (
         (
             Method(
                 "push-v3",
-                "RECAP, demonstrations only, 60k env steps, likelihood filter 0.1",
-                "metaworld_push_budget.jsonl",
-                label("recap", "none", 60000, **PUSH_FROM_BC, unlikely_human_share=0.1),
-            ),
-            Method(
-                "push-v3",
                 OLD_BOTH,
                 "metaworld_push_budget.jsonl",
                 label("recap", "requests", 30000, **SEARCHED, max_human_steps=5000, labeling="failure_point"),
             ),
         ),
+        from_bc_steps=PUSH_STEPS,
+        unlikely_human_share=PUSH_UNLIKELY_SHARE,
     ),
     *_methods(
         "assembly-v3",
@@ -479,12 +484,13 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         "",
         "- Human: `MetaWorldExpert`, noise 0.3 with lapses. Budget: "
         + ", ".join(f"{task} {budget:,} human steps" for task, budget in HUMAN_BUDGET.items())
-        + " a run, demonstrations included. 30k env steps unless the name says otherwise.",
+        + " a run, demonstrations included. 30k env steps unless said otherwise here.",
         "- Success: 100 seeded evaluation episodes a run, deterministic, with no human. Mean ± std over seeds. Every"
         " difference is paired over the seeds both rows have, with a 95% bootstrap interval.",
         f"- {BOTH}: 70 demonstrations, then requests (novelty, target rate 0.02) until the budget is spent,"
         f" failure point detection, the 240-epoch last fit. {FROM_BC}: the whole budget as demonstrations, then the"
-        f" robot's own steps alone, trajectory labels ({FPD_FROM_BC}: failure point detection).",
+        f" robot's own steps alone, trajectory labels ({FPD_FROM_BC}: failure point detection); on push-v3 with"
+        f" {PUSH_STEPS:,} env steps and the likelihood filter {PUSH_UNLIKELY_SHARE} (its tuning seeds' setting).",
         "",
         "## The issue's targets, read off the rows",
         "",
