@@ -24,6 +24,7 @@ from study.report import paired_difference
 RESULTS = pathlib.Path(__file__).parent / "results"
 PAGE = pathlib.Path(__file__).parents[1] / "docs" / "results_metaworld.md"
 README = pathlib.Path(__file__).parents[1] / "README.md"
+BUDGET_FIGURE = pathlib.Path(__file__).parents[1] / "docs" / "images" / "metaworld_pick_place_budgets.png"
 README_START, README_END = "<!-- metaworld:start -->", "<!-- metaworld:end -->"
 
 HUMAN_BUDGET = {"push-v3": 5000, "pick-place-v3": 5000, "assembly-v3": 10000}
@@ -464,6 +465,57 @@ def headline(folder: pathlib.Path = RESULTS) -> str:
     return "\n".join(lines)
 
 
+# pick-place's methods at each human budget run: (name on the figure, the budget each row is at, its row's name)
+BUDGET_LINES: tuple[tuple[str, tuple[tuple[int, str], ...]], ...] = (
+    (BOTH, ((TIGHT_BUDGET, BOTH_TIGHT), (HUMAN_BUDGET["pick-place-v3"], BOTH))),
+    (BC, ((TIGHT_BUDGET, BC_TIGHT), (HUMAN_BUDGET["pick-place-v3"], BC))),
+    (f"{HG_DAGGER} (20 demonstrations)", ((TIGHT_BUDGET, HG_DAGGER_TIGHT), (HUMAN_BUDGET["pick-place-v3"], HG_DAGGER))),
+    (HG_DAGGER_70, ((HUMAN_BUDGET["pick-place-v3"], HG_DAGGER_70),)),
+)
+
+
+def budget_figure(folder: pathlib.Path, path: pathlib.Path) -> None:
+    """Success against the human's budget on pick-place: each method's mean and 95% interval at each budget run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = {method.name: runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS if method.task == "pick-place-v3"}
+    fig, axes = plt.subplots(figsize=(6.5, 4.2))
+    for index, (name, points) in enumerate(BUDGET_LINES):
+        budgets, means, errors = [], [], []
+        for budget, row_name in points:
+            success = [row["success"] for row in runs[row_name].values()]
+            if success:
+                mean, low, high = paired_difference(success)
+                budgets.append(budget)
+                means.append(mean)
+                errors.append(np.nan_to_num([mean - low, high - mean]))
+        if budgets:
+            counts = "/".join(str(len(runs[row_name])) for _, row_name in points if runs[row_name])
+            axes.errorbar(
+                budgets,
+                means,
+                yerr=np.array(errors).T,
+                fmt="o-",
+                color=f"C{index}",
+                capsize=3,
+                label=f"{name} ({counts} seeds)",
+            )
+    human = [row["success"] for row in runs[HUMAN].values()]
+    if human:
+        axes.axhline(float(np.mean(human)), color="gray", linestyle=":", label=f"{HUMAN} ({len(human)} seeds)")
+    axes.set(xlabel="human steps a run (demonstrations included)", ylabel="success (100 episodes, no human)", ylim=(0, 1.02))
+    if axes.get_legend_handles_labels()[0]:
+        axes.legend(fontsize=7, loc="lower right")
+    axes.set_title("pick-place-v3: success against the human's budget (30k env steps)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def update_readme(readme: pathlib.Path, block: str) -> None:
     """Replace the README's Meta-World block (between its markers) with ``block``."""
     text = readme.read_text()
@@ -514,6 +566,12 @@ def render(folder: pathlib.Path = RESULTS) -> str:
     ]
     sections += ["## Paired differences in success", "", comparison_table(runs), ""]
     sections += ["## Labels against the lapse oracle (the saved runs, no refit)", "", label_table(folder), ""]
+    sections += [
+        "## pick-place-v3: success against the human's budget",
+        "",
+        f"![pick-place-v3: success against the human's budget](images/{BUDGET_FIGURE.name})",
+        "",
+    ]
     return "\n".join(sections)
 
 
@@ -523,9 +581,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--output", default=str(PAGE), help="the page to write")
     parser.add_argument("--readme", default=str(README), help="the README whose Meta-World block is rewritten")
     parser.add_argument("--no-readme", action="store_true", help="leave the README alone")
+    parser.add_argument("--budget-figure", default=str(BUDGET_FIGURE), help="the figure of success against the budget")
     args = parser.parse_args(argv)
     pathlib.Path(args.output).write_text(render(pathlib.Path(args.records)))
     print(args.output)
+    budget_figure(pathlib.Path(args.records), pathlib.Path(args.budget_figure))
+    print(args.budget_figure)
     if not args.no_readme:
         update_readme(pathlib.Path(args.readme), headline(pathlib.Path(args.records)))
         print(args.readme)

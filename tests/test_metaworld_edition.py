@@ -19,6 +19,7 @@ from benchmarks.metaworld_edition import (
     STUDY_SEEDS,
     Paired,
     ahead_of_hg_dagger,
+    budget_figure,
     headline,
     interval_target,
     render,
@@ -128,3 +129,10 @@ def test_recap_is_held_against_hg_daggers_best_setting():
     runs[("pick-place-v3", HG_DAGGER_70)] = rows(2, success=0.85)
     peer, result = ahead_of_hg_dagger("pick-place-v3", runs)
     assert peer == HG_DAGGER_70 and result.pairs == 2 and result.mean == pytest.approx(0.05)
+
+
+def test_the_budget_figure_is_drawn_from_the_rows(tmp_path):
+    budget_figure(RESULTS, tmp_path / "budgets.png")
+    assert (tmp_path / "budgets.png").stat().st_size > 10_000
+    budget_figure(tmp_path, tmp_path / "empty.png")  # no rows at all: an empty figure, not an error
+    assert (tmp_path / "empty.png").exists()
