@@ -436,13 +436,16 @@ def _success_cell(by_seed: dict[int, dict]) -> str:
 
 
 def headline(folder: pathlib.Path = RESULTS) -> str:
-    """The README's Meta-World block: success (seeds) of the main rows at each task's budget, and at the tight one."""
+    """
+    The README's Meta-World block: per task and budget, a line of the main rows' success (seeds). Lines, not a
+    table: the README keeps one results table.
+    """
     runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
     lines = [
         README_START,
         "",
-        f"| Meta-World task (human steps a run) | {BOTH} | {FROM_BC} | {BC} | HG-DAgger, its best setting | {HUMAN} |",
-        "|---|---|---|---|---|---|",
+        "Meta-World, success over 100 evaluation episodes with no human (the mean over seeds, their number in brackets):",
+        "",
     ]
     rows = [(task, HUMAN_BUDGET[task], BOTH, FROM_BC, BC) for task in HUMAN_BUDGET]
     rows.append(("pick-place-v3", TIGHT_BUDGET, BOTH_TIGHT, None, BC_TIGHT))
@@ -450,15 +453,17 @@ def headline(folder: pathlib.Path = RESULTS) -> str:
         settings = (HG_DAGGER, HG_DAGGER_70) if budget == HUMAN_BUDGET[task] else (HG_DAGGER_TIGHT,)
         run_settings = [runs[(task, name)] for name in settings if runs[(task, name)]]
         best = max(run_settings, key=lambda r: np.mean([row["success"] for row in r.values()]), default={})
-        cells = [_success_cell(runs[(task, both)]), "—" if from_bc is None else _success_cell(runs[(task, from_bc)])]
-        cells += [_success_cell(runs[(task, bc)]), _success_cell(best), _success_cell(runs[(task, HUMAN)])]
-        lines.append(f"| {task} ({budget:,}) | " + " | ".join(cells) + " |")
+        cells = [f"{BOTH}: {_success_cell(runs[(task, both)])}"]
+        if from_bc is not None:
+            cells.append(f"{FROM_BC}: {_success_cell(runs[(task, from_bc)])}")
+        cells += [f"{BC}: {_success_cell(runs[(task, bc)])}", f"HG-DAgger at its best setting: {_success_cell(best)}"]
+        cells.append(f"{HUMAN}: {_success_cell(runs[(task, HUMAN)])}")
+        lines.append(f"- **{task}, {budget:,} human steps a run.** " + "; ".join(cells) + ".")
     lines += [
         "",
-        "Success over 100 evaluation episodes with no human, mean over seeds (their number in brackets), written from the"
-        ' committed rows by `python -m benchmarks.metaworld_edition`; "not run": this setting has not run on the task'
-        " (other settings' rows are on the page). The targets, the paired differences and their intervals:"
-        " [docs/results_metaworld.md](docs/results_metaworld.md).",
+        'Written from the committed rows by `python -m benchmarks.metaworld_edition`; "not run": this setting has not'
+        " run on the task (other settings' rows are on the page). The targets, the paired differences and their"
+        " intervals: [docs/results_metaworld.md](docs/results_metaworld.md).",
         "",
         README_END,
     ]

@@ -101,7 +101,9 @@ def test_a_sacfd_row_spends_exactly_its_human_budget(tmp_path):
 @pytest.mark.slow
 def test_requests_are_timed_by_their_replays(tmp_path):
     rows = tmp_path / "rows.jsonl"
-    arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", *FEW, "--intervention", "requests", "--replay-requests"]
+    # two evaluation episodes: the replays, not the score, are under test
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", "--eval-episodes", "2", "--intervention", "requests"]
+    arguments.append("--replay-requests")
     metaworld_probe.main([*arguments, "-p", *TINY, "target_request_rate=0.2", "--output", str(rows)])
     row = json.loads(rows.read_text())
     timing, biased = row["request_timing"], row["request_timing_online_only"]
