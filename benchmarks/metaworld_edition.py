@@ -379,13 +379,23 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
     return results
 
 
+def load_runs(folder: pathlib.Path) -> dict[tuple[str, str], dict[int, dict]]:
+    """Every method's rows by (task, name), then by seed."""
+    return {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
+
+
+def best_setting(task: str, runs: dict[tuple[str, str], dict[int, dict]], names: tuple[str, ...]) -> str:
+    """Of the named settings run on ``task``, the one with the highest mean success (the first name if none ran)."""
+    run = [name for name in names if runs.get((task, name))]
+    if not run:
+        return names[0]
+    return max(run, key=lambda name: np.mean([row["success"] for row in runs[(task, name)].values()]))
+
+
 def ahead_of_hg_dagger(task: str, runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, Paired]:
     """RECAP+both against the HG-DAgger setting with the highest mean success on this task (a peer at its best)."""
-    settings = [name for name in (HG_DAGGER, HG_DAGGER_70) if runs[(task, name)]]
-    if not settings:
-        return HG_DAGGER, paired(runs[(task, BOTH)], {}, success_difference)
-    best = max(settings, key=lambda name: np.mean([row["success"] for row in runs[(task, name)].values()]))
-    return best, paired(runs[(task, BOTH)], runs[(task, best)], success_difference)
+    best = best_setting(task, runs, (HG_DAGGER, HG_DAGGER_70))
+    return best, paired(runs[(task, BOTH)], runs.get((task, best), {}), success_difference)
 
 
 def cost_target(folder: pathlib.Path) -> str:
@@ -440,7 +450,7 @@ def headline(folder: pathlib.Path = RESULTS) -> str:
     The README's Meta-World block: per task and budget, a line of the main rows' success (seeds). Lines, not a
     table: the README keeps one results table.
     """
-    runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
+    runs = load_runs(folder)
     lines = [
         README_START,
         "",
@@ -451,8 +461,7 @@ def headline(folder: pathlib.Path = RESULTS) -> str:
     rows.append(("pick-place-v3", TIGHT_BUDGET, BOTH_TIGHT, None, BC_TIGHT))
     for task, budget, both, from_bc, bc in rows:
         settings = (HG_DAGGER, HG_DAGGER_70) if budget == HUMAN_BUDGET[task] else (HG_DAGGER_TIGHT,)
-        run_settings = [runs[(task, name)] for name in settings if runs[(task, name)]]
-        best = max(run_settings, key=lambda r: np.mean([row["success"] for row in r.values()]), default={})
+        best = runs[(task, best_setting(task, runs, settings))]
         cells = [f"{BOTH}: {_success_cell(runs[(task, both)])}"]
         if from_bc is not None:
             cells.append(f"{FROM_BC}: {_success_cell(runs[(task, from_bc)])}")
@@ -486,7 +495,7 @@ def budget_figure(folder: pathlib.Path, path: pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {method.name: runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS if method.task == "pick-place-v3"}
+    runs = {name: by_seed for (task, name), by_seed in load_runs(folder).items() if task == "pick-place-v3"}
     fig, axes = plt.subplots(figsize=(6.5, 4.2))
     for index, (name, points) in enumerate(BUDGET_LINES):
         budgets, means, errors = [], [], []
@@ -531,7 +540,7 @@ def update_readme(readme: pathlib.Path, block: str) -> None:
 
 
 def render(folder: pathlib.Path = RESULTS) -> str:
-    runs = {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
+    runs = load_runs(folder)
     sections = [
         "# Results on Meta-World: the sixth edition (in progress)",
         "",

@@ -98,15 +98,14 @@ class RequestReplayCallback(BaseCallback):
         observation = copy.restore(snapshot)
         random_state = th.random.get_rng_state()
         try:
-            for step in itertools.count():
+            for step in itertools.count(1):
                 observation, _, terminated, truncated, info = copy.step(self.act(observation))
                 if info["passive_would_take_over"]:
-                    return step + 1
+                    return step
                 if terminated or truncated:
                     return None
         finally:
             th.random.set_rng_state(random_state)
-        raise AssertionError("unreachable")  # pragma: no cover
 
     def _on_step(self) -> bool:
         if self.locals.get("demonstration", False):
