@@ -16,6 +16,14 @@ env steps and against human steps. ``--checkpoint-every N`` (with ``--save``) ke
 env steps in ``SAVE/checkpoints`` (SB3's ``CheckpointCallback``): the early policies for failure_ceiling.py.
 ``--replay-requests`` times each episode's first request against a watching human's takeover without the bias of
 honouring it (``RequestReplayCallback``: a replay from the request, nothing honoured) into ``request_timing``.
+
+``--fleet ROBOTS HUMANS`` (RECAP with requests) runs ROBOTS envs, each with its own lapsing human seeded by its env's
+reset seed, that share HUMANS in a :class:`~sb3_recap.common.fleet.Fleet`; ``--vec-env`` puts them in a DummyVecEnv,
+a RayVecEnv or a RayVecEnv with compiled graphs. The row gains the Fleet's statistics (``fleet_*``).
+
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --intervention requests --fleet 10 1
+    OMP_NUM_THREADS=1 python -m benchmarks.metaworld_probe pick-place-v3 --seed 0 --intervention requests --fleet 10 10 \\
+        --vec-env ray-compiled
 """
 
 from __future__ import annotations
@@ -25,11 +33,13 @@ import pathlib
 import time
 
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_recap import RECAP, HGDAgger
 from sb3_recap.common.argument_groups import group_arguments
 from sb3_recap.common.callbacks import LearningCurveCallback
 from sb3_recap.common.evaluation import evaluate_outcomes, throughput
+from sb3_recap.common.fleet import Fleet
 from sb3_recap.common.request_replay import RequestReplayCallback, request_first
 from sb3_recap.envs.metaworld import MetaWorldExpert
 from study.reporting import key_values, report
@@ -37,6 +47,20 @@ from study.reporting import key_values, report
 EVALUATION_SEED_OFFSET = 1_000_000
 CURVE_SEED_OFFSET = 2_000_000
 STUDY_EVAL_EPISODES = 100
+
+
+def _ray_vec_env() -> type:
+    from sb3_recap.common.ray_vec_env import RayVecEnv  # Ray is the [fleet] extra: imported only when asked for
+
+    return RayVecEnv
+
+
+# --vec-env: the VecEnv class (imported when used) and its keywords
+VEC_ENVS = {
+    "dummy": (lambda: DummyVecEnv, None),
+    "ray": (_ray_vec_env, None),
+    "ray-compiled": (_ray_vec_env, {"compiled_graph": True}),
+}
 
 
 def scored(agent, env_id: str, args: argparse.Namespace) -> dict[str, float]:
@@ -70,6 +94,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--replay-requests", action="store_true", help="time the requests by replays (RECAP, requests)")
     parser.add_argument("--checkpoint-every", type=int, help="with --save: keep the model every this many env steps")
     parser.add_argument("--eval-episodes", type=int, default=STUDY_EVAL_EPISODES, help="final evaluation episodes")
+    parser.add_argument("--fleet", type=int, nargs=2, metavar=("ROBOTS", "HUMANS"), help="robots sharing humans (requests)")
+    parser.add_argument("--vec-env", default="dummy", choices=tuple(VEC_ENVS), help="where a --fleet's robots run")
     parser.add_argument("--output", help="append the row to this .jsonl file")
     args = parser.parse_args(argv)
     for option in ("curve_every", "checkpoint_every"):
@@ -79,6 +105,13 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--replay-requests times RECAP's requests: --algo recap --intervention requests")
     if args.checkpoint_every is not None and not args.save:
         parser.error("--checkpoint-every keeps the checkpoints in the --save folder: give --save DIR")
+    if args.fleet is not None:
+        if args.algo != "recap" or args.intervention != "requests":
+            parser.error("--fleet shares the humans among robots that ask for them: --algo recap --intervention requests")
+        if min(args.fleet) < 1:
+            parser.error(f"--fleet needs at least one robot and one human, got {args.fleet[0]} and {args.fleet[1]}")
+    elif args.vec_env != "dummy":
+        parser.error(f"--vec-env {args.vec_env} is where a --fleet's robots run: give --fleet ROBOTS HUMANS")
     for option in ("curve_episodes", "eval_episodes"):
         if getattr(args, option) <= 0:
             parser.error(f"--{option.replace('_', '-')} must be a positive number of episodes, got {getattr(args, option)}")
@@ -103,9 +136,10 @@ def main(argv: list[str] | None = None) -> None:
         kwargs["n_iterations"] = 0
     started = time.perf_counter()
     algorithm = {"recap": RECAP, "hg_dagger": HGDAgger}[args.algo]
+    fleet = None if args.fleet is None else make_fleet(args, human_kwargs)
     model = algorithm(
         "MlpPolicy",
-        env_id,
+        env_id if fleet is None else fleet,
         expert=MetaWorldExpert(args.task, seed=args.seed, **human_kwargs),
         intervention=args.intervention,
         seed=args.seed,
@@ -146,6 +180,10 @@ def main(argv: list[str] | None = None) -> None:
         "human_steps": int(model.human_steps),
         "attention_steps": int(buffer.attention.sum()),  # steps a human watched or acted (passive: every step)
     }
+    if fleet is not None:
+        row |= {"fleet": args.fleet, "vec_env": args.vec_env}
+        row |= {f"fleet_{key}": value for key, value in fleet.statistics().items()}
+        fleet.close()
     if replays is not None:
         row["request_timing"] = request_first(replays.timing)
         row["request_timing_online_only"] = request_first(replays.timing, online_only=True)
@@ -153,6 +191,28 @@ def main(argv: list[str] | None = None) -> None:
         names = ("steps", "human_steps", "attention_steps", "success")
         row["curve"] = [dict(zip(names, point[:4], strict=True)) for point in curve.curve]
     report(row, args.output)
+
+
+def make_fleet(args: argparse.Namespace, human_kwargs: dict) -> Fleet:
+    """``--fleet``'s robots on ``--vec-env``, each with its own human (seeded by its env's reset seed), in a Fleet."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_recap.common.wrappers import InterventionWrapper
+
+    robots, humans = args.fleet
+    backend, options = VEC_ENVS[args.vec_env]
+    # an import string: each wrapper builds its own human, so a lapse in progress belongs to one robot
+    human = {"expert": "sb3_recap.envs:MetaWorldExpert", "expert_kwargs": {"task": args.task, **human_kwargs}}
+    venv = make_vec_env(
+        f"RecapMW-{args.task}",
+        n_envs=robots,
+        seed=args.seed,
+        wrapper_class=InterventionWrapper,
+        wrapper_kwargs={**human, "trigger": "requests"},
+        vec_env_cls=backend(),
+        vec_env_kwargs=options,
+    )
+    return Fleet(venv, humans)
 
 
 def sac_row(args: argparse.Namespace, kwargs: dict) -> None:

@@ -78,6 +78,10 @@ def test_the_learning_curve_and_the_checkpoints_leave_the_run_unchanged(tmp_path
         ["--checkpoint-every", "200"],  # no --save folder to keep them in
         ["--replay-requests"],  # RECAP with requests only
         ["--replay-requests", "--intervention", "requests", "--algo", "hg_dagger"],
+        ["--fleet", "10", "1"],  # a fleet's robots ask for their humans: requests only
+        ["--fleet", "10", "1", "--intervention", "requests", "--algo", "hg_dagger"],
+        ["--fleet", "10", "0", "--intervention", "requests"],
+        ["--vec-env", "ray"],  # where a fleet's robots run: no fleet
     ],
 )
 def test_a_bad_curve_or_evaluation_option_is_refused(argv):
@@ -108,3 +112,19 @@ def test_requests_are_timed_by_their_replays(tmp_path):
     row = json.loads(rows.read_text())
     timing, biased = row["request_timing"], row["request_timing_online_only"]
     assert timing["episodes"] == biased["episodes"] > 0 and timing["both"] >= biased["both"]
+
+
+@pytest.mark.slow
+def test_a_fleet_runs_the_same_on_ray_as_in_one_process_and_ten_humans_never_keep_a_robot_waiting(tmp_path):
+    pytest.importorskip("ray", reason="RayVecEnv needs the [fleet] extra (make install installs it)")
+    rows = tmp_path / "rows.jsonl"
+    arguments = ["pick-place-v3", "--seed", "3", "--steps", "600", "--eval-episodes", "2", "--intervention", "requests"]
+    tiny = ["-p", *TINY, "target_request_rate=0.2", "--output", str(rows)]
+    for robots_humans, vec_env in (("3 1", "dummy"), ("3 1", "ray-compiled"), ("3 3", "dummy")):
+        metaworld_probe.main([*arguments, "--fleet", *robots_humans.split(), "--vec-env", vec_env, *tiny])
+    one_process, on_ray, three_humans = (json.loads(line) for line in rows.read_text().splitlines())
+    assert (one_process["fleet"], on_ray["vec_env"], three_humans["fleet"]) == ([3, 1], "ray-compiled", [3, 3])
+    assert one_process["fleet_requests"] > 0 and one_process["fleet_waiting_steps"] > 0
+    assert three_humans["fleet_waiting_steps"] == 0
+    for name in one_process.keys() - {"wall", "vec_env"}:
+        np.testing.assert_equal(on_ray[name], one_process[name], err_msg=name)
