@@ -151,7 +151,9 @@ METHODS: tuple[Method, ...] = (
 # a budget tight enough that HG-DAgger cannot reach 0.9 (the regime the method exists for): pick-place at 2,000
 TIGHT_BUDGET = 2000
 TIGHT_RECORDS = "metaworld_tight_budget.jsonl"
-BOTH_TIGHT, BC_TIGHT, HG_DAGGER_TIGHT = (f"{name}, {TIGHT_BUDGET:,} human steps" for name in (BOTH, BC, HG_DAGGER))
+BOTH_TIGHT, FROM_BC_TIGHT, BC_TIGHT, HG_DAGGER_TIGHT = (
+    f"{name}, {TIGHT_BUDGET:,} human steps" for name in (BOTH, FROM_BC, BC, HG_DAGGER)
+)
 _TIGHT = dict(max_human_steps=TIGHT_BUDGET)
 TIGHT_METHODS: tuple[Method, ...] = (
     Method(
@@ -159,6 +161,12 @@ TIGHT_METHODS: tuple[Method, ...] = (
         BOTH_TIGHT,
         TIGHT_RECORDS,
         label("recap", "requests", 30000, **LAST_FIT_240, **_TIGHT, n_demo_episodes=70, labeling="failure_point"),
+    ),
+    Method(
+        "pick-place-v3",
+        FROM_BC_TIGHT,
+        TIGHT_RECORDS,
+        label("recap", "none", 30000, **LAST_FIT_240, **_TIGHT, n_demo_episodes=500),
     ),
     Method(
         "pick-place-v3",
@@ -186,6 +194,7 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
         (BC, HG_DAGGER_70),
         (BOTH_TIGHT, HG_DAGGER_TIGHT),
         (BOTH_TIGHT, BC_TIGHT),
+        (FROM_BC_TIGHT, BC_TIGHT),
         (BOTH_TIGHT, HUMAN),
         (BC_TIGHT, HG_DAGGER_TIGHT),
     )
@@ -354,6 +363,16 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
                 interval_target(paired(runs[(task, FROM_BC)], runs[(task, BC)], success_difference)),
             )
         )
+    # where BC leaves room: at the tight budget BC is far below the 5,000-step one
+    results.append(
+        (
+            f"pick-place-v3 at {TIGHT_BUDGET:,} human steps: the robot learns from its own attempts"
+            f" ({FROM_BC} − {BC}, the interval above 0)",
+            interval_target(
+                paired(runs[("pick-place-v3", FROM_BC_TIGHT)], runs[("pick-place-v3", BC_TIGHT)], success_difference)
+            ),
+        )
+    )
     for task in HUMAN_BUDGET:
         result = paired(runs[(task, FPD_FROM_BC)], runs[(task, FROM_BC)], success_difference)
         status = (
