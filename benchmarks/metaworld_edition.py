@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from benchmarks.metaworld_requests import requests_section
 from benchmarks.metaworld_table import group_label
 from study.report import paired_difference
 
@@ -605,6 +606,7 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         f"![pick-place-v3: success against the human's budget](images/{BUDGET_FIGURE.name})",
         "",
     ]
+    sections += requests_section(folder)
     return "\n".join(sections)
 
 

@@ -1,0 +1,215 @@
+"""
+Requests on Meta-World (issue 42), written into the sixth edition's page by ``metaworld_edition.py`` from committed
+rows: each signal's AUROC for "fails from here" beside the Monte Carlo ceiling (``failure_ceiling.py``), the request's
+timing against a watching human's takeover by replays (``metaworld_probe.py --replay-requests``), and one human for
+ten robots against ten humans (``metaworld_probe.py --fleet``). Each of the issue's targets is read off the rows.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from benchmarks.failure_ceiling import SCORES
+from study.report import paired_difference
+
+CEILING_RECORDS = "metaworld_failure_ceiling.jsonl"
+FLEET_RECORDS = "metaworld_fleet.jsonl"
+EPISODE_RECORD = "metaworld_failure_episode.json"  # failure_episode.py --output-json, beside its figure
+EPISODE_FIGURE = "images/metaworld_failure_episode.png"
+# the rows that may carry request_timing: the study's, the tuning seeds' and assembly's
+TIMING_RECORDS = ("metaworld_human_budget.jsonl", "metaworld_tuning_budget.jsonl", "metaworld_assembly_budget.jsonl")
+DEFAULT_TRIGGER = "novelty"  # RECAP's default request signal: the ensemble's disagreement
+CEILING_SHARE = 0.9  # the default trigger's AUROC ≥ 0.9× the ceiling's
+REQUEST_FIRST, MEDIAN_LEAD = 0.7, 5.0
+FLEET_MARGIN, FLEET_SEEDS = 0.03, 20  # one human within 3 points of ten, by the interval over ≥ 20 paired seeds
+BANDS = {"early": "first 30 steps", "all": "every step"}
+
+
+def _rows(folder: pathlib.Path, name: str) -> list[dict]:
+    path = folder / name
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _policy(row: dict) -> str:
+    """Which policy of the run the ceiling scored: the final one, or a checkpoint at N env steps."""
+    model = pathlib.Path(row.get("model", "model.zip")).name
+    return "final" if model == "model.zip" else model.removeprefix("model_").removesuffix(".zip").replace("_", " ")
+
+
+def _task(row: dict) -> str:
+    return row["env"].removeprefix("RecapMW-")
+
+
+def ceiling_table(rows: list[dict]) -> str:
+    """Per scored policy and band: the states, the ceiling's AUROC and each signal's, as AUROC (× the ceiling)."""
+    signals = [score for score in SCORES if score != "ceiling"]
+    lines = [
+        "| task | run | policy | steps | states (failing) | ceiling | " + " | ".join(signals) + " |",
+        "|---|---|---|---|---|---|" + "---|" * len(signals),
+    ]
+    for row in rows:
+        for band, name in BANDS.items():
+            ceiling = row[f"ceiling_{band}"]
+            cells = [f"{row[f'{score}_{band}']:.2f} ({row[f'{score}_{band}'] / ceiling:.2f}×)" for score in signals]
+            lines.append(
+                f"| {_task(row)} | {pathlib.Path(row['run']).name} | {_policy(row)} | {name} | "
+                f"{row[f'states_{band}']} ({row[f'failing_states_{band}']}) | {ceiling:.2f} | " + " | ".join(cells) + " |"
+            )
+    return "\n".join(lines)
+
+
+def ceiling_targets(rows: list[dict]) -> list[tuple[str, str]]:
+    """The default trigger's held-out AUROC ≥ 0.9× the ceiling on the final policies, per task and band."""
+    results = []
+    for task in ("pick-place-v3", "assembly-v3", "push-v3"):
+        final = [row for row in rows if _task(row) == task and _policy(row) == "final"]
+        for band, name in BANDS.items():
+            target = f"{task}: {DEFAULT_TRIGGER}'s AUROC ≥ {CEILING_SHARE}× the ceiling, final policies, {name}"
+            if not final:
+                results.append((target, "not run"))
+                continue
+            shares = [row[f"{DEFAULT_TRIGGER}_{band}"] / row[f"ceiling_{band}"] for row in final]
+            best = max(SCORES[1:], key=lambda score: np.mean([row[f"{score}_{band}"] for row in final]))
+            figures = (
+                f"{np.mean(shares):.2f}× over {len(final)} run(s); the best signal there: {best}, "
+                f"{np.mean([row[f'{best}_{band}'] / row[f'ceiling_{band}'] for row in final]):.2f}×"
+            )
+            results.append((target, f"{'met' if min(shares) >= CEILING_SHARE else '**not met**'}: {figures}"))
+    return results
+
+
+def timing_rows(folder: pathlib.Path) -> list[dict]:
+    """The rows timed by replays, with the settings' seed and task."""
+    return [row for name in TIMING_RECORDS for row in _rows(folder, name) if "request_timing" in row]
+
+
+def timing_table(rows: list[dict]) -> str:
+    lines = [
+        "| task | seed | episodes | both a request and a takeover | request first | median lead (steps) "
+        "| online only (biased): both, request first |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        timing, online = row["request_timing"], row["request_timing_online_only"]
+        lines.append(
+            f"| {row['task']} | {row['seed']} | {timing['episodes']} | {timing['both']} | {timing['request_first']:.2f} | "
+            f"{timing['median_lead']:+.1f} | {online['both']}, {online['request_first']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def timing_targets(rows: list[dict]) -> list[tuple[str, str]]:
+    """Request first in ≥ 70% of the episodes where both happen, with a median lead ≥ +5 steps, on pick-place."""
+    target = f"pick-place-v3: the request first in ≥ {REQUEST_FIRST:.0%} of the episodes, median lead ≥ +{MEDIAN_LEAD:.0f}"
+    timed = [row["request_timing"] for row in rows if row["task"] == "pick-place-v3"]
+    if not timed:
+        return [(target, "not run")]
+    both = sum(timing["both"] for timing in timed)
+    first = sum(timing["request_first"] * timing["both"] for timing in timed if timing["both"]) / max(both, 1)
+    lead = float(np.median([timing["median_lead"] for timing in timed if timing["both"]])) if both else float("nan")
+    met = both > 0 and first >= REQUEST_FIRST and lead >= MEDIAN_LEAD
+    return [
+        (
+            target,
+            f"{'met' if met else '**not met**'}: {first:.2f} first, median lead {lead:+.1f}"
+            f" ({both} episodes, {len(timed)} run(s))",
+        )
+    ]
+
+
+def fleet_runs(rows: list[dict]) -> dict[tuple[int, int], dict[int, dict]]:
+    """The fleet rows by (robots, humans), then by seed (a rerun, or the same run on Ray, replaces the earlier)."""
+    runs: dict[tuple[int, int], dict[int, dict]] = {}
+    for row in rows:
+        runs.setdefault(tuple(row["fleet"]), {})[row["seed"]] = row
+    return runs
+
+
+def fleet_table(rows: list[dict]) -> str:
+    lines = [
+        "| robots | humans | backend | seeds | success | human steps | requests | waiting steps a request "
+        "| human utilisation | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((*row["fleet"], row["vec_env"]), []).append(row)
+    for (robots, humans, backend), group in sorted(groups.items()):
+        seeds = ",".join(str(row["seed"]) for row in sorted(group, key=lambda row: row["seed"]))
+        mean = {key: float(np.mean([row[key] for row in group])) for key in ("success", "human_steps", "wall")}
+        mean |= {key: float(np.mean([row[f"fleet_{key}"] for row in group])) for key in ("requests", "human_utilisation")}
+        waiting = float(np.mean([row["fleet_waiting_steps_per_request"] for row in group]))
+        lines.append(
+            f"| {robots} | {humans} | {backend} | {seeds} | {mean['success']:.2f} | {mean['human_steps']:,.0f} | "
+            f"{mean['requests']:,.0f} | {waiting:.1f} | {mean['human_utilisation']:.2f} | {mean['wall']:,.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def fleet_target(rows: list[dict]) -> list[tuple[str, str]]:
+    """One human for ten robots within 3 points of ten humans, by the paired interval over ≥ 20 seeds."""
+    target = f"pick-place-v3: one human for ten robots within {FLEET_MARGIN * 100:.0f} points of ten humans"
+    runs = fleet_runs([row for row in rows if row["task"] == "pick-place-v3"])
+    one, ten = runs.get((10, 1), {}), runs.get((10, 10), {})
+    common = sorted(set(one) & set(ten))
+    if not common:
+        return [(target, "not run")]
+    mean, low, high = paired_difference([one[seed]["success"] - ten[seed]["success"] for seed in common])
+    interval = f"[{low:+.2f}, {high:+.2f}]" if np.isfinite(low) else "(one pair)"
+    figures = f"one − ten: {mean:+.2f} {interval} ({len(common)} pairs)"
+    if len(common) < FLEET_SEEDS:
+        return [(target, f"short of seeds: {figures}; {FLEET_SEEDS} needed")]
+    return [(target, f"{'met' if low >= -FLEET_MARGIN else '**not met**'}: {figures}")]
+
+
+def requests_section(folder: pathlib.Path) -> list[str]:
+    """The page's lines for issue 42: its targets, then the ceiling, the timing and the fleet tables."""
+    ceiling, timed, fleet = _rows(folder, CEILING_RECORDS), timing_rows(folder), _rows(folder, FLEET_RECORDS)
+    lines = [
+        "## Requests on Meta-World (issue 42)",
+        "",
+        f"The default trigger is {DEFAULT_TRIGGER} (the ensemble's disagreement, the seed's signal). The ceiling: from"
+        " each kept state of the policy that collects (sampled actions, no human), copies of the whole simulator"
+        " played on by the same policy; the share that fail is the best any predictor of the state and the clock can"
+        " know (`failure_ceiling.py`). Each signal is scored on the same held-out states, and given as a multiple of"
+        " the ceiling's AUROC. The request's timing is by replays from the request with nothing honoured"
+        " (`RequestReplayCallback`), beside the biased online count.",
+        "",
+        "| target | status |",
+        "|---|---|",
+        *(f"| {name} | {status} |" for name, status in ceiling_targets(ceiling) + timing_targets(timed) + fleet_target(fleet)),
+        "",
+    ]
+    if ceiling:
+        lines += ['### Each signal against the ceiling (AUROC for "fails from here")', "", ceiling_table(ceiling), ""]
+    if timed:
+        lines += ["### The request against a watching human's takeover, by replays", "", timing_table(timed), ""]
+    if fleet:
+        lines += ["### One human for ten robots, and ten humans", "", fleet_table(fleet), ""]
+    if (folder / EPISODE_RECORD).exists():
+        lines += ["### One failed episode on one time axis", "", episode_caption(_rows(folder, EPISODE_RECORD)[0]), ""]
+        lines += [
+            f"![one failed episode: value, risk, disagreement, the ceiling, the lapse, the request]({EPISODE_FIGURE})",
+            "",
+        ]
+    return lines
+
+
+def episode_caption(record: dict) -> str:
+    """What the figure shows, from its record: which episode, drawn how, and where its events fell."""
+    events = {
+        "the robot asked at step(s)": record["request_steps"],
+        "the human lapsed at step(s)": record["lapse_steps"],
+    }
+    said = "; ".join(f"{name} {', '.join(map(str, steps[:8]))}" for name, steps in events.items() if steps)
+    return (
+        f"`{record['run']}` ({record['env']}): episode {record['episode']} of {record['episodes']} collected"
+        f' ({record["failed_episodes"]} failed), drawn as "{record["drawn_as"]}"; {record["length"]} steps;'
+        f" {said or 'no request and no lapse'}; the failure point at step {record['failure_point']}. The ceiling:"
+        f" {record['rollouts']} copies every {record['every']} steps."
+    )

@@ -1,0 +1,105 @@
+"""benchmarks/metaworld_requests.py: issue 42's targets read off ceiling, timing and fleet rows."""
+
+import json
+
+import pytest
+
+from benchmarks.failure_ceiling import SCORES
+from benchmarks.metaworld_requests import (
+    CEILING_RECORDS,
+    EPISODE_RECORD,
+    FLEET_RECORDS,
+    ceiling_targets,
+    fleet_target,
+    requests_section,
+    timing_targets,
+)
+
+
+def ceiling_row(task="pick-place-v3", novelty=0.9, ceiling=0.95, model="model.zip"):
+    row = {"run": f"/saved/{task}_seed0", "model": model, "env": f"RecapMW-{task}"}
+    for band in ("early", "all"):
+        row |= {f"{score}_{band}": 0.6 for score in SCORES}
+        row |= {f"ceiling_{band}": ceiling, f"novelty_{band}": novelty, f"states_{band}": 50, f"failing_states_{band}": 10}
+    return row
+
+
+def status(results, task, band="every step"):
+    (found,) = [state for name, state in results if name.startswith(task) and name.endswith(band)]
+    return found
+
+
+@pytest.mark.parametrize(
+    ("rows", "expected"),
+    [
+        ([], "not run"),
+        ([ceiling_row(novelty=0.9, ceiling=0.95)], "met"),  # 0.947×
+        ([ceiling_row(novelty=0.8, ceiling=0.95)], "**not met**"),
+        ([ceiling_row(novelty=0.9), ceiling_row(novelty=0.7)], "**not met**"),  # every final run must reach it
+        ([ceiling_row(novelty=0.5, model="checkpoints/model_10000_steps.zip")], "not run"),  # an early policy: no target
+    ],
+)
+def test_the_default_trigger_is_held_against_the_ceiling_on_the_final_policies(rows, expected):
+    assert status(ceiling_targets(rows), "pick-place-v3").startswith(expected)
+    assert status(ceiling_targets(rows), "assembly-v3") == "not run"
+
+
+def timed(both, first, lead, task="pick-place-v3"):
+    timing = {"episodes": 300, "both": both, "request_first": first, "median_lead": lead}
+    return {"task": task, "seed": 100, "request_timing": timing, "request_timing_online_only": timing}
+
+
+@pytest.mark.parametrize(
+    ("rows", "expected"),
+    [
+        ([], "not run"),
+        ([timed(40, 0.8, 6.0)], "met"),
+        ([timed(40, 0.6, 6.0)], "**not met**"),
+        ([timed(40, 0.8, 3.0)], "**not met**"),  # first, but too late to matter
+        ([timed(40, 0.8, 6.0), timed(160, 0.5, 6.0)], "**not met**"),  # pooled over episodes: 0.56
+        ([timed(40, 0.8, 6.0, task="assembly-v3")], "not run"),
+    ],
+)
+def test_the_request_comes_first_pooled_over_the_timed_episodes(rows, expected):
+    ((_, found),) = timing_targets(rows)
+    assert found.startswith(expected)
+
+
+def fleet_rows(seeds, one_human, ten_humans):
+    rows = []
+    for seed in range(seeds):
+        for humans, success in ((1, one_human), (10, ten_humans)):
+            rows.append({"task": "pick-place-v3", "seed": seed, "fleet": [10, humans], "success": success + 0.001 * seed})
+    return rows
+
+
+@pytest.mark.parametrize(
+    ("rows", "expected"),
+    [
+        ([], "not run"),
+        (fleet_rows(3, 0.9, 0.9), "short of seeds"),
+        (fleet_rows(20, 0.89, 0.9), "met"),
+        (fleet_rows(20, 0.8, 0.9), "**not met**"),
+    ],
+)
+def test_one_human_for_ten_robots_is_held_within_three_points_of_ten_humans(rows, expected):
+    ((_, found),) = fleet_target(rows)
+    assert found.startswith(expected)
+
+
+def test_the_section_shows_the_tables_of_the_rows_it_has(tmp_path):
+    assert not any(line.startswith("###") for line in requests_section(tmp_path))
+    (tmp_path / CEILING_RECORDS).write_text(json.dumps(ceiling_row()) + "\n")
+    fleet = fleet_rows(2, 0.9, 0.9)
+    for row in fleet:
+        row |= {"vec_env": "dummy", "human_steps": 5000, "wall": 600.0, "fleet_waiting_steps_per_request": 2.0}
+        row |= {"fleet_requests": 40, "fleet_human_utilisation": 0.2}
+    (tmp_path / FLEET_RECORDS).write_text("".join(json.dumps(row) + "\n" for row in fleet))
+    episode = {"run": "R", "env": "RecapMW-pick-place-v3", "episode": 3, "episodes": 30, "failed_episodes": 5}
+    episode |= {"drawn_as": "failed, asked, lapsed", "length": 100, "request_steps": [20], "lapse_steps": [24, 25]}
+    episode |= {"failure_point": 23, "rollouts": 32, "every": 2}
+    (tmp_path / EPISODE_RECORD).write_text(json.dumps(episode) + "\n")
+    page = "\n".join(requests_section(tmp_path))
+    assert "### Each signal against the ceiling" in page and "### One human for ten robots" in page
+    assert "the robot asked at step(s) 20; the human lapsed at step(s) 24, 25" in page
+    assert "### The request against" not in page  # no timed rows
