@@ -57,6 +57,14 @@ BACKENDS = {"ray": "RayVecEnv", "dummy": "DummyVecEnv"}
 HUMAN = {"expert": "sb3_recap.envs:ReachExpert", "expert_kwargs": {"noise": 1.0}, "trigger": "requests"}
 
 
+def human_of(env_id: str) -> dict[str, Any]:
+    """Each robot's own human on ``env_id``: RecapReach's, or the Meta-World task's lapsing one (as an import string)."""
+    if env_id.startswith("RecapMW-"):
+        task = env_id.removeprefix("RecapMW-")
+        return {"expert": "sb3_recap.envs:MetaWorldExpert", "expert_kwargs": {"task": task}, "trigger": "requests"}
+    return HUMAN
+
+
 class WaitRecorder(BaseCallback):
     """Each request's wait in the queue, from the Fleet's ``info["waiting_for_human"]`` (a cross-check of its count)."""
 
@@ -88,18 +96,18 @@ class WaitRecorder(BaseCallback):
         return np.array(waits + [0] * max(requests - len(waits), 0), dtype=np.float64)
 
 
-def make_robots(robots: int, seed: int, backend: str, envs_per_actor: int, actor_cpus: float) -> VecEnv:
-    """``robots`` RecapReach-v0 envs, each with its human wrapper (requests), on a RayVecEnv or a DummyVecEnv."""
+def make_robots(robots: int, seed: int, backend: str, envs_per_actor: int, actor_cpus: float, env_id: str = ENV_ID) -> VecEnv:
+    """``robots`` envs of ``env_id``, each with its human wrapper (requests), on a RayVecEnv or a DummyVecEnv."""
     kwargs: dict[str, Any] = {"vec_env_cls": DummyVecEnv}
     if backend == "ray":
         options = {"envs_per_actor": envs_per_actor, "actor_options": {"num_cpus": actor_cpus}}
         kwargs = {"vec_env_cls": RayVecEnv, "vec_env_kwargs": options}
     return make_vec_env(
-        ENV_ID,
+        env_id,
         n_envs=robots,
         seed=seed,
         wrapper_class=InterventionWrapper,
-        wrapper_kwargs=HUMAN,
+        wrapper_kwargs=human_of(env_id),
         monitor_kwargs={"info_keywords": ("is_success",)},
         **kwargs,
     )
@@ -121,6 +129,9 @@ def measure(model_path: pathlib.Path, robots_env: VecEnv, humans: int, seed: int
     model = RECAP.load(model_path, env=fleet, device="cpu")
     model.tensorboard_log, model.verbose = None, 0  # nothing written next to the saved model
     model.set_random_seed(seed)  # torch (the policy's sampling), numpy, the envs' next reset seeds
+    model.max_human_steps = None  # a model trained on a human budget would ask no more once it was spent
+    if model.expert is None:  # its human was an object, not saved: the robots' own humans answer, it only must exist
+        model.expert = robots_env.get_attr("expert", indices=[0])[0]
     recorder = WaitRecorder()
     n_steps = steps_per_robot * fleet.num_envs
     start = time.perf_counter()
@@ -303,8 +314,9 @@ def plot(rows: list[dict[str, Any]], sweep_backend: str, limit: float, answer: f
     return save_figure(figure, output)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default=ENV_ID, help="RecapReach-v0, or a Meta-World task's RecapMW-<task> (with --model)")
     parser.add_argument("--model", help="a saved RECAP model (requests); default: train one per seed here")
     parser.add_argument("--train-steps", type=int, default=20_000, help="env steps of the model trained without --model")
     parser.add_argument("--robots", type=int, default=100)
@@ -322,9 +334,13 @@ def main() -> None:
     parser.add_argument("--output", help="append one JSON line per configuration to this file")
     parser.add_argument("--markdown", default="benchmarks/results/ray_fleet.md")
     parser.add_argument("--plot", default="docs/images/ray_fleet_waiting.png")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    if args.env != ENV_ID and not (args.env.startswith("RecapMW-") and args.model):
+        parser.error(f"--env {args.env}: RecapReach-v0, or RecapMW-<task> with a --model trained on it")
     th.set_num_threads(1)
-    command = shlex.join([pathlib.Path(sys.executable).name, *sys.argv])
+    command = shlex.join(
+        [pathlib.Path(sys.executable).name, *(sys.argv if argv is None else ["-m", "benchmarks.ray_fleet", *argv])]
+    )
 
     configurations = [(args.backend, args.robots, humans) for humans in args.humans]
     configurations += [(args.sweep_backend, robots, 1) for robots in args.sweep]
@@ -347,12 +363,13 @@ def main() -> None:
             sizes = sorted({(backend, robots) for backend, robots, _ in configurations})
             for backend, robots in sizes:
                 build_start = time.perf_counter()
-                robots_env = make_robots(robots, seed, backend, args.envs_per_actor, args.actor_cpus)
+                robots_env = make_robots(robots, seed, backend, args.envs_per_actor, args.actor_cpus, args.env)
                 build_seconds = time.perf_counter() - build_start
                 try:
                     for humans in sorted({h for b, r, h in configurations if (b, r) == (backend, robots)}):
                         config_start = time.perf_counter()
                         row = {"seed": seed, "backend": backend, "model": str(model_path) if args.model else "trained here"}
+                        row |= {} if args.env == ENV_ID else {"env": args.env}  # the RecapReach rows before --env have none
                         row.update(measure(model_path, robots_env, humans, seed, args.steps_per_robot))
                         row["build_seconds"] = round(build_seconds, 1)
                         row["seconds"] = round(time.perf_counter() - config_start + build_seconds, 1)
@@ -384,7 +401,7 @@ def main() -> None:
         "",
         f"Command: `{command}`",
         "",
-        f"RecapReach-v0; RECAP ({'model ' + args.model if args.model else f'trained here, {args.train_steps} env steps'}), "
+        f"{args.env}; RECAP ({'model ' + args.model if args.model else f'trained here, {args.train_steps} env steps'}), "
         f"`intervention='requests'`, its calibrated thresholds, no training during the measurement; "
         f"{args.steps_per_robot} env steps per robot; seed(s) {seeds}"
         f"{' (mean over seeds; waiting ± std)' if len(args.seeds) > 1 else ''}. "
