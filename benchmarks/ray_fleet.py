@@ -38,7 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch as th  # noqa: E402
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv  # noqa: E402
 
@@ -46,6 +46,7 @@ import sb3_recap  # noqa: E402, F401
 from sb3_recap import RECAP  # noqa: E402
 from sb3_recap.common.fleet import Fleet  # noqa: E402
 from sb3_recap.common.ray_vec_env import RayVecEnv, import_ray  # noqa: E402
+from sb3_recap.common.request_replay import RequestReplayCallback, request_first  # noqa: E402
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
 from sb3_recap.envs import ReachExpert  # noqa: E402
 from sb3_recap.plots import save_figure  # noqa: E402
@@ -122,8 +123,14 @@ def train_model(steps: int, seed: int, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def measure(model_path: pathlib.Path, robots_env: VecEnv, humans: int, seed: int, steps_per_robot: int) -> dict[str, Any]:
-    """Collect ``steps_per_robot`` steps per robot with ``humans`` humans; the configuration's figures."""
+def measure(
+    model_path: pathlib.Path, robots_env: VecEnv, humans: int, seed: int, steps_per_robot: int, replay_requests: bool = False
+) -> dict[str, Any]:
+    """
+    Collect ``steps_per_robot`` steps per robot with ``humans`` humans; the configuration's figures. With
+    ``replay_requests``, each robot episode's first request is also timed against a watching human's takeover by a
+    replay with nothing honoured (``RequestReplayCallback``; the collection is unchanged).
+    """
     fleet = Fleet(robots_env, humans)
     # load(env=...), SB3's way to give a saved model a different number of envs (set_env requires the same number)
     model = RECAP.load(model_path, env=fleet, device="cpu")
@@ -133,9 +140,11 @@ def measure(model_path: pathlib.Path, robots_env: VecEnv, humans: int, seed: int
     if model.expert is None:  # its human was an object, not saved: the robots' own humans answer, it only must exist
         model.expert = robots_env.get_attr("expert", indices=[0])[0]
     recorder = WaitRecorder()
+    replays = RequestReplayCallback() if replay_requests else None
     n_steps = steps_per_robot * fleet.num_envs
     start = time.perf_counter()
-    _, callback = model._setup_learn(n_steps, recorder, reset_num_timesteps=True)
+    callbacks = recorder if replays is None else CallbackList([recorder, replays])
+    _, callback = model._setup_learn(n_steps, callbacks, reset_num_timesteps=True)
     callback.on_training_start(locals(), globals())
     model.collect_rollouts(model.env, callback, n_steps)
     callback.on_training_end()
@@ -168,6 +177,9 @@ def measure(model_path: pathlib.Path, robots_env: VecEnv, humans: int, seed: int
         "risk_threshold": model.failure_risk_threshold if np.isfinite(model.failure_risk_threshold) else None,
         "collect_seconds": round(seconds, 1),
     }
+    if replays is not None:
+        row["request_timing"] = request_first(replays.timing)
+        row["request_timing_online_only"] = request_first(replays.timing, online_only=True)
     # JSON has no NaN or infinity: an undefined figure (no episode ended, no human step) is null
     return {key: None if isinstance(value, float) and not np.isfinite(value) else value for key, value in row.items()}
 
@@ -331,6 +343,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--envs-per-actor", type=int, default=10)
     parser.add_argument("--actor-cpus", type=float, default=0.1)
     parser.add_argument("--max-wait", type=float, default=5.0, help="the waiting per request a human's robots may reach")
+    parser.add_argument("--replay-requests", action="store_true", help="time each first request by a replay")
     parser.add_argument("--output", help="append one JSON line per configuration to this file")
     parser.add_argument("--markdown", default="benchmarks/results/ray_fleet.md")
     parser.add_argument("--plot", default="docs/images/ray_fleet_waiting.png")
@@ -370,7 +383,7 @@ def main(argv: list[str] | None = None) -> None:
                         config_start = time.perf_counter()
                         row = {"seed": seed, "backend": backend, "model": str(model_path) if args.model else "trained here"}
                         row |= {} if args.env == ENV_ID else {"env": args.env}  # the RecapReach rows before --env have none
-                        row.update(measure(model_path, robots_env, humans, seed, args.steps_per_robot))
+                        row.update(measure(model_path, robots_env, humans, seed, args.steps_per_robot, args.replay_requests))
                         row["build_seconds"] = round(build_seconds, 1)
                         row["seconds"] = round(time.perf_counter() - config_start + build_seconds, 1)
                         build_seconds = 0.0  # the robots are built once per size

@@ -44,3 +44,17 @@ def test_a_meta_world_sweep_from_a_saved_run_measures_the_wait_per_request(tmp_p
     assert all(row["env"] == "RecapMW-pick-place-v3" and row["requests"] > 0 for row in measured)
     assert all(row["waiting_steps"] == 0 for row in measured if row["robots"] == row["humans"])
     assert "RecapMW-pick-place-v3; RECAP" in markdown.read_text()
+    # the replays time the requests and leave the collection as it was
+    timed_rows = tmp_path / "timed.jsonl"
+    ray_fleet.main(
+        ["--env", "RecapMW-pick-place-v3", "--model", str(run / "model.zip"), "--robots", "3", "--humans", "1", "3"]
+        + ["--backend", "dummy", "--sweep", "1", "2", "--steps-per-robot", "150", "--output", str(timed_rows)]
+        + ["--markdown", str(markdown), "--plot", str(tmp_path / "fleet.png"), "--replay-requests"]
+    )
+    timed = [json.loads(line) for line in timed_rows.read_text().splitlines()]
+    assert all(row["request_timing"]["episodes"] > 0 for row in timed)
+    untimed_keys = {"request_timing", "request_timing_online_only", "seconds", "collect_seconds", "build_seconds"}
+    for plain, replayed in zip(measured, timed, strict=True):
+        assert {key: value for key, value in replayed.items() if key not in untimed_keys} == {
+            key: value for key, value in plain.items() if key not in untimed_keys
+        }
