@@ -56,6 +56,7 @@ LAST_FIT_240 = SEARCHED | dict(final_policy_epochs=240)
 # push's demonstrations-only setting, from its tuning seeds (docs/metaworld.md, the fourth sitting)
 PUSH_STEPS, PUSH_UNLIKELY_SHARE = 60000, 0.1
 HG_DAGGER_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=None, policy_gradient_steps=5000)
+HG_DAGGER_LONG_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=80, final_policy_epochs=240)  # RECAP+both's
 
 COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
 
@@ -65,6 +66,7 @@ FPD_FROM_BC = "RECAP+FPD, demonstrations only"
 BC = "BC on the budget"
 HG_DAGGER = "HG-DAgger"  # 20 demonstrations, then the passive human; 5,000 minibatches a fit
 HG_DAGGER_70 = "HG-DAgger, 70 demonstrations"  # the budget spent as RECAP+both spends it
+HG_DAGGER_70_FIT = "HG-DAgger, 70 demonstrations, the 240-epoch last fit"  # and fitted as RECAP+both is
 SACFD = "SACfD (step-count reward)"
 SAC = "SAC (dense reward)"
 HUMAN = "the noisy human"
@@ -92,6 +94,12 @@ def _methods(
         Method(
             task, HG_DAGGER_70, records, label("hg_dagger", "passive", 30000, **HG_DAGGER_FIT, **budget, n_demo_episodes=70)
         ),
+        Method(
+            task,
+            HG_DAGGER_70_FIT,
+            records,
+            label("hg_dagger", "passive", 30000, **HG_DAGGER_LONG_FIT, **budget, n_demo_episodes=70),
+        ),
         Method(task, SACFD, records, label("sacfd", "passive", 30000, **budget, n_demo_episodes=70)),
         Method(task, SAC, ("metaworld_sac.jsonl", COST_RECORDS), label("sac", "dense", 30000)),
         Method(task, HUMAN, human_records, label("human", "human")),
@@ -99,6 +107,8 @@ def _methods(
 
 
 OLD_BOTH = "RECAP+both, 20 demonstrations, last fit 80"
+# BC's 5,000 minibatches were chosen on pick-place (5,000 human steps); assembly's 10,000 need a longer fit
+BC_LONG = "BC on the budget, 20,000 minibatches"
 METHODS: tuple[Method, ...] = (
     *_methods(
         "pick-place-v3",
@@ -145,6 +155,12 @@ METHODS: tuple[Method, ...] = (
                 "metaworld_assembly_budget.jsonl",
                 label("recap", "requests", 30000, **SEARCHED, max_human_steps=10000, labeling="failure_point"),
             ),
+            Method(
+                "assembly-v3",
+                BC_LONG,
+                "metaworld_assembly_diagnosis.jsonl",
+                label("recap", "bc", max_human_steps=10000, n_demo_episodes=500, pretrain_gradient_steps=20000),
+            ),
         ),
     ),
 )
@@ -185,10 +201,14 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
     for method, peer in (
         (BOTH, HG_DAGGER),
         (BOTH, HG_DAGGER_70),
+        (BOTH, HG_DAGGER_70_FIT),
         (BOTH, BC),
+        (BOTH, BC_LONG),
         (BOTH, HUMAN),
         (BOTH, FROM_BC),
         (FROM_BC, BC),
+        (FROM_BC, BC_LONG),
+        (BC_LONG, BC),
         (FPD_FROM_BC, FROM_BC),
         (OLD_BOTH, HG_DAGGER),
         (BC, HG_DAGGER),
@@ -414,7 +434,7 @@ def best_setting(task: str, runs: dict[tuple[str, str], dict[int, dict]], names:
 
 def ahead_of_hg_dagger(task: str, runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, Paired]:
     """RECAP+both against the HG-DAgger setting with the highest mean success on this task (a peer at its best)."""
-    best = best_setting(task, runs, (HG_DAGGER, HG_DAGGER_70))
+    best = best_setting(task, runs, (HG_DAGGER, HG_DAGGER_70, HG_DAGGER_70_FIT))
     return best, paired(runs[(task, BOTH)], runs.get((task, best), {}), success_difference)
 
 
