@@ -37,6 +37,7 @@ from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 import sb3_recap  # noqa: E402, F401  (registers RecapMW-<task>)
 from benchmarks.failure_ceiling import failure_share, run_seed, scores  # noqa: E402
+from benchmarks.ray_fleet import load_asking  # noqa: E402
 from sb3_recap import RECAP  # noqa: E402
 from sb3_recap.common.utils import episode_success  # noqa: E402
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
@@ -83,12 +84,9 @@ def collect(model_path: pathlib.Path, env_id: str, task: str, n_episodes: int, s
     """``n_episodes`` episodes collected by the saved model as ``learn`` collects them, its requests answered."""
     human = {"expert": "sb3_recap.envs:MetaWorldExpert", "expert_kwargs": {"task": task}, "trigger": "requests"}
     env = make_vec_env(env_id, n_envs=1, seed=seed, wrapper_class=InterventionWrapper, wrapper_kwargs=human)
-    model = RECAP.load(model_path, env=env, device="cpu")
+    model = load_asking(model_path, env, seed)  # every request answered, whatever the run had left of its budget
     if model.intervention != "requests":
         raise ValueError(f"{model_path} was trained with intervention={model.intervention!r}: it needs a requests run")
-    model.tensorboard_log, model.verbose = None, 0
-    model.max_human_steps = None  # a diagnosis: every request is answered, whatever the run had left of its budget
-    model.set_random_seed(seed)
     recorder = EpisodeRecorder(n_episodes)
     horizon = env.get_attr("spec")[0].max_episode_steps
     _, callback = model._setup_learn(n_episodes * horizon, recorder, reset_num_timesteps=True)
@@ -209,7 +207,9 @@ def main(argv: list[str] | None = None) -> None:
     figures = trace(model, episodes[index], args.env, args.rollouts, args.every, seed)
     failed = sum(not episode["success"] for episode in episodes)
     record = {"run": str(args.run), "model": args.model, "env": args.env, "seed": seed, "episodes": len(episodes)}
-    record |= {"failed_episodes": failed, "episode": index, "drawn_as": reason, "rollouts": args.rollouts}
+    asked = sum(bool(episode["help_requested"].any()) for episode in episodes)
+    record |= {"failed_episodes": failed, "episodes_with_a_request": asked, "episode": index, "drawn_as": reason}
+    record |= {"rollouts": args.rollouts}
     record |= {"every": args.every, **figures}
     title = f"{args.env}, {args.run.name}: episode {index} of {len(episodes)} ({reason}), {args.rollouts} copies a state"
     print(plot(figures, title, args.output))

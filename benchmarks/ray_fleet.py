@@ -123,6 +123,22 @@ def train_model(steps: int, seed: int, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
+def load_asking(model_path: pathlib.Path, env: VecEnv, seed: int) -> RECAP:
+    """
+    A saved RECAP model on ``env`` (robots with their humans' wrappers), collecting as ``learn`` would with its
+    requests answered: its human budget lifted, and, where its human was an object (not saved), the robots' own
+    humans standing in for it (they answer; the model's must only exist). Seeded with ``seed``.
+    """
+    # load(env=...), SB3's way to give a saved model a different number of envs (set_env requires the same number)
+    model = RECAP.load(model_path, env=env, device="cpu")
+    model.tensorboard_log, model.verbose = None, 0  # nothing written next to the saved model
+    model.set_random_seed(seed)  # torch (the policy's sampling), numpy, the envs' next reset seeds
+    model.max_human_steps = None  # a model trained on a human budget would ask no more once it was spent
+    if model.expert is None:
+        model.expert = env.get_attr("expert", indices=[0])[0]
+    return model
+
+
 def measure(
     model_path: pathlib.Path, robots_env: VecEnv, humans: int, seed: int, steps_per_robot: int, replay_requests: bool = False
 ) -> dict[str, Any]:
@@ -132,13 +148,7 @@ def measure(
     replay with nothing honoured (``RequestReplayCallback``; the collection is unchanged).
     """
     fleet = Fleet(robots_env, humans)
-    # load(env=...), SB3's way to give a saved model a different number of envs (set_env requires the same number)
-    model = RECAP.load(model_path, env=fleet, device="cpu")
-    model.tensorboard_log, model.verbose = None, 0  # nothing written next to the saved model
-    model.set_random_seed(seed)  # torch (the policy's sampling), numpy, the envs' next reset seeds
-    model.max_human_steps = None  # a model trained on a human budget would ask no more once it was spent
-    if model.expert is None:  # its human was an object, not saved: the robots' own humans answer, it only must exist
-        model.expert = robots_env.get_attr("expert", indices=[0])[0]
+    model = load_asking(model_path, fleet, seed)
     recorder = WaitRecorder()
     replays = RequestReplayCallback() if replay_requests else None
     n_steps = steps_per_robot * fleet.num_envs

@@ -56,7 +56,7 @@ def test_a_saved_requests_run_gives_one_failed_episode_on_one_axis(tmp_path):
 
     run, image, record = tmp_path / "run", tmp_path / "episode.png", tmp_path / "episode.json"
     arguments = ["pick-place-v3", "--seed", "3", "--steps", "450", "--eval-episodes", "1", "--intervention", "requests"]
-    metaworld_probe.main([*arguments, "--save", str(run), "-p", *TINY, "target_request_rate=0.2"])
+    metaworld_probe.main([*arguments, "--save", str(run), "-p", *TINY, "target_request_rate=0.2", "max_human_steps=150"])
     failure_episode.main(
         [str(run), "--episodes", "3", "--rollouts", "2", "--every", "25", "--output", str(image)]
         + ["--output-json", str(record)]
@@ -64,6 +64,7 @@ def test_a_saved_requests_run_gives_one_failed_episode_on_one_axis(tmp_path):
     figures = json.loads(record.read_text())
     length = figures["length"]
     assert image.stat().st_size > 0 and figures["episodes"] == 3 and figures["failed_episodes"] >= 1
+    assert figures["episodes_with_a_request"] > 0  # the saved run's human budget is spent: lifted, it is asked again
     assert len(figures["steps_to_success"]) == len(figures["risk"]) == len(figures["disagreement"]) == length
     assert figures["ceiling_steps"] == list(range(0, length, 25)) and all(0 <= p <= 1 for p in figures["ceiling"])
     assert 0 <= figures["failure_point"] < length
