@@ -13,9 +13,11 @@ import pathlib
 import numpy as np
 
 from benchmarks.failure_ceiling import SCORES
+from benchmarks.ray_fleet import crossing, mean_rows, one_human
 from study.report import paired_difference
 
 CEILING_RECORDS = "metaworld_failure_ceiling.jsonl"
+SWEEP_RECORDS = "metaworld_ray_fleet.jsonl"  # ray_fleet.py --env RecapMW-<task> --replay-requests: a saved model
 FLEET_RECORDS = "metaworld_fleet.jsonl"
 EPISODE_RECORD = "metaworld_failure_episode.json"  # failure_episode.py --output-json, beside its figure
 EPISODE_FIGURE = "images/metaworld_failure_episode.png"
@@ -24,6 +26,7 @@ TIMING_RECORDS = ("metaworld_human_budget.jsonl", "metaworld_tuning_budget.jsonl
 DEFAULT_TRIGGER = "novelty"  # RECAP's default request signal: the ensemble's disagreement
 CEILING_SHARE = 0.9  # the default trigger's AUROC ≥ 0.9× the ceiling's
 REQUEST_FIRST, MEDIAN_LEAD = 0.7, 5.0
+MAX_WAIT = 5.0  # robots per human before a request waits more than this many steps
 FLEET_MARGIN, FLEET_SEEDS = 0.03, 20  # one human within 3 points of ten, by the interval over ≥ 20 paired seeds
 BANDS = {"early": "first 30 steps", "all": "every step"}
 
@@ -84,20 +87,32 @@ def ceiling_targets(rows: list[dict]) -> list[tuple[str, str]]:
 
 
 def timing_rows(folder: pathlib.Path) -> list[dict]:
-    """The rows timed by replays, with the settings' seed and task."""
-    return [row for name in TIMING_RECORDS for row in _rows(folder, name) if "request_timing" in row]
+    """
+    The rows timed by replays: those of learning runs (``policy`` "learning"), and those of a saved model's collection
+    with as many humans as robots (``policy`` "final", no request waits; ray_fleet's other sizes repeat or queue).
+    """
+    learning = [
+        {**row, "policy": "learning"} for name in TIMING_RECORDS for row in _rows(folder, name) if "request_timing" in row
+    ]
+    final = [
+        {**row, "task": row["env"].removeprefix("RecapMW-"), "policy": "final"}
+        for row in _rows(folder, SWEEP_RECORDS)
+        if "request_timing" in row and row["humans"] == row["robots"]
+    ]
+    return learning + final
 
 
 def timing_table(rows: list[dict]) -> str:
     lines = [
-        "| task | seed | episodes | both a request and a takeover | request first | median lead (steps) "
+        "| task | policy | seed | robots | episodes | both a request and a takeover | request first | median lead (steps) "
         "| online only (biased): both, request first |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         timing, online = row["request_timing"], row["request_timing_online_only"]
         lines.append(
-            f"| {row['task']} | {row['seed']} | {timing['episodes']} | {timing['both']} | {timing['request_first']:.2f} | "
+            f"| {row['task']} | {row['policy']} | {row['seed']} | {row.get('robots', 1)} | {timing['episodes']} | "
+            f"{timing['both']} | {timing['request_first']:.2f} | "
             f"{timing['median_lead']:+.1f} | {online['both']}, {online['request_first']:.2f} |"
         )
     return "\n".join(lines)
@@ -116,7 +131,7 @@ def timing_targets(rows: list[dict]) -> list[tuple[str, str]]:
     return [
         (
             target,
-            f"{'met' if met else '**not met**'}: {first:.2f} first, median lead {lead:+.1f}"
+            f"{'met' if met else '**not met**'}: {first:.2f} first, median lead {lead:+.1f} (the runs' medians' median)"
             f" ({both} episodes, {len(timed)} run(s))",
         )
     ]
@@ -167,6 +182,18 @@ def fleet_target(rows: list[dict]) -> list[tuple[str, str]]:
     return [(target, f"{'met' if low >= -FLEET_MARGIN else '**not met**'}: {figures}")]
 
 
+def sweep_target(rows: list[dict]) -> list[tuple[str, str]]:
+    """Robots per human before a request waits more than 5 steps, from ray_fleet's 1-human sweep (mean over seeds)."""
+    target = f"pick-place-v3: robots per human before a request waits more than {MAX_WAIT:g} steps"
+    rows = [row for row in rows if row.get("env") == "RecapMW-pick-place-v3"]
+    if not rows:
+        return [(target, "not run")]
+    sweep_backend = "dummy" if any(row["backend"] == "dummy" and row["humans"] == 1 for row in rows) else "ray"
+    _, verdict = crossing(one_human(mean_rows(rows), sweep_backend), MAX_WAIT)
+    seeds = sorted({row["seed"] for row in rows})
+    return [(target, f"{verdict} (seeds {', '.join(map(str, seeds))}; `{SWEEP_RECORDS}`)")]
+
+
 def requests_section(folder: pathlib.Path) -> list[str]:
     """The page's lines for issue 42: its targets, then the ceiling, the timing and the fleet tables."""
     ceiling, timed, fleet = _rows(folder, CEILING_RECORDS), timing_rows(folder), _rows(folder, FLEET_RECORDS)
@@ -178,11 +205,19 @@ def requests_section(folder: pathlib.Path) -> list[str]:
         " played on by the same policy; the share that fail is the best any predictor of the state and the clock can"
         " know (`failure_ceiling.py`). Each signal is scored on the same held-out states, and given as a multiple of"
         " the ceiling's AUROC. The request's timing is by replays from the request with nothing honoured"
-        " (`RequestReplayCallback`), beside the biased online count.",
+        " (`RequestReplayCallback`), beside the biased online count: in learning runs (`metaworld_probe.py"
+        " --replay-requests`), and for a saved run's final policy collecting again with its requests answered and as"
+        " many humans as robots (`ray_fleet.py --replay-requests`; its seeds are the collection's).",
         "",
         "| target | status |",
         "|---|---|",
-        *(f"| {name} | {status} |" for name, status in ceiling_targets(ceiling) + timing_targets(timed) + fleet_target(fleet)),
+        *(
+            f"| {name} | {status} |"
+            for name, status in ceiling_targets(ceiling)
+            + timing_targets(timed)
+            + fleet_target(fleet)
+            + sweep_target(_rows(folder, SWEEP_RECORDS))
+        ),
         "",
     ]
     if ceiling:

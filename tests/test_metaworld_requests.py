@@ -9,9 +9,12 @@ from benchmarks.metaworld_requests import (
     CEILING_RECORDS,
     EPISODE_RECORD,
     FLEET_RECORDS,
+    SWEEP_RECORDS,
     ceiling_targets,
     fleet_target,
     requests_section,
+    sweep_target,
+    timing_rows,
     timing_targets,
 )
 
@@ -103,3 +106,23 @@ def test_the_section_shows_the_tables_of_the_rows_it_has(tmp_path):
     assert "### Each signal against the ceiling" in page and "### One human for ten robots" in page
     assert "the robot asked at step(s) 20; the human lapsed at step(s) 24, 25" in page
     assert "### The request against" not in page  # no timed rows
+
+
+def sweep_row(robots, humans, waiting, seed=0, timing=None):
+    row = {"env": "RecapMW-pick-place-v3", "backend": "dummy", "seed": seed, "robots": robots, "humans": humans}
+    row |= {"robots_per_human": robots / humans, "waiting_steps_per_request": waiting}
+    return row | ({"request_timing": timing, "request_timing_online_only": timing} if timing else {})
+
+
+def test_robots_per_human_are_read_where_the_wait_passes_five_steps():
+    ((_, found),) = sweep_target([sweep_row(1, 1, 0.0), sweep_row(2, 1, 2.0), sweep_row(4, 1, 8.0)])
+    assert "one human serves **3.0 robots**" in found
+    assert sweep_target([]) == [(sweep_target([])[0][0], "not run")]
+
+
+def test_a_saved_models_timing_counts_only_where_no_request_waits(tmp_path):
+    timing = {"episodes": 60, "both": 10, "request_first": 0.8, "median_lead": 6.0}
+    rows = [sweep_row(10, humans, 0.0, timing=timing) for humans in (1, 5, 10)]  # 10 and 5 humans: the same episodes
+    (tmp_path / SWEEP_RECORDS).write_text("".join(json.dumps(row) + "\n" for row in rows))
+    (timed,) = timing_rows(tmp_path)
+    assert (timed["task"], timed["policy"], timed["humans"]) == ("pick-place-v3", "final", 10)
