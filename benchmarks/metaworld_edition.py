@@ -424,6 +424,11 @@ def load_runs(folder: pathlib.Path) -> dict[tuple[str, str], dict[int, dict]]:
     return {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
 
 
+# the settings of one peer run on the same budget: each is held at its best (the highest mean success run)
+HG_DAGGER_SETTINGS = (HG_DAGGER, HG_DAGGER_70, HG_DAGGER_70_FIT)
+BC_SETTINGS = (BC, BC_LONG)
+
+
 def best_setting(task: str, runs: dict[tuple[str, str], dict[int, dict]], names: tuple[str, ...]) -> str:
     """Of the named settings run on ``task``, the one with the highest mean success (the first name if none ran)."""
     run = [name for name in names if runs.get((task, name))]
@@ -434,7 +439,7 @@ def best_setting(task: str, runs: dict[tuple[str, str], dict[int, dict]], names:
 
 def ahead_of_hg_dagger(task: str, runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, Paired]:
     """RECAP+both against the HG-DAgger setting with the highest mean success on this task (a peer at its best)."""
-    best = best_setting(task, runs, (HG_DAGGER, HG_DAGGER_70, HG_DAGGER_70_FIT))
+    best = best_setting(task, runs, HG_DAGGER_SETTINGS)
     return best, paired(runs[(task, BOTH)], runs.get((task, best), {}), success_difference)
 
 
@@ -497,15 +502,12 @@ def headline(folder: pathlib.Path = RESULTS) -> str:
         "Meta-World, success over 100 evaluation episodes with no human (the mean over seeds, their number in brackets):",
         "",
     ]
-    rows = [(task, HUMAN_BUDGET[task], BOTH, FROM_BC, BC) for task in HUMAN_BUDGET]
-    rows.append(("pick-place-v3", TIGHT_BUDGET, BOTH_TIGHT, None, BC_TIGHT))
-    for task, budget, both, from_bc, bc in rows:
-        settings = (HG_DAGGER, HG_DAGGER_70) if budget == HUMAN_BUDGET[task] else (HG_DAGGER_TIGHT,)
-        best = runs[(task, best_setting(task, runs, settings))]
-        cells = [f"{BOTH}: {_success_cell(runs[(task, both)])}"]
-        if from_bc is not None:
-            cells.append(f"{FROM_BC}: {_success_cell(runs[(task, from_bc)])}")
-        cells += [f"{BC}: {_success_cell(runs[(task, bc)])}", f"HG-DAgger at its best setting: {_success_cell(best)}"]
+    rows = [(task, HUMAN_BUDGET[task], BOTH, FROM_BC, BC_SETTINGS, HG_DAGGER_SETTINGS) for task in HUMAN_BUDGET]
+    rows.append(("pick-place-v3", TIGHT_BUDGET, BOTH_TIGHT, FROM_BC_TIGHT, (BC_TIGHT,), (HG_DAGGER_TIGHT,)))
+    for task, budget, both, from_bc, bc_settings, hg_dagger_settings in rows:
+        bc, hg_dagger = (runs[(task, best_setting(task, runs, names))] for names in (bc_settings, hg_dagger_settings))
+        cells = [f"{BOTH}: {_success_cell(runs[(task, both)])}", f"{FROM_BC}: {_success_cell(runs[(task, from_bc)])}"]
+        cells += [f"{BC} at its best fit: {_success_cell(bc)}", f"HG-DAgger at its best setting: {_success_cell(hg_dagger)}"]
         cells.append(f"{HUMAN}: {_success_cell(runs[(task, HUMAN)])}")
         lines.append(f"- **{task}, {budget:,} human steps a run.** " + "; ".join(cells) + ".")
     lines += [
