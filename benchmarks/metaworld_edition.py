@@ -288,8 +288,9 @@ class Paired:
     def __str__(self) -> str:
         if self.pairs == 0:
             return "no common seeds"
-        interval = f"[{self.low:+.2f}, {self.high:+.2f}]" if np.isfinite(self.low) else "(one pair)"
-        return f"{self.mean:+.2f} {interval} ({self.pairs} pairs)"
+        if not np.isfinite(self.low):
+            return f"{self.mean:+.2f} (one pair)"
+        return f"{self.mean:+.2f} [{self.low:+.2f}, {self.high:+.2f}] ({self.pairs} pairs)"
 
     @property
     def above_zero(self) -> bool:
