@@ -91,6 +91,16 @@ def failure_share(model: RECAP, state: Any, observation: np.ndarray, copies: lis
     return float(failed.mean())
 
 
+def make_copies(env_id: str, n_copies: int, seed: int) -> list[gym.Env]:
+    """``n_copies`` bare simulators of ``env_id`` for :func:`failure_share`, each reset once with its own seed."""
+    copies = []
+    for index in range(n_copies):
+        copy = gym.make(env_id).unwrapped
+        copy.reset(seed=seed * 1000 + index + 1)  # each copy its own pushes (RecapReach)
+        copies.append(copy)
+    return copies
+
+
 def play(model: RECAP, env: gym.Env, every: int) -> tuple[list[dict], bool]:
     """
     One episode of the policy alone: at every ``every``-th step, the simulator state, the observation and the
@@ -151,11 +161,7 @@ def measure(
     succeeded = [index for index, (_, success) in enumerate(episodes) if success]
     if n_successes is not None and n_successes < len(succeeded):
         succeeded = sorted(np.random.default_rng(seed).choice(succeeded, n_successes, replace=False).tolist())
-    copies = []
-    for index in range(n_rollouts):
-        copy = gym.make(env_id).unwrapped
-        copy.reset(seed=seed * 1000 + index + 1)  # each copy its own pushes (RecapReach)
-        copies.append(copy)
+    copies = make_copies(env_id, n_rollouts, seed)
     limit = env.spec.max_episode_steps
     rows: dict[str, list] = {key: [] for key in ("step", "ceiling", "risk", "novelty", "progress", "risk_time_left", "fails")}
     for index in sorted(failed + succeeded):

@@ -36,8 +36,8 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 import sb3_recap  # noqa: E402, F401  (registers RecapMW-<task>)
-from benchmarks.failure_ceiling import failure_share, run_seed, scores  # noqa: E402
-from benchmarks.ray_fleet import load_asking  # noqa: E402
+from benchmarks.failure_ceiling import failure_share, make_copies, run_seed, scores  # noqa: E402
+from benchmarks.ray_fleet import human_of, load_asking  # noqa: E402
 from sb3_recap import RECAP  # noqa: E402
 from sb3_recap.common.utils import episode_success  # noqa: E402
 from sb3_recap.common.wrappers import InterventionWrapper  # noqa: E402
@@ -80,10 +80,9 @@ class EpisodeRecorder(BaseCallback):
         return len(self.episodes) < self.n_episodes
 
 
-def collect(model_path: pathlib.Path, env_id: str, task: str, n_episodes: int, seed: int) -> tuple[RECAP, list[dict]]:
+def collect(model_path: pathlib.Path, env_id: str, n_episodes: int, seed: int) -> tuple[RECAP, list[dict]]:
     """``n_episodes`` episodes collected by the saved model as ``learn`` collects them, its requests answered."""
-    human = {"expert": "sb3_recap.envs:MetaWorldExpert", "expert_kwargs": {"task": task}, "trigger": "requests"}
-    env = make_vec_env(env_id, n_envs=1, seed=seed, wrapper_class=InterventionWrapper, wrapper_kwargs=human)
+    env = make_vec_env(env_id, n_envs=1, seed=seed, wrapper_class=InterventionWrapper, wrapper_kwargs=human_of(env_id))
     model = load_asking(model_path, env, seed)  # every request answered, whatever the run had left of its budget
     if model.intervention != "requests":
         raise ValueError(f"{model_path} was trained with intervention={model.intervention!r}: it needs a requests run")
@@ -118,11 +117,7 @@ def trace(model: RECAP, episode: dict, env_id: str, rollouts: int, every: int, s
     observations = np.array([snapshot["observation"] for snapshot in episode["snapshots"]], dtype=np.float32)
     per_step = [scores(model, observation, limit - step, steps_of_bin) for step, observation in enumerate(observations)]
     risk, novelty, _, value = (np.array(column) for column in zip(*per_step, strict=True))
-    copies = []
-    for index in range(rollouts):
-        copy = gym.make(env_id).unwrapped
-        copy.reset(seed=seed * 1000 + index + 1)
-        copies.append(copy)
+    copies = make_copies(env_id, rollouts, seed)
     th.manual_seed(seed)
     ceiling_steps = np.arange(0, len(observations), every)
     ceiling = [
@@ -200,9 +195,8 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"--{name} must be a positive integer, got {getattr(args, name)}")
     if not args.env.startswith("RecapMW-"):
         parser.error(f"--env must be a Meta-World env id, RecapMW-<task> (its human lapses), got {args.env!r}")
-    task = args.env.removeprefix("RecapMW-")
     seed = args.seed + run_seed(args.run)
-    model, episodes = collect(args.run / args.model, args.env, task, args.episodes, seed)
+    model, episodes = collect(args.run / args.model, args.env, args.episodes, seed)
     index, reason = pick(episodes)
     figures = trace(model, episodes[index], args.env, args.rollouts, args.every, seed)
     failed = sum(not episode["success"] for episode in episodes)

@@ -201,14 +201,17 @@ def make_fleet(args: argparse.Namespace, human_kwargs: dict) -> Fleet:
 
     robots, humans = args.fleet
     backend, options = VEC_ENVS[args.vec_env]
+    from benchmarks.ray_fleet import human_of
+
+    env_id = f"RecapMW-{args.task}"
     # an import string: each wrapper builds its own human, so a lapse in progress belongs to one robot
-    human = {"expert": "sb3_recap.envs:MetaWorldExpert", "expert_kwargs": {"task": args.task, **human_kwargs}}
+    human = human_of(env_id)
     venv = make_vec_env(
-        f"RecapMW-{args.task}",
+        env_id,
         n_envs=robots,
         seed=args.seed,
         wrapper_class=InterventionWrapper,
-        wrapper_kwargs={**human, "trigger": "requests"},
+        wrapper_kwargs={**human, "expert_kwargs": {**human["expert_kwargs"], **human_kwargs}},
         vec_env_cls=backend(),
         vec_env_kwargs=options,
     )
