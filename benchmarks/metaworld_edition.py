@@ -31,6 +31,7 @@ README_START, README_END = "<!-- metaworld:start -->", "<!-- metaworld:end -->"
 HUMAN_BUDGET = {"push-v3": 5000, "pick-place-v3": 5000, "assembly-v3": 10000}
 TARGET_SUCCESS = {"push-v3": 0.95, "pick-place-v3": 0.95, "assembly-v3": 0.85}
 STUDY_SEEDS = 10  # the issue's "≥ 10 seeds"
+H3_ATTENTION_SHARE, H3_SUCCESS_MARGIN = 0.1, 0.02  # issue 42: ≤ 1/10 of the twin's attention at ≤ 2 points lower
 THROUGHPUT_TARGET = 1.3  # RECAP+both's successes per 1k env steps ÷ the noisy human's, on pick-place
 COST_TARGET = 1.0  # RECAP+both's wall-clock ÷ SB3 SAC's, the same env steps, one sitting
 
@@ -107,7 +108,9 @@ def _methods(
 
 
 OLD_BOTH = "RECAP+both, 20 demonstrations, last fit 80"
-# BC's 5,000 minibatches were chosen on pick-place (5,000 human steps); assembly's 10,000 need a longer fit
+PASSIVE_TWIN = "RECAP, passive human, 20 demonstrations, last fit 80"  # OLD_BOTH's twin: a watching human, no requests
+# BC's 5,000 minibatches were chosen on pick-place (5,000 human steps); assembly's 10,000 need a longer fit, and
+# RECAP+both's last fit is about as long (240 epochs), so push gets the same peer
 BC_LONG = "BC on the budget, 20,000 minibatches"
 METHODS: tuple[Method, ...] = (
     *_methods(
@@ -123,7 +126,7 @@ METHODS: tuple[Method, ...] = (
             ),
             Method(
                 "pick-place-v3",
-                "RECAP, passive human, 20 demonstrations, last fit 80",
+                PASSIVE_TWIN,
                 "metaworld_human_budget.jsonl",
                 label("recap", "passive", 30000, **SEARCHED, max_human_steps=5000),
             ),
@@ -139,6 +142,12 @@ METHODS: tuple[Method, ...] = (
                 OLD_BOTH,
                 "metaworld_push_budget.jsonl",
                 label("recap", "requests", 30000, **SEARCHED, max_human_steps=5000, labeling="failure_point"),
+            ),
+            Method(
+                "push-v3",
+                BC_LONG,
+                "metaworld_push_diagnosis.jsonl",
+                label("recap", "bc", max_human_steps=5000, n_demo_episodes=500, pretrain_gradient_steps=20000),
             ),
         ),
         from_bc_steps=PUSH_STEPS,
@@ -379,10 +388,13 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
         )
     )
     for task in ("pick-place-v3", "push-v3"):
+        peer = best_setting(task, runs, BC_SETTINGS)
         results.append(
             (
-                f"{task}: the robot learns from its own attempts ({FROM_BC} − {BC}, the interval above 0)",
-                interval_target(paired(runs[(task, FROM_BC)], runs[(task, BC)], success_difference)),
+                f"{task}: the robot learns from its own attempts ({FROM_BC} − BC at its best setting run, the interval"
+                " above 0)",
+                f"against {peer}, "
+                + interval_target(paired(runs[(task, FROM_BC)], runs.get((task, peer), {}), success_difference)),
             )
         )
     # where BC leaves room: at the tight budget BC is far below the 5,000-step one
@@ -418,6 +430,56 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
     results.append((f"pick-place-v3 at {TIGHT_BUDGET:,} human steps, where HG-DAgger should not reach 0.9", status))
     results.append((f"pick-place-v3: {BOTH}'s wall-clock ≤ {COST_TARGET}× SB3 SAC's, one sitting", cost_target(folder)))
     return results
+
+
+def demonstrations_spend_the_budget(runs: dict[tuple[str, str], dict[int, dict]]) -> list[str]:
+    """A note for each task where RECAP+both's 70 demonstrations leave no human budget for its requests."""
+
+    def spent_at_once(task: str, row: dict) -> bool:
+        return bool(row.get("curve")) and row["curve"][0]["human_steps"] >= HUMAN_BUDGET[task]
+
+    spent = [
+        task
+        for task in HUMAN_BUDGET
+        if runs[(task, BOTH)] and all(spent_at_once(task, row) for row in runs[(task, BOTH)].values())
+    ]
+    return [
+        f"- On {task}, {BOTH}'s demonstrations spend the whole budget before its first iteration (the rows' first"
+        " curve point): no request is answered, and it is a demonstrations-only run with failure point detection."
+        for task in spent
+    ]
+
+
+def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
+    """H3 on pick-place: the requester's attention ≤ 1/10 of its passive twin's, at ≤ 2 points lower success (paired)."""
+    name = (
+        f"pick-place-v3: H3, {OLD_BOTH}'s attention ≤ {H3_ATTENTION_SHARE:g}× its passive twin's ({PASSIVE_TWIN}) at"
+        f" ≤ {H3_SUCCESS_MARGIN * 100:.0f} points lower success"
+    )
+
+    def attended(method: str) -> dict[int, dict]:  # the older rows have no attention count
+        return {seed: row for seed, row in runs[("pick-place-v3", method)].items() if row.get("attention_steps")}
+
+    asking, twin = attended(OLD_BOTH), attended(PASSIVE_TWIN)
+    if not asking or not twin:
+        return name, "not run"
+    # the human attends every step it controls: a requester that spends its budget attends at least that long
+    twin_attention = float(np.mean([row["attention_steps"] for row in twin.values()]))
+    floor = np.mean([row["human_steps"] for row in asking.values()]) / twin_attention
+    said = (
+        f"the twin attends {twin_attention:,.0f} steps (seeds"
+        f" {_seeds(sorted(twin))}), so a requester that spends its budget attends ≥ {floor:.2f}× as long"
+    )
+    share = paired(asking, twin, lambda ours, theirs: ours["attention_steps"] / theirs["attention_steps"])
+    if share.pairs:
+        success = paired(asking, twin, success_difference)
+        said = f"attention {share.mean:.2f}×, success {success}; {said}"
+    if floor > H3_ATTENTION_SHARE:
+        return name, f"**not met** at this budget: {said}"
+    if share.pairs < STUDY_SEEDS:
+        return name, f"short of seeds: {said}"
+    met = share.high <= H3_ATTENTION_SHARE and success.low >= -H3_SUCCESS_MARGIN
+    return name, f"{'met' if met else '**not met**'}: {said}"
 
 
 def load_runs(folder: pathlib.Path) -> dict[tuple[str, str], dict[int, dict]]:
@@ -600,6 +662,7 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         f" failure point detection, the 240-epoch last fit. {FROM_BC}: the whole budget as demonstrations, then the"
         f" robot's own steps alone, trajectory labels ({FPD_FROM_BC}: failure point detection); on push-v3 with"
         f" {PUSH_STEPS:,} env steps and the likelihood filter {PUSH_UNLIKELY_SHARE} (its tuning seeds' setting).",
+        *demonstrations_spend_the_budget(runs),
         "",
         "## The issue's targets, read off the rows",
         "",
@@ -629,7 +692,7 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         f"![pick-place-v3: success against the human's budget](images/{BUDGET_FIGURE.name})",
         "",
     ]
-    sections += requests_section(folder)
+    sections += requests_section(folder, [h3_target(runs)])
     return "\n".join(sections)
 
 

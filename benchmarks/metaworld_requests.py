@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -194,8 +195,12 @@ def sweep_target(rows: list[dict]) -> list[tuple[str, str]]:
     return [(target, f"{verdict} (seeds {', '.join(map(str, seeds))}; `{SWEEP_RECORDS}`)")]
 
 
-def requests_section(folder: pathlib.Path) -> list[str]:
-    """The page's lines for issue 42: its targets, then the ceiling, the timing and the fleet tables."""
+def requests_section(folder: pathlib.Path, extra_targets: Sequence[tuple[str, str]] = ()) -> list[str]:
+    """
+    The page's lines for issue 42: its targets, then the ceiling, the timing and the fleet tables.
+
+    :param extra_targets: (target, status) read off the learning runs' rows by the edition, after the timing's
+    """
     ceiling, timed, fleet = _rows(folder, CEILING_RECORDS), timing_rows(folder), _rows(folder, FLEET_RECORDS)
     lines = [
         "## Requests on Meta-World (issue 42)",
@@ -215,6 +220,7 @@ def requests_section(folder: pathlib.Path) -> list[str]:
             f"| {name} | {status} |"
             for name, status in ceiling_targets(ceiling)
             + timing_targets(timed)
+            + list(extra_targets)
             + fleet_target(fleet)
             + sweep_target(_rows(folder, SWEEP_RECORDS))
         ),

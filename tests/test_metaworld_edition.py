@@ -6,11 +6,14 @@ import pytest
 
 from benchmarks.metaworld_edition import (
     BC,
+    BC_LONG,
     BOTH,
     FROM_BC,
     HG_DAGGER,
     HG_DAGGER_70,
     METHODS,
+    OLD_BOTH,
+    PASSIVE_TWIN,
     PAGE,
     README,
     README_END,
@@ -20,11 +23,14 @@ from benchmarks.metaworld_edition import (
     Paired,
     ahead_of_hg_dagger,
     budget_figure,
+    h3_target,
     headline,
     interval_target,
+    load_runs,
     render,
     runs_by_seed,
     success_target,
+    targets,
     update_readme,
 )
 
@@ -129,6 +135,38 @@ def test_recap_is_held_against_hg_daggers_best_setting():
     runs[("pick-place-v3", HG_DAGGER_70)] = rows(2, success=0.85)
     peer, result = ahead_of_hg_dagger("pick-place-v3", runs)
     assert peer == HG_DAGGER_70 and result.pairs == 2 and result.mean == pytest.approx(0.05)
+
+
+def test_the_robot_learns_only_against_bcs_best_setting(tmp_path):
+    """RECAP from the demonstrations is held against the BC fit with the higher mean success, not the shorter one."""
+    runs = load_runs(tmp_path)
+    runs[("push-v3", FROM_BC)] = rows(STUDY_SEEDS, success=0.8)
+    runs[("push-v3", BC)] = rows(STUDY_SEEDS, success=0.6)
+    (name,) = (name for name, _ in targets(runs, tmp_path) if name.startswith("push-v3: the robot learns"))
+    assert dict(targets(runs, tmp_path))[name].startswith(f"against {BC}, met")
+    runs[("push-v3", BC_LONG)] = rows(3, success=0.9)
+    assert dict(targets(runs, tmp_path))[name].startswith(f"against {BC_LONG}, short of seeds: -0.10")
+
+
+@pytest.mark.parametrize(
+    ("asking", "twin", "status"),
+    [
+        ({}, rows(STUDY_SEEDS, attention_steps=10000), "not run"),
+        (rows(STUDY_SEEDS, attention_steps=5000), rows(STUDY_SEEDS, attention_steps=10000), "**not met** at this budget"),
+        # a budget small against the twin's watching: the paired share and success decide
+        (rows(STUDY_SEEDS, human_steps=500, attention_steps=600), rows(STUDY_SEEDS, attention_steps=10000), "met"),
+        (rows(3, human_steps=500, attention_steps=600), rows(3, attention_steps=10000), "short of seeds"),
+        (
+            rows(STUDY_SEEDS, success=0.9, human_steps=500, attention_steps=600),
+            rows(STUDY_SEEDS, attention_steps=10000),
+            "**not met**",  # 6 points lower
+        ),
+        (rows(STUDY_SEEDS, human_steps=500, attention_steps=2000), rows(STUDY_SEEDS, attention_steps=10000), "**not met**"),
+    ],
+)
+def test_h3_needs_a_tenth_of_the_twins_attention_at_two_points_of_success(asking, twin, status):
+    runs = {("pick-place-v3", OLD_BOTH): asking, ("pick-place-v3", PASSIVE_TWIN): twin}
+    assert h3_target(runs)[1].startswith(status)
 
 
 def test_the_budget_figure_is_drawn_from_the_rows(tmp_path):
