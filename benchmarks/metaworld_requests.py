@@ -59,10 +59,14 @@ def ceiling_table(rows: list[dict]) -> str:
     for row in rows:
         for band, name in BANDS.items():
             ceiling = row[f"ceiling_{band}"]
-            cells = [f"{row[f'{score}_{band}']:.2f} ({row[f'{score}_{band}'] / ceiling:.2f}×)" for score in signals]
+            if np.isfinite(ceiling):
+                cells = [f"{row[f'{score}_{band}']:.2f} ({row[f'{score}_{band}'] / ceiling:.2f}×)" for score in signals]
+                said = f"{ceiling:.2f}"
+            else:  # every kept state failed (or none did): "fails from here" has one class, and no AUROC
+                cells, said = ["—"] * len(signals), "— (one class)"
             lines.append(
                 f"| {_task(row)} | {pathlib.Path(row['run']).name} | {_policy(row)} | {name} | "
-                f"{row[f'states_{band}']} ({row[f'failing_states_{band}']}) | {ceiling:.2f} | " + " | ".join(cells) + " |"
+                f"{row[f'states_{band}']} ({row[f'failing_states_{band}']}) | {said} | " + " | ".join(cells) + " |"
             )
     return "\n".join(lines)
 
@@ -71,9 +75,11 @@ def ceiling_targets(rows: list[dict]) -> list[tuple[str, str]]:
     """The default trigger's held-out AUROC ≥ 0.9× the ceiling on the final policies, per task and band."""
     results = []
     for task in ("pick-place-v3", "assembly-v3", "push-v3"):
-        final = [row for row in rows if _task(row) == task and _policy(row) == "final"]
         for band, name in BANDS.items():
             target = f"{task}: {DEFAULT_TRIGGER}'s AUROC ≥ {CEILING_SHARE}× the ceiling, final policies, {name}"
+            final = [
+                row for row in rows if _task(row) == task and _policy(row) == "final" and np.isfinite(row[f"ceiling_{band}"])
+            ]  # a policy whose kept states all fail (or none does) has no AUROC to hold
             if not final:
                 results.append((target, "not run"))
                 continue

@@ -10,6 +10,7 @@ from benchmarks.metaworld_requests import (
     EPISODE_RECORD,
     FLEET_RECORDS,
     SWEEP_RECORDS,
+    ceiling_table,
     ceiling_targets,
     fleet_target,
     requests_section,
@@ -40,11 +41,18 @@ def status(results, task, band="every step"):
         ([ceiling_row(novelty=0.8, ceiling=0.95)], "**not met**"),
         ([ceiling_row(novelty=0.9), ceiling_row(novelty=0.7)], "**not met**"),  # every final run must reach it
         ([ceiling_row(novelty=0.5, model="checkpoints/model_10000_steps.zip")], "not run"),  # an early policy: no target
+        ([ceiling_row(novelty=float("nan"), ceiling=float("nan"))], "not run"),  # every state failed: no AUROC
     ],
 )
 def test_the_default_trigger_is_held_against_the_ceiling_on_the_final_policies(rows, expected):
     assert status(ceiling_targets(rows), "pick-place-v3").startswith(expected)
     assert status(ceiling_targets(rows), "assembly-v3") == "not run"
+
+
+def test_a_policy_whose_states_all_fail_gets_no_auroc_in_the_ceiling_table():
+    one_class = ceiling_row(novelty=float("nan"), ceiling=float("nan")) | {f"{score}_all": float("nan") for score in SCORES}
+    table = ceiling_table([ceiling_row(), one_class])
+    assert "nan" not in table and table.count("— (one class)") == 2 and "0.95 | 0.60 (0.63×)" in table
 
 
 def timed(both, first, lead, task="pick-place-v3"):
