@@ -471,8 +471,8 @@ def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
         f" {_seeds(sorted(twin))}), so a requester that spends its budget attends ≥ {floor:.2f}× as long"
     )
     share = paired(asking, twin, lambda ours, theirs: ours["attention_steps"] / theirs["attention_steps"])
+    success = paired(asking, twin, success_difference)
     if share.pairs:
-        success = paired(asking, twin, success_difference)
         said = f"attention {share.mean:.2f}×, success {success}; {said}"
     if floor > H3_ATTENTION_SHARE:
         return name, f"**not met** at this budget: {said}"

@@ -23,6 +23,7 @@ from benchmarks.metaworld_edition import (
     Paired,
     ahead_of_hg_dagger,
     budget_figure,
+    demonstrations_spend_the_budget,
     h3_target,
     headline,
     interval_target,
@@ -146,6 +147,13 @@ def test_the_robot_learns_only_against_bcs_best_setting(tmp_path):
     assert dict(targets(runs, tmp_path))[name].startswith(f"against {BC}, met")
     runs[("push-v3", BC_LONG)] = rows(3, success=0.9)
     assert dict(targets(runs, tmp_path))[name].startswith(f"against {BC_LONG}, short of seeds: -0.10")
+
+
+@pytest.mark.parametrize(("first_human_steps", "noted"), [(5000, True), (3500, False)])
+def test_a_task_whose_demonstrations_spend_the_budget_is_noted(tmp_path, first_human_steps, noted):
+    runs = load_runs(tmp_path)
+    runs[("push-v3", BOTH)] = rows(3, curve=[{"steps": 5000, "human_steps": first_human_steps}])
+    assert bool(demonstrations_spend_the_budget(runs)) is noted
 
 
 @pytest.mark.parametrize(
