@@ -109,6 +109,20 @@ def _methods(
 
 OLD_BOTH = "RECAP+both, 20 demonstrations, last fit 80"
 PASSIVE_TWIN = "RECAP, passive human, 20 demonstrations, last fit 80"  # OLD_BOTH's twin: a watching human, no requests
+H3_CURVE_RECORDS = "metaworld_h3_curve.jsonl"  # OLD_BOTH at other request thresholds, and its twin rerun
+H3_DEFAULT_RATE = 0.02  # RECAP's target_request_rate, OLD_BOTH's
+H3_RATES = (0.005, 0.05)
+H3_METHODS: tuple[Method, ...] = tuple(
+    Method(
+        "pick-place-v3",
+        f"{OLD_BOTH}, target request rate {rate:g}",
+        H3_CURVE_RECORDS,
+        label(
+            "recap", "requests", 30000, **SEARCHED, max_human_steps=5000, labeling="failure_point", target_request_rate=rate
+        ),
+    )
+    for rate in H3_RATES
+)
 # BC's 5,000 minibatches were chosen on pick-place (5,000 human steps); assembly's 10,000 need a longer fit, and
 # RECAP+both's last fit is about as long (240 epochs), so push gets the same peer
 BC_LONG = "BC on the budget, 20,000 minibatches"
@@ -127,7 +141,7 @@ METHODS: tuple[Method, ...] = (
             Method(
                 "pick-place-v3",
                 PASSIVE_TWIN,
-                "metaworld_human_budget.jsonl",
+                ("metaworld_human_budget.jsonl", H3_CURVE_RECORDS),  # its reruns there count its attention
                 label("recap", "passive", 30000, **SEARCHED, max_human_steps=5000),
             ),
         ),
@@ -450,6 +464,67 @@ def demonstrations_spend_the_budget(runs: dict[tuple[str, str], dict[int, dict]]
     ]
 
 
+def attended(runs: dict[tuple[str, str], dict[int, dict]], method: str) -> dict[int, dict]:
+    """The method's pick-place rows that count the human's attention (the older rows have no such count)."""
+    return {seed: row for seed, row in runs.get(("pick-place-v3", method), {}).items() if row.get("attention_steps")}
+
+
+def attention_share(ours: dict, theirs: dict) -> float:
+    return ours["attention_steps"] / theirs["attention_steps"]
+
+
+def h3_curve(runs: dict[tuple[str, str], dict[int, dict]]) -> list[str]:
+    """H3's fallback: the requester's attention and success against its passive twin's over the request threshold
+    (its target request rate), each paired over seeds, and where the success falls more than 2 points behind."""
+    twin = attended(runs, PASSIVE_TWIN)
+    requesters = sorted(
+        [(H3_DEFAULT_RATE, OLD_BOTH)] + [(rate, method.name) for rate, method in zip(H3_RATES, H3_METHODS, strict=True)]
+    )
+    lines = [
+        "| target request rate | seeds | success | human steps | attention steps | attention ÷ the twin's, paired"
+        " | success − the twin's, paired |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    within: list[tuple[float, float]] = []  # (rate, mean attention share) of the points within 2 points of success
+    for rate, method in requesters:
+        asking = attended(runs, method)
+        if not asking:
+            lines.append(f"| {rate:g} | not run | | | | | |")
+            continue
+        share, success = paired(asking, twin, attention_share), paired(asking, twin, success_difference)
+        mean = {key: np.mean([row[key] for row in asking.values()]) for key in ("success", "human_steps", "attention_steps")}
+        shown = f"{share.mean:.2f}×" if share.pairs else "no common seeds"
+        lines.append(
+            f"| {rate:g} | {_seeds(sorted(asking))} | {mean['success']:.2f} | {mean['human_steps']:,.0f}"
+            f" | {mean['attention_steps']:,.0f} | {shown} | {success} |"
+        )
+        if success.pairs and success.mean >= -H3_SUCCESS_MARGIN:
+            within.append((rate, share.mean))
+    if not twin:
+        reading = "The twin's rows count no attention yet, so no point is paired."
+    elif within:
+        rate, share_mean = min(within, key=lambda point: point[1])
+        reading = (
+            f"The least attention within {H3_SUCCESS_MARGIN * 100:.0f} points of the twin's success (the paired mean):"
+            f" {share_mean:.2f}× its attention, at target request rate {rate:g}."
+        )
+    else:
+        reading = (
+            f"No threshold run keeps the success within {H3_SUCCESS_MARGIN * 100:.0f} points of the twin's (the paired mean)."
+        )
+    return [
+        f"### H3: attention against success over the request threshold ({OLD_BOTH}, pick-place-v3)",
+        "",
+        f"The twin: {PASSIVE_TWIN} (its attention counted on seeds {_seeds(sorted(twin)) if twin else 'none'}). A"
+        " lower target rate asks less often, so the budget lasts longer and the human attends fewer steps.",
+        "",
+        *lines,
+        "",
+        reading,
+        "",
+    ]
+
+
 def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
     """H3 on pick-place: the requester's attention ≤ 1/10 of its passive twin's, at ≤ 2 points lower success (paired)."""
     name = (
@@ -457,10 +532,7 @@ def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
         f" ≤ {H3_SUCCESS_MARGIN * 100:.0f} points lower success"
     )
 
-    def attended(method: str) -> dict[int, dict]:  # the older rows have no attention count
-        return {seed: row for seed, row in runs[("pick-place-v3", method)].items() if row.get("attention_steps")}
-
-    asking, twin = attended(OLD_BOTH), attended(PASSIVE_TWIN)
+    asking, twin = attended(runs, OLD_BOTH), attended(runs, PASSIVE_TWIN)
     if not asking or not twin:
         return name, "not run"
     # the human attends every step it controls: a requester that spends its budget attends at least that long
@@ -475,7 +547,7 @@ def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
     if share.pairs:
         said = f"attention {share.mean:.2f}×, success {success}; {said}"
     if floor > H3_ATTENTION_SHARE:
-        return name, f"**not met** at this budget: {said}"
+        return name, f"**not met** at this budget: {said}; the curve over the request threshold is below"
     if share.pairs < STUDY_SEEDS:
         return name, f"short of seeds: {said}"
     met = share.high <= H3_ATTENTION_SHARE and success.low >= -H3_SUCCESS_MARGIN
@@ -484,7 +556,7 @@ def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
 
 def load_runs(folder: pathlib.Path) -> dict[tuple[str, str], dict[int, dict]]:
     """Every method's rows by (task, name), then by seed."""
-    return {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS}
+    return {(method.task, method.name): runs_by_seed(method, folder) for method in METHODS + TIGHT_METHODS + H3_METHODS}
 
 
 # the settings of one peer run on the same budget: each is held at its best (the highest mean success run)
@@ -693,6 +765,7 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         "",
     ]
     sections += requests_section(folder, [h3_target(runs)])
+    sections += h3_curve(runs)
     return "\n".join(sections)
 
 

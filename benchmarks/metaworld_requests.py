@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -30,6 +31,8 @@ REQUEST_FIRST, MEDIAN_LEAD = 0.7, 5.0
 MAX_WAIT = 5.0  # robots per human before a request waits more than this many steps
 FLEET_MARGIN, FLEET_SEEDS = 0.03, 20  # one human within 3 points of ten, by the interval over ≥ 20 paired seeds
 BANDS = {"early": "first 30 steps", "all": "every step"}
+COST_RECORD = "metaworld_cost_of_asking.txt"  # bench_recap.py --micro-only --env RecapMW-pick-place-v3, its output
+ASKING_SPEED = 0.95  # collection with requests ≥ 0.95× collection without
 
 
 def _rows(folder: pathlib.Path, name: str) -> list[dict]:
@@ -201,6 +204,24 @@ def sweep_target(rows: list[dict]) -> list[tuple[str, str]]:
     return [(target, f"{verdict} (seeds {', '.join(map(str, seeds))}; `{SWEEP_RECORDS}`)")]
 
 
+def cost_of_asking_target(folder: pathlib.Path) -> list[tuple[str, str]]:
+    """Collection speed with requests ÷ without, from bench_recap's alternated pairs in one run (the medians), with
+    asking's own share of the loop beside it: met when every env count's median ratio is ≥ 0.95."""
+    target = f"Meta-World: collection with requests ≥ {ASKING_SPEED:g}× collection without, one run"
+    path = folder / COST_RECORD
+    text = path.read_text() if path.exists() else ""
+    ratios = re.findall(r"(\d+) env\(s\):.*ratio median ([\d.]+), ([\d.]+)-([\d.]+) over (\d+) pairs", text)
+    shares = re.findall(r"asking's share of the collection with requests: median ([\d.]+)", text)
+    if not ratios or len(shares) != len(ratios):
+        return [(target, "not run")]
+    said = "; ".join(
+        f"{envs} env(s): {float(ratio):.2f}× ({low}–{high} over {pairs} pairs), asking {float(share):.1%} of the loop"
+        for (envs, ratio, low, high, pairs), share in zip(ratios, shares, strict=True)
+    )
+    met = all(float(ratio) >= ASKING_SPEED for _, ratio, *_ in ratios)
+    return [(target, f"{'met' if met else '**not met**'} at the medians: {said} (`{COST_RECORD}`)")]
+
+
 def requests_section(folder: pathlib.Path, extra_targets: Sequence[tuple[str, str]] = ()) -> list[str]:
     """
     The page's lines for issue 42: its targets, then the ceiling, the timing and the fleet tables.
@@ -229,6 +250,7 @@ def requests_section(folder: pathlib.Path, extra_targets: Sequence[tuple[str, st
             + list(extra_targets)
             + fleet_target(fleet)
             + sweep_target(_rows(folder, SWEEP_RECORDS))
+            + cost_of_asking_target(folder)
         ),
         "",
     ]

@@ -23,6 +23,8 @@ same fresh fit on every episode, its in-sample twin.
 
 ``--weight-within RADIUS WEIGHT`` also fits each labelling with the steps taken within RADIUS metres of the target
 (an oracle distance RECAP never sees) weighted WEIGHT in the loss: whether the final approach is short of data.
+``--human-weight W ...`` also fits each labelling with the human's steps weighted W (RECAP's ``human_weight``):
+whether the robot's own steps swamp the human's.
 
     python -m benchmarks.offline_refit logs/study/main/RECAP_both/seed_0 --seed 0 --gradient-steps 6500
     python -m benchmarks.offline_refit logs/study/main/RECAP/seed_0 --seed 0 --only hg_dagger --weight-within 0.12 4
@@ -36,6 +38,7 @@ import argparse
 import json
 import pathlib
 import time
+from collections.abc import Sequence
 
 import numpy as np
 import torch as th
@@ -165,6 +168,25 @@ def labellings(
     return found
 
 
+def loss_weightings(
+    buffer: EpisodeBuffer, weight_within: Sequence[float] | None = None, human_weights: Sequence[float] = ()
+) -> dict[str, np.ndarray | None]:
+    """
+    The per-step loss weights each labelling is fitted under, by the suffix of its row's name: unweighted; the steps
+    within RADIUS metres of the target weighted WEIGHT; the human's steps weighted W (RECAP's ``human_weight``).
+
+    :param weight_within: (RADIUS, WEIGHT), or None.
+    :param human_weights: one weighted fit per W.
+    """
+    weightings: dict[str, np.ndarray | None] = {"": None}
+    if weight_within is not None:
+        radius, weight = weight_within
+        weightings[f" x{weight:g} within {radius:g} m"] = np.where(distances_before(buffer) < radius, weight, 1.0)
+    for weight in human_weights:
+        weightings[f" human x{weight:g}"] = np.where(buffer.interventions, weight, 1.0)
+    return weightings
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", help="a study run's folder (model.zip and episodes.npz)")
@@ -176,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
         "--unlikely-share", type=float, default=0.1, help="human_likely: the share of the human's steps dropped as unlikely"
     )
     parser.add_argument("--n-steps", type=int, nargs="*", default=[1, 3, 10])
-    parser.add_argument("--only", nargs="*", help="only these labellings")
+    parser.add_argument("--only", nargs="*", help="only these labellings (a name with its weighting's suffix: that fit alone)")
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--output", help="append one JSON line per labelling here")
     parser.add_argument(
@@ -189,6 +211,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cross-fit", type=int, metavar="K", help="label with out-of-fold values of K folds of episodes")
     parser.add_argument("--weight-within", type=float, nargs=2, metavar=("RADIUS", "WEIGHT"), help="also weighted fits")
     parser.add_argument(
+        "--human-weight",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="W",
+        help="also fits with the human's steps weighted W in the loss (RECAP's human_weight)",
+    )
+    parser.add_argument(
         "--failure-cost",
         type=float,
         help="label with this failure cost instead of the run's (its value targets change: use with --fresh-critics)",
@@ -198,6 +228,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--failure-cost changes the value targets: refit the values with --fresh-critics --critic-steps N")
     if args.weight_within is not None and not (args.weight_within[0] > 0 and args.weight_within[1] >= 0):
         parser.error(f"--weight-within needs a radius > 0 (metres) and a weight >= 0, got {args.weight_within}")
+    if any(not weight > 0 for weight in args.human_weight):
+        parser.error(f"--human-weight needs weights > 0, got {args.human_weight}")
     if not 0 < args.unlikely_share < 1:
         parser.error(f"--unlikely-share is a share of the human's steps, strictly between 0 and 1, got {args.unlikely_share}")
     if args.cross_fit is not None and (args.cross_fit < 2 or args.fresh_critics):
@@ -221,17 +253,14 @@ def main(argv: list[str] | None = None) -> None:
         model.set_random_seed(args.seed)
         loss = model._fit_critics(args.critic_steps)
         print(f"value ensemble fitted {args.critic_steps} more steps (fresh: {args.fresh_critics}), loss {loss:.4f}")
-    weightings: dict[str, np.ndarray | None] = {"": None}
-    if args.weight_within is not None:
-        radius, weight = args.weight_within
-        weightings[f" x{weight:g} within {radius:g} m"] = np.where(distances_before(buffer) < radius, weight, 1.0)
+    weightings = loss_weightings(buffer, args.weight_within, args.human_weight)
     fits = [
         (name + suffix, labels, weights)
         for name, labels in labellings(
             model, buffer, args.positive_fraction, args.n_steps, values, args.unlikely_share
         ).items()
-        if not args.only or name in args.only
         for suffix, weights in weightings.items()
+        if not args.only or name in args.only or name + suffix in args.only  # 'recap human x4': that fit alone
     ]
     for name, labels, weights in fits:
         started = time.perf_counter()

@@ -9,6 +9,7 @@ from benchmarks.metaworld_edition import (
     BC_LONG,
     BOTH,
     FROM_BC,
+    H3_METHODS,
     HG_DAGGER,
     HG_DAGGER_70,
     METHODS,
@@ -24,6 +25,7 @@ from benchmarks.metaworld_edition import (
     ahead_of_hg_dagger,
     budget_figure,
     demonstrations_spend_the_budget,
+    h3_curve,
     h3_target,
     headline,
     interval_target,
@@ -182,3 +184,29 @@ def test_the_budget_figure_is_drawn_from_the_rows(tmp_path):
     assert (tmp_path / "budgets.png").stat().st_size > 10_000
     budget_figure(tmp_path, tmp_path / "empty.png")  # no rows at all: an empty figure, not an error
     assert (tmp_path / "empty.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("default_success", "low_rate_success", "reading"),
+    [
+        (0.96, 0.955, "The least attention within 2 points of the twin's success (the paired mean): 0.05×"),
+        (0.96, 0.90, "The least attention within 2 points of the twin's success (the paired mean): 0.50×"),
+        (0.90, 0.90, "No threshold run keeps the success within 2 points"),
+    ],
+)
+def test_the_h3_curve_pairs_each_threshold_with_the_twin(default_success, low_rate_success, reading):
+    twin = rows(3, success=0.96, attention_steps=10000)
+    runs = {
+        ("pick-place-v3", PASSIVE_TWIN): twin,
+        ("pick-place-v3", OLD_BOTH): rows(3, success=default_success, attention_steps=5000),
+        ("pick-place-v3", H3_METHODS[0].name): rows(3, success=low_rate_success, human_steps=400, attention_steps=500),
+    }
+    text = "\n".join(h3_curve(runs))
+    assert reading in text
+    assert "| 0.05 | not run |" in text  # the threshold not run is shown as such, not dropped
+
+
+def test_the_h3_curve_without_the_twins_attention_pairs_nothing():
+    runs = {("pick-place-v3", OLD_BOTH): rows(3, attention_steps=5000), ("pick-place-v3", PASSIVE_TWIN): rows(3)}
+    text = "\n".join(h3_curve(runs))
+    assert "The twin's rows count no attention yet" in text and "no common seeds" in text

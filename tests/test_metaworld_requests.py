@@ -7,11 +7,13 @@ import pytest
 from benchmarks.failure_ceiling import SCORES
 from benchmarks.metaworld_requests import (
     CEILING_RECORDS,
+    COST_RECORD,
     EPISODE_RECORD,
     FLEET_RECORDS,
     SWEEP_RECORDS,
     ceiling_table,
     ceiling_targets,
+    cost_of_asking_target,
     fleet_target,
     requests_section,
     sweep_target,
@@ -134,3 +136,24 @@ def test_a_saved_models_timing_counts_only_where_no_request_waits(tmp_path):
     (tmp_path / SWEEP_RECORDS).write_text("".join(json.dumps(row) + "\n" for row in rows))
     (timed,) = timing_rows(tmp_path)
     assert (timed["task"], timed["policy"], timed["humans"]) == ("pick-place-v3", "final", 10)
+
+
+def bench_output(ratios):
+    """bench_recap.py --micro-only's collection lines, one pair per env count."""
+    return "\n".join(
+        f"  {envs} env(s): none     249 steps/s, requests     251 steps/s (medians); ratio median {ratio:.2f},"
+        f" 0.86-1.23 over 9 pairs  (target >= 0.9)\n"
+        "    asking's share of the collection with requests: median 0.051, 0.045-0.056; 204 us a vector step"
+        for envs, ratio in ratios
+    )
+
+
+@pytest.mark.parametrize(
+    ("ratios", "status"),
+    [(None, "not run"), ([(1, 1.08), (8, 1.00)], "met at the medians"), ([(1, 1.08), (8, 0.93)], "**not met**")],
+)
+def test_the_cost_of_asking_is_read_off_the_bench_output(tmp_path, ratios, status):
+    if ratios is not None:
+        (tmp_path / COST_RECORD).write_text("# the command\n" + bench_output(ratios))
+    [(target, said)] = cost_of_asking_target(tmp_path)
+    assert "0.95×" in target and said.startswith(status)

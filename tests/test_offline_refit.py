@@ -1,10 +1,12 @@
 """benchmarks/offline_refit.py's out-of-fold values: no step is valued by a critic that was fitted on its episode."""
 
+import json
+
 import numpy as np
 import pytest
 from helpers import robot_episode
 
-from benchmarks.offline_refit import cross_fitted_values, labellings, main, unlikely_human_steps
+from benchmarks.offline_refit import cross_fitted_values, labellings, loss_weightings, main, unlikely_human_steps
 from sb3_recap import RECAP
 from sb3_recap.common.buffers import EpisodeBuffer
 from sb3_recap.recap.labeling import DISCARDED, NEGATIVE, POSITIVE
@@ -104,3 +106,33 @@ def test_an_unlikely_share_outside_zero_and_one_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--unlikely-share", "1.5"])
     assert "--unlikely-share is a share of the human's steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("human_weights", [(), (4.0,), (2.0, 10.0)])
+def test_each_human_weight_weights_exactly_the_human_steps(human_weights):
+    buffer = unrelated_outcomes(4)
+    buffer.interventions[::3] = True
+    weightings = loss_weightings(buffer, None, human_weights)
+    assert weightings.pop("") is None and len(weightings) == len(human_weights)
+    for weight in human_weights:
+        weights = weightings[f" human x{weight:g}"]
+        assert np.array_equal(weights[buffer.interventions], np.full(buffer.interventions.sum(), weight))
+        assert np.all(weights[~buffer.interventions] == 1.0)
+
+
+def test_a_human_weight_at_or_below_zero_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--human-weight", "4", "0"])
+    assert "--human-weight needs weights > 0" in capsys.readouterr().err
+
+
+def test_only_a_weighted_fit_by_its_full_name_runs_that_fit_alone(tmp_path):
+    model = RECAP(
+        "MlpPolicy", "RecapReach-v0", n_demo_episodes=0, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])
+    )
+    model.save(tmp_path / "model.zip")
+    unrelated_outcomes(6).save(tmp_path / "episodes.npz")
+    argv = [str(tmp_path), "--human-weight", "4", "--only", "bc human x4", "--gradient-steps", "5", "--eval-episodes", "2"]
+    main([*argv, "--output", str(tmp_path / "rows.jsonl")])
+    rows = [json.loads(line) for line in (tmp_path / "rows.jsonl").read_text().splitlines()]
+    assert [row["labels"] for row in rows] == ["bc human x4"]
