@@ -16,6 +16,7 @@ import numpy as np
 
 from benchmarks.failure_ceiling import SCORES
 from benchmarks.ray_fleet import crossing, mean_rows, one_human
+from sb3_recap.recap.requests import SIGNALS
 from study.report import paired_difference
 
 CEILING_RECORDS = "metaworld_failure_ceiling.jsonl"
@@ -27,6 +28,7 @@ EPISODE_FIGURE = "images/metaworld_failure_episode.png"
 TIMING_RECORDS = ("metaworld_human_budget.jsonl", "metaworld_tuning_budget.jsonl", "metaworld_assembly_budget.jsonl")
 DEFAULT_TRIGGER = "novelty"  # RECAP's default request signal: the ensemble's disagreement
 CEILING_SHARE = 0.9  # the default trigger's AUROC ≥ 0.9× the ceiling's
+FIRST_TUNING_SEED = 100  # the tuning seeds are 100 and up; the study's are 0-9
 REQUEST_FIRST, MEDIAN_LEAD = 0.7, 5.0
 MAX_WAIT = 5.0  # robots per human before a request waits more than this many steps
 FLEET_MARGIN, FLEET_SEEDS = 0.03, 20  # one human within 3 points of ten, by the interval over ≥ 20 paired seeds
@@ -94,6 +96,36 @@ def ceiling_targets(rows: list[dict]) -> list[tuple[str, str]]:
             )
             results.append((target, f"{'met' if min(shares) >= CEILING_SHARE else '**not met**'}: {figures}"))
     return results
+
+
+def trigger_choice(rows: list[dict]) -> list[tuple[str, str]]:
+    """
+    The trigger the tuning seeds choose: of ``request_on``'s signals, the one whose AUROC is the highest share of the
+    ceiling, averaged over the tuning seeds' final policies and both bands (the first 30 steps, every step).
+    """
+    target = "the trigger the tuning seeds choose (request_on's signals, final policies, both bands, × the ceiling)"
+    tuning = [
+        row
+        for row in rows
+        if row.get("seed", 0) >= FIRST_TUNING_SEED
+        and _policy(row) == "final"
+        and all(np.isfinite(row[f"ceiling_{band}"]) for band in BANDS)
+    ]
+    if not tuning:
+        return [(target, "not run")]
+    share = {
+        signal: float(np.mean([row[f"{signal}_{band}"] / row[f"ceiling_{band}"] for row in tuning for band in BANDS]))
+        for signal in SIGNALS
+    }
+    ranked = sorted(share, key=share.__getitem__, reverse=True)
+    verdict = (
+        f"{ranked[0]}, the default"
+        if ranked[0] == DEFAULT_TRIGGER
+        else f"**{ranked[0]}, not the default ({DEFAULT_TRIGGER}, the seed's signal)**"
+    )
+    runs = "; ".join(f"{_task(row)} seed {row['seed']}" for row in tuning)
+    said = ", ".join(f"{signal} {share[signal]:.2f}×" for signal in ranked)
+    return [(target, f"{verdict}: {said} ({len(tuning)} run(s): {runs})")]
 
 
 def timing_rows(folder: pathlib.Path) -> list[dict]:
@@ -246,6 +278,7 @@ def requests_section(folder: pathlib.Path, extra_targets: Sequence[tuple[str, st
         *(
             f"| {name} | {status} |"
             for name, status in ceiling_targets(ceiling)
+            + trigger_choice(ceiling)
             + timing_targets(timed)
             + list(extra_targets)
             + fleet_target(fleet)

@@ -19,6 +19,7 @@ from benchmarks.metaworld_requests import (
     sweep_target,
     timing_rows,
     timing_targets,
+    trigger_choice,
 )
 
 
@@ -157,3 +158,20 @@ def test_the_cost_of_asking_is_read_off_the_bench_output(tmp_path, ratios, statu
         (tmp_path / COST_RECORD).write_text("# the command\n" + bench_output(ratios))
     [(target, said)] = cost_of_asking_target(tmp_path)
     assert "0.95×" in target and said.startswith(status)
+
+
+@pytest.mark.parametrize(
+    ("rows", "expected"),
+    [
+        ([], "not run"),
+        ([ceiling_row(novelty=0.9) | {"seed": 0}], "not run"),  # a study seed does not choose
+        ([ceiling_row(novelty=0.9) | {"seed": 100}], "novelty, the default"),
+        ([ceiling_row(novelty=0.4) | {"seed": 100}], "**risk, not the default"),  # risk 0.6 beats novelty 0.4
+        # an early policy does not choose, and neither does one whose kept states all fail
+        ([ceiling_row(novelty=0.9, model="checkpoints/model_10000_steps.zip") | {"seed": 100}], "not run"),
+        ([ceiling_row(novelty=0.9, ceiling=float("nan")) | {"seed": 101}], "not run"),
+    ],
+)
+def test_the_tuning_seeds_final_policies_choose_the_trigger(rows, expected):
+    [(_, said)] = trigger_choice(rows)
+    assert said.startswith(expected)
