@@ -449,8 +449,11 @@ def targets(runs: dict[tuple[str, str], dict[int, dict]], folder: pathlib.Path) 
 def demonstrations_spend_the_budget(runs: dict[tuple[str, str], dict[int, dict]]) -> list[str]:
     """A note for each task where RECAP+both's 70 demonstrations leave no human budget for its requests."""
 
-    def spent_at_once(task: str, row: dict) -> bool:
-        return bool(row.get("curve")) and row["curve"][0]["human_steps"] >= HUMAN_BUDGET[task]
+    def spent_at_once(task: str, row: dict) -> bool:  # every env step until the budget ran out was the human's
+        return any(
+            point["human_steps"] >= HUMAN_BUDGET[task] and point["human_steps"] == point["steps"]
+            for point in row.get("curve") or []
+        )
 
     spent = [
         task
@@ -458,8 +461,9 @@ def demonstrations_spend_the_budget(runs: dict[tuple[str, str], dict[int, dict]]
         if runs[(task, BOTH)] and all(spent_at_once(task, row) for row in runs[(task, BOTH)].values())
     ]
     return [
-        f"- On {task}, {BOTH}'s demonstrations spend the whole budget before its first iteration (the rows' first"
-        " curve point): no request is answered, and it is a demonstrations-only run with failure point detection."
+        f"- On {task}, {BOTH}'s demonstrations spend the whole budget before its first iteration (the rows' curves"
+        " reach the budget with as many human steps as env steps): no request is answered, and it is a"
+        " demonstrations-only run with failure point detection."
         for task in spent
     ]
 

@@ -151,11 +151,20 @@ def test_the_robot_learns_only_against_bcs_best_setting(tmp_path):
     assert dict(targets(runs, tmp_path))[name].startswith(f"against {BC_LONG}, short of seeds: -0.10")
 
 
-@pytest.mark.parametrize(("first_human_steps", "noted"), [(5000, True), (3500, False)])
-def test_a_task_whose_demonstrations_spend_the_budget_is_noted(tmp_path, first_human_steps, noted):
+@pytest.mark.parametrize(
+    ("task", "curve", "noted"),
+    [
+        ("push-v3", [(5000, 5000)], True),
+        ("push-v3", [(5000, 3500), (10000, 5000)], False),  # robot steps came before the budget ran out
+        ("assembly-v3", [(5000, 5000), (10000, 10000), (15000, 10000)], True),  # a 10,000-step budget
+        ("assembly-v3", [(5000, 5000), (10000, 8000), (15000, 10000)], False),
+    ],
+)
+def test_a_task_whose_demonstrations_spend_the_budget_is_noted(tmp_path, task, curve, noted):
     runs = load_runs(tmp_path)
-    runs[("push-v3", BOTH)] = rows(3, curve=[{"steps": 5000, "human_steps": first_human_steps}])
-    assert bool(demonstrations_spend_the_budget(runs)) is noted
+    runs[(task, BOTH)] = rows(3, curve=[{"steps": steps, "human_steps": human} for steps, human in curve])
+    notes = demonstrations_spend_the_budget(runs)
+    assert bool(notes) is noted and all(task in note for note in notes)
 
 
 @pytest.mark.parametrize(
