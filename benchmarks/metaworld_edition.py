@@ -62,6 +62,7 @@ HG_DAGGER_LONG_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=80, final_
 COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
 
 BOTH = "RECAP+both"  # 70 demonstrations, then requests, failure point detection, the 240-epoch last fit
+BOTH_RISK = "RECAP+both, asking on risk"  # the trigger Meta-World's tuning seeds chose (zoo_configs/recap.yml)
 FROM_BC = "RECAP, demonstrations only"  # every human step a demonstration, then the robot alone
 FPD_FROM_BC = "RECAP+FPD, demonstrations only"
 BC = "BC on the budget"
@@ -132,6 +133,21 @@ METHODS: tuple[Method, ...] = (
         "metaworld_human_budget.jsonl",
         "metaworld_human.jsonl",
         (
+            Method(
+                "pick-place-v3",
+                BOTH_RISK,
+                "metaworld_human_budget.jsonl",
+                label(
+                    "recap",
+                    "requests",
+                    30000,
+                    **LAST_FIT_240,
+                    max_human_steps=5000,
+                    n_demo_episodes=70,
+                    labeling="failure_point",
+                    request_on="risk",
+                ),
+            ),
             Method(
                 "pick-place-v3",
                 OLD_BOTH,
@@ -229,6 +245,7 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = tuple(
         (BOTH, BC_LONG),
         (BOTH, HUMAN),
         (BOTH, FROM_BC),
+        (BOTH_RISK, BOTH),
         (FROM_BC, BC),
         (FROM_BC, BC_LONG),
         (BC_LONG, BC),
@@ -737,7 +754,9 @@ def render(folder: pathlib.Path = RESULTS) -> str:
         f"- {BOTH}: 70 demonstrations, then requests (novelty, target rate 0.02) until the budget is spent,"
         f" failure point detection, the 240-epoch last fit. {FROM_BC}: the whole budget as demonstrations, then the"
         f" robot's own steps alone, trajectory labels ({FPD_FROM_BC}: failure point detection); on push-v3 with"
-        f" {PUSH_STEPS:,} env steps and the likelihood filter {PUSH_UNLIKELY_SHARE} (its tuning seeds' setting).",
+        f" {PUSH_STEPS:,} env steps and the likelihood filter {PUSH_UNLIKELY_SHARE} (its tuning seeds' setting)."
+        f' {BOTH_RISK}: the same, asking on the value\'s failure risk (`request_on="risk"`), the trigger the tuning'
+        " seeds chose and the zoo's `RecapMW-<task>` default.",
         *demonstrations_spend_the_budget(runs),
         "",
         "## The issue's targets, read off the rows",

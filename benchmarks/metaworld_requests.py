@@ -13,10 +13,11 @@ import re
 from collections.abc import Sequence
 
 import numpy as np
+import yaml
 
 from benchmarks.failure_ceiling import SCORES
 from benchmarks.ray_fleet import crossing, mean_rows, one_human
-from sb3_recap.recap.requests import SIGNALS
+from sb3_recap.recap.requests import REQUEST_SETTINGS, SIGNALS
 from study.report import paired_difference
 
 CEILING_RECORDS = "metaworld_failure_ceiling.jsonl"
@@ -26,7 +27,18 @@ EPISODE_RECORD = "metaworld_failure_episode.json"  # failure_episode.py --output
 EPISODE_FIGURE = "images/metaworld_failure_episode.png"
 # the rows that may carry request_timing: the study's, the tuning seeds' and assembly's
 TIMING_RECORDS = ("metaworld_human_budget.jsonl", "metaworld_tuning_budget.jsonl", "metaworld_assembly_budget.jsonl")
-DEFAULT_TRIGGER = "novelty"  # RECAP's default request signal: the ensemble's disagreement
+ZOO_CONFIG = pathlib.Path(__file__).resolve().parents[1] / "zoo_configs" / "recap.yml"
+
+
+def metaworld_trigger(config: pathlib.Path = ZOO_CONFIG) -> str:
+    """The signal the zoo's ``RecapMW-<task>`` section asks on (RECAP's own default where it names none)."""
+    section = yaml.safe_load(config.read_text())["RecapMW-<task>"]
+    return (section.get("request_kwargs") or {}).get("request_on", REQUEST_SETTINGS["request_on"])
+
+
+DEFAULT_TRIGGER = metaworld_trigger()
+SEED_TRIGGER = "novelty"  # the seed's signal: the value ensemble's disagreement
+BOTH_NAME = "RECAP+both"
 CEILING_SHARE = 0.9  # the default trigger's AUROC ≥ 0.9× the ceiling's
 FIRST_TUNING_SEED = 100  # the tuning seeds are 100 and up; the study's are 0-9
 REQUEST_FIRST, MEDIAN_LEAD = 0.7, 5.0
@@ -90,8 +102,9 @@ def ceiling_targets(rows: list[dict]) -> list[tuple[str, str]]:
                 continue
             shares = [row[f"{DEFAULT_TRIGGER}_{band}"] / row[f"ceiling_{band}"] for row in final]
             best = max(SCORES[1:], key=lambda score: np.mean([row[f"{score}_{band}"] for row in final]))
+            lowest = f" (the lowest {min(shares):.3f}×)" if len(final) > 1 else ""
             figures = (
-                f"{np.mean(shares):.2f}× over {len(final)} run(s); the best signal there: {best}, "
+                f"{np.mean(shares):.2f}× over {len(final)} run(s){lowest}; the best signal there: {best}, "
                 f"{np.mean([row[f'{best}_{band}'] / row[f'ceiling_{band}'] for row in final]):.2f}×"
             )
             results.append((target, f"{'met' if min(shares) >= CEILING_SHARE else '**not met**'}: {figures}"))
@@ -119,9 +132,9 @@ def trigger_choice(rows: list[dict]) -> list[tuple[str, str]]:
     }
     ranked = sorted(share, key=share.__getitem__, reverse=True)
     verdict = (
-        f"{ranked[0]}, the default"
+        f"{ranked[0]}, the zoo's Meta-World default"
         if ranked[0] == DEFAULT_TRIGGER
-        else f"**{ranked[0]}, not the default ({DEFAULT_TRIGGER}, the seed's signal)**"
+        else f"**{ranked[0]}, not the zoo's Meta-World default ({DEFAULT_TRIGGER})**"
     )
     runs = "; ".join(f"{_task(row)} seed {row['seed']}" for row in tuning)
     said = ", ".join(f"{signal} {share[signal]:.2f}×" for signal in ranked)
@@ -264,7 +277,9 @@ def requests_section(folder: pathlib.Path, extra_targets: Sequence[tuple[str, st
     lines = [
         "## Requests on Meta-World (issue 42)",
         "",
-        f"The default trigger is {DEFAULT_TRIGGER} (the ensemble's disagreement, the seed's signal). The ceiling: from"
+        f"The zoo's Meta-World default trigger is {DEFAULT_TRIGGER} (`zoo_configs/recap.yml`), chosen on the tuning seeds"
+        f" below; the seed's signal is {SEED_TRIGGER} (the ensemble's disagreement), which the study's {BOTH_NAME} rows"
+        " ask on. The ceiling: from"
         " each kept state of the policy that collects (sampled actions, no human), copies of the whole simulator"
         " played on by the same policy; the share that fail is the best any predictor of the state and the clock can"
         " know (`failure_ceiling.py`). Each signal is scored on the same held-out states, and given as a multiple of"

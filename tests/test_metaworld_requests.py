@@ -3,11 +3,13 @@
 import json
 
 import pytest
+import yaml
 
 from benchmarks.failure_ceiling import SCORES
 from benchmarks.metaworld_requests import (
     CEILING_RECORDS,
     COST_RECORD,
+    DEFAULT_TRIGGER,
     EPISODE_RECORD,
     FLEET_RECORDS,
     SWEEP_RECORDS,
@@ -15,6 +17,7 @@ from benchmarks.metaworld_requests import (
     ceiling_targets,
     cost_of_asking_target,
     fleet_target,
+    metaworld_trigger,
     requests_section,
     sweep_target,
     timing_rows,
@@ -23,11 +26,13 @@ from benchmarks.metaworld_requests import (
 )
 
 
-def ceiling_row(task="pick-place-v3", novelty=0.9, ceiling=0.95, model="model.zip"):
+def ceiling_row(task="pick-place-v3", default=0.9, ceiling=0.95, model="model.zip"):
+    """A ceiling row whose default trigger (the zoo's) scores ``default``, every other signal 0.6."""
     row = {"run": f"/saved/{task}_seed0", "model": model, "env": f"RecapMW-{task}"}
     for band in ("early", "all"):
         row |= {f"{score}_{band}": 0.6 for score in SCORES}
-        row |= {f"ceiling_{band}": ceiling, f"novelty_{band}": novelty, f"states_{band}": 50, f"failing_states_{band}": 10}
+        row |= {f"ceiling_{band}": ceiling, f"{DEFAULT_TRIGGER}_{band}": default, f"states_{band}": 50}
+        row |= {f"failing_states_{band}": 10}
     return row
 
 
@@ -40,11 +45,11 @@ def status(results, task, band="every step"):
     ("rows", "expected"),
     [
         ([], "not run"),
-        ([ceiling_row(novelty=0.9, ceiling=0.95)], "met"),  # 0.947×
-        ([ceiling_row(novelty=0.8, ceiling=0.95)], "**not met**"),
-        ([ceiling_row(novelty=0.9), ceiling_row(novelty=0.7)], "**not met**"),  # every final run must reach it
-        ([ceiling_row(novelty=0.5, model="checkpoints/model_10000_steps.zip")], "not run"),  # an early policy: no target
-        ([ceiling_row(novelty=float("nan"), ceiling=float("nan"))], "not run"),  # every state failed: no AUROC
+        ([ceiling_row(default=0.9, ceiling=0.95)], "met"),  # 0.947×
+        ([ceiling_row(default=0.8, ceiling=0.95)], "**not met**"),
+        ([ceiling_row(default=0.9), ceiling_row(default=0.7)], "**not met**"),  # every final run must reach it
+        ([ceiling_row(default=0.5, model="checkpoints/model_10000_steps.zip")], "not run"),  # an early policy: no target
+        ([ceiling_row(default=float("nan"), ceiling=float("nan"))], "not run"),  # every state failed: no AUROC
     ],
 )
 def test_the_default_trigger_is_held_against_the_ceiling_on_the_final_policies(rows, expected):
@@ -53,8 +58,8 @@ def test_the_default_trigger_is_held_against_the_ceiling_on_the_final_policies(r
 
 
 def test_a_policy_whose_states_all_fail_gets_no_auroc_in_the_ceiling_table():
-    one_class = ceiling_row(novelty=float("nan"), ceiling=float("nan")) | {f"{score}_all": float("nan") for score in SCORES}
-    table = ceiling_table([ceiling_row(), one_class])
+    one_class = ceiling_row(default=float("nan"), ceiling=float("nan")) | {f"{score}_all": float("nan") for score in SCORES}
+    table = ceiling_table([ceiling_row(default=0.6), one_class])  # every signal at 0.6
     assert "nan" not in table and table.count("— (one class)") == 2 and "0.95 | 0.60 (0.63×)" in table
 
 
@@ -164,14 +169,22 @@ def test_the_cost_of_asking_is_read_off_the_bench_output(tmp_path, ratios, statu
     ("rows", "expected"),
     [
         ([], "not run"),
-        ([ceiling_row(novelty=0.9) | {"seed": 0}], "not run"),  # a study seed does not choose
-        ([ceiling_row(novelty=0.9) | {"seed": 100}], "novelty, the default"),
-        ([ceiling_row(novelty=0.4) | {"seed": 100}], "**risk, not the default"),  # risk 0.6 beats novelty 0.4
+        ([ceiling_row(default=0.9) | {"seed": 0}], "not run"),  # a study seed does not choose
+        ([ceiling_row(default=0.9) | {"seed": 100}], f"{DEFAULT_TRIGGER}, the zoo's Meta-World default"),
+        ([ceiling_row(default=0.4) | {"seed": 100}], "**"),  # every other signal's 0.6 beats the default's 0.4
         # an early policy does not choose, and neither does one whose kept states all fail
-        ([ceiling_row(novelty=0.9, model="checkpoints/model_10000_steps.zip") | {"seed": 100}], "not run"),
-        ([ceiling_row(novelty=0.9, ceiling=float("nan")) | {"seed": 101}], "not run"),
+        ([ceiling_row(default=0.9, model="checkpoints/model_10000_steps.zip") | {"seed": 100}], "not run"),
+        ([ceiling_row(default=0.9, ceiling=float("nan")) | {"seed": 101}], "not run"),
     ],
 )
 def test_the_tuning_seeds_final_policies_choose_the_trigger(rows, expected):
     [(_, said)] = trigger_choice(rows)
     assert said.startswith(expected)
+    assert ("not the zoo's Meta-World default" in said) is (expected == "**")
+
+
+@pytest.mark.parametrize(("section", "trigger"), [({"request_kwargs": {"request_on": "either"}}, "either"), ({}, "novelty")])
+def test_the_default_trigger_is_the_zoos_for_metaworld(tmp_path, section, trigger):
+    config = tmp_path / "recap.yml"
+    config.write_text(yaml.safe_dump({"RecapMW-<task>": {"n_timesteps": 1, **section}}))
+    assert metaworld_trigger(config) == trigger  # a section that names none asks on RECAP's own default

@@ -267,6 +267,8 @@ def test_a_metaworld_task_trains_from_the_template_section(tmp_path, algo):
     model = CHECKED_ALGORITHMS[algo].load(folder / "RecapMW-push-v3.zip")
     assert model.expert_kwargs == {"task": "push-v3"} and model.expert_spec == "sb3_recap.envs:MetaWorldExpert"
     assert model.max_episode_steps == horizon("push-v3") and model.num_timesteps >= 400
+    if algo == "recap":  # the trigger Meta-World's tuning seeds chose (zoo_configs/recap.yml)
+        assert model.request_on == "risk"
 
 
 def test_the_metaworld_template_fills_in_the_task():

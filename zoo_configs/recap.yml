@@ -23,9 +23,14 @@ RecapReach-v0: &recap
 # push's longer ones spend it all), the rest on requests, and the last fit passes 240 times over the steps: chosen on
 # the tuning seeds, confirmed on pick-place's study seeds 0-9 (0.97; docs/metaworld.md, "RECAP+both on the human's
 # budget"). Assembly's study budget was 10,000 (-params max_human_steps:10000). The env-step budget is not searched.
+# The robot asks on the value's failure risk, not on the ensemble's disagreement (RECAP's default): its AUROC for
+# "fails from here" is 0.79x the Monte Carlo ceiling against 0.48x, on the final policies of tuning seeds 100-101,
+# both bands; on assembly's study seed 1, 0.90x against 0.50x (docs/metaworld.md, ninth sitting). The study's
+# RECAP+both rows were run asking on novelty, before this choice.
 RecapMW-<task>:
   n_timesteps: 30000
   policy: MlpPolicy
+  request_kwargs: {request_on: risk}
   labeling_kwargs: {advantage_n_steps: null, min_advantage: 0.0}
   pretrain_gradient_steps: 5000
   policy_epochs: 80.0
