@@ -36,19 +36,31 @@ def test_out_of_fold_values_cannot_recall_the_outcome_that_in_sample_values_do()
     assert abs(np.corrcoef(out_of_fold, targets)[0, 1]) < 0.5  # the other fold's coin flips say nothing about these
 
 
-@pytest.mark.parametrize("argv", [["--cross-fit", "1"], ["--cross-fit", "2", "--fresh-critics"]])
-def test_bad_cross_fit_arguments_are_refused(tmp_path, capsys, argv):
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--cross-fit", "1"], "--cross-fit needs K >= 2 folds"),
+        (["--cross-fit", "2", "--fresh-critics"], "--cross-fit needs K >= 2 folds"),
+        (["--human-weight", "4", "0"], "--human-weight needs weights > 0"),
+    ],
+)
+def test_bad_arguments_are_refused_by_name(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit):
         main([str(tmp_path), *argv])
-    assert "--cross-fit needs K >= 2 folds" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
 
 
-def test_fresh_critics_refit_on_the_saved_episodes_with_another_failure_cost(tmp_path):
+def save_small_run(folder) -> None:
+    """A saved run as offline_refit.py reads it: a small untrained model and six episodes."""
     model = RECAP(
         "MlpPolicy", "RecapReach-v0", n_demo_episodes=0, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])
     )
-    model.save(tmp_path / "model.zip")
-    unrelated_outcomes(6).save(tmp_path / "episodes.npz")
+    model.save(folder / "model.zip")
+    unrelated_outcomes(6).save(folder / "episodes.npz")
+
+
+def test_fresh_critics_refit_on_the_saved_episodes_with_another_failure_cost(tmp_path):
+    save_small_run(tmp_path)
     argv = [str(tmp_path), "--fresh-critics", "--critic-steps", "20", "--failure-cost", "300", "--only", "bc"]
     main([*argv, "--gradient-steps", "5", "--eval-episodes", "2", "--output", str(tmp_path / "rows.jsonl")])
     row = (tmp_path / "rows.jsonl").read_text()
@@ -120,18 +132,8 @@ def test_each_human_weight_weights_exactly_the_human_steps(human_weights):
         assert np.all(weights[~buffer.interventions] == 1.0)
 
 
-def test_a_human_weight_at_or_below_zero_is_refused(tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        main([str(tmp_path), "--human-weight", "4", "0"])
-    assert "--human-weight needs weights > 0" in capsys.readouterr().err
-
-
 def test_only_a_weighted_fit_by_its_full_name_runs_that_fit_alone(tmp_path):
-    model = RECAP(
-        "MlpPolicy", "RecapReach-v0", n_demo_episodes=0, seed=0, critic_kwargs=dict(n_critics=2, critic_net_arch=[16])
-    )
-    model.save(tmp_path / "model.zip")
-    unrelated_outcomes(6).save(tmp_path / "episodes.npz")
+    save_small_run(tmp_path)
     argv = [str(tmp_path), "--human-weight", "4", "--only", "bc human x4", "--gradient-steps", "5", "--eval-episodes", "2"]
     main([*argv, "--output", str(tmp_path / "rows.jsonl")])
     rows = [json.loads(line) for line in (tmp_path / "rows.jsonl").read_text().splitlines()]
