@@ -537,7 +537,7 @@ def h3_curve(runs: dict[tuple[str, str], dict[int, dict]]) -> list[str]:
         f"### H3: attention against success over the request threshold ({OLD_BOTH}, pick-place-v3)",
         "",
         f"The twin: {PASSIVE_TWIN} (its attention counted on seeds {_seeds(sorted(twin)) if twin else 'none'}). A"
-        " lower target rate asks less often, so the budget lasts longer and the human attends fewer steps.",
+        " lower target rate asks less often; the human attends fewer steps only where the budget then outlasts the run.",
         "",
         *lines,
         "",
