@@ -20,6 +20,7 @@ import numpy as np
 
 from benchmarks.metaworld_requests import requests_section
 from benchmarks.metaworld_table import group_label
+from sb3_recap.recap.requests import REQUEST_SETTINGS
 from study.report import paired_difference
 
 RESULTS = pathlib.Path(__file__).parent / "results"
@@ -62,6 +63,7 @@ HG_DAGGER_LONG_FIT = dict(pretrain_gradient_steps=5000, policy_epochs=80, final_
 COST_RECORDS = "metaworld_cost.jsonl"  # RECAP+both and SAC side by side in one sitting
 
 BOTH = "RECAP+both"  # 70 demonstrations, then requests, failure point detection, the 240-epoch last fit
+BOTH_SETTINGS = dict(n_demo_episodes=70, labeling="failure_point")  # beside LAST_FIT_240 and the task's budget
 BOTH_RISK = "RECAP+both, asking on risk"  # the trigger Meta-World's tuning seeds chose (zoo_configs/recap.yml)
 FROM_BC = "RECAP, demonstrations only"  # every human step a demonstration, then the robot alone
 FPD_FROM_BC = "RECAP+FPD, demonstrations only"
@@ -84,7 +86,7 @@ def _methods(
 ) -> tuple[Method, ...]:
     """The task's rows; ``from_bc_steps`` and ``from_bc_settings``: the demonstrations-only setting its tuning chose."""
     budget = dict(max_human_steps=HUMAN_BUDGET[task])
-    both = LAST_FIT_240 | budget | dict(n_demo_episodes=70, labeling="failure_point")
+    both = LAST_FIT_240 | budget | BOTH_SETTINGS
     from_bc = LAST_FIT_240 | budget | dict(n_demo_episodes=500) | from_bc_settings
     return (
         Method(task, BOTH, records, label("recap", "requests", 30000, **both)),
@@ -111,7 +113,7 @@ def _methods(
 OLD_BOTH = "RECAP+both, 20 demonstrations, last fit 80"
 PASSIVE_TWIN = "RECAP, passive human, 20 demonstrations, last fit 80"  # OLD_BOTH's twin: a watching human, no requests
 H3_CURVE_RECORDS = "metaworld_h3_curve.jsonl"  # OLD_BOTH at other request thresholds, and its twin rerun
-H3_DEFAULT_RATE = 0.02  # RECAP's target_request_rate, OLD_BOTH's
+H3_DEFAULT_RATE = REQUEST_SETTINGS["target_request_rate"]  # RECAP's own, OLD_BOTH's
 H3_RATES = (0.005, 0.05)
 H3_METHODS: tuple[Method, ...] = tuple(
     Method(
@@ -137,16 +139,7 @@ METHODS: tuple[Method, ...] = (
                 "pick-place-v3",
                 BOTH_RISK,
                 "metaworld_human_budget.jsonl",
-                label(
-                    "recap",
-                    "requests",
-                    30000,
-                    **LAST_FIT_240,
-                    max_human_steps=5000,
-                    n_demo_episodes=70,
-                    labeling="failure_point",
-                    request_on="risk",
-                ),
+                label("recap", "requests", 30000, **LAST_FIT_240, max_human_steps=5000, **BOTH_SETTINGS, request_on="risk"),
             ),
             Method(
                 "pick-place-v3",
@@ -563,7 +556,7 @@ def h3_target(runs: dict[tuple[str, str], dict[int, dict]]) -> tuple[str, str]:
         f"the twin attends {twin_attention:,.0f} steps (seeds"
         f" {_seeds(sorted(twin))}), so a requester that spends its budget attends ≥ {floor:.2f}× as long"
     )
-    share = paired(asking, twin, lambda ours, theirs: ours["attention_steps"] / theirs["attention_steps"])
+    share = paired(asking, twin, attention_share)
     success = paired(asking, twin, success_difference)
     if share.pairs:
         said = f"attention {share.mean:.2f}×, success {success}; {said}"

@@ -38,7 +38,6 @@ def metaworld_trigger(config: pathlib.Path = ZOO_CONFIG) -> str:
 
 DEFAULT_TRIGGER = metaworld_trigger()
 SEED_TRIGGER = "novelty"  # the seed's signal: the value ensemble's disagreement
-BOTH_NAME = "RECAP+both"
 CEILING_SHARE = 0.9  # the default trigger's AUROC ≥ 0.9× the ceiling's
 FIRST_TUNING_SEED = 100  # the tuning seeds are 100 and up; the study's are 0-9
 REQUEST_FIRST, MEDIAN_LEAD = 0.7, 5.0
@@ -278,8 +277,8 @@ def requests_section(folder: pathlib.Path, extra_targets: Sequence[tuple[str, st
         "## Requests on Meta-World (issue 42)",
         "",
         f"The zoo's Meta-World default trigger is {DEFAULT_TRIGGER} (`zoo_configs/recap.yml`), chosen on the tuning seeds"
-        f" below; the seed's signal is {SEED_TRIGGER} (the ensemble's disagreement), which the study's {BOTH_NAME} rows"
-        " ask on. The ceiling: from"
+        f" below; the seed's signal is {SEED_TRIGGER} (the ensemble's disagreement), which the study's rows ask on"
+        " unless they say otherwise. The ceiling: from"
         " each kept state of the policy that collects (sampled actions, no human), copies of the whole simulator"
         " played on by the same policy; the share that fail is the best any predictor of the state and the clock can"
         " know (`failure_ceiling.py`). Each signal is scored on the same held-out states, and given as a multiple of"
